@@ -1,0 +1,2 @@
+//! Pure estimation for ecoself (see `docs/architecture.md`).
+pub mod camera;

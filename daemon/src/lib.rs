@@ -1,0 +1,1 @@
+//! daemon (see `docs/architecture.md`).

@@ -1,0 +1,1 @@
+//! shm-types (see `docs/architecture.md`).
