@@ -4,7 +4,7 @@
 //! the world frame; `x = x_cam/z`, `y = y_cam/z`, `r² = x²+y²`,
 //! `x_d = x(1+k1 r²+k2 r⁴)`; `u = fx·x_d + skew·y_d + cx`, `v = fy·y_d + cy`.
 
-use nalgebra::{Matrix2, Matrix3, Point2, Vector2, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Point2, SMatrix, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Intrinsic parameters. Order of the 7-vector used by the estimators:
@@ -83,6 +83,46 @@ impl Intrinsics {
     }
 }
 
+/// A projection with its derivatives, for the estimators.
+#[derive(Clone, Copy, Debug)]
+pub struct Projection {
+    pub pixel: Point2<f64>,
+    /// ∂pixel/∂x_cam.
+    pub d_camera_point: Matrix2x3<f64>,
+    /// ∂pixel/∂intrinsics, columns in `Intrinsics::to_array` order.
+    pub d_intrinsics: SMatrix<f64, 2, N_INTRINSICS>,
+}
+
+impl Intrinsics {
+    /// Projects a point given in the camera frame, with analytic derivatives.
+    /// `None` on or behind the image plane.
+    pub fn project_camera_point(&self, xc: &Vector3<f64>) -> Option<Projection> {
+        if xc.z <= 0.0 {
+            return None;
+        }
+        let iz = 1.0 / xc.z;
+        let (x, y) = (xc.x * iz, xc.y * iz);
+        let r2 = x * x + y * y;
+        let f = 1.0 + self.k1 * r2 + self.k2 * r2 * r2;
+        let df = self.k1 + 2.0 * self.k2 * r2;
+        let (xd, yd) = (x * f, y * f);
+        let pixel = Point2::new(self.fx * xd + self.skew * yd + self.cx, self.fy * yd + self.cy);
+        // pixel ← distorted ← normalised ← camera point.
+        let d_pix_d_dist = Matrix2::new(self.fx, self.skew, 0.0, self.fy);
+        let d_dist_d_norm =
+            Matrix2::new(f + 2.0 * x * x * df, 2.0 * x * y * df, 2.0 * x * y * df, f + 2.0 * y * y * df);
+        let d_norm_d_cam = Matrix2x3::new(iz, 0.0, -x * iz, 0.0, iz, -y * iz);
+        let d_camera_point = d_pix_d_dist * d_dist_d_norm * d_norm_d_cam;
+        let a = self.fx * x + self.skew * y;
+        #[rustfmt::skip]
+        let d_intrinsics = SMatrix::<f64, 2, N_INTRINSICS>::from_row_slice(&[
+            xd, 0.0, yd, 1.0, 0.0, a * r2, a * r2 * r2,
+            0.0, yd, 0.0, 0.0, 1.0, self.fy * y * r2, self.fy * y * r2 * r2,
+        ]);
+        Some(Projection { pixel, d_camera_point, d_intrinsics })
+    }
+}
+
 /// A camera: intrinsics plus the world-to-camera transform `x_cam = R·X + t`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Camera {
@@ -116,5 +156,72 @@ impl Camera {
     /// Whether a pixel lies inside the image.
     pub fn in_image(&self, p: &Point2<f64>) -> bool {
         p.x >= 0.0 && p.y >= 0.0 && p.x < f64::from(self.width) && p.y < f64::from(self.height)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn test_intrinsics() -> Intrinsics {
+        Intrinsics { fx: 520.0, fy: 515.0, skew: 0.8, cx: 322.0, cy: 238.0, k1: -0.21, k2: 0.08 }
+    }
+
+    #[test]
+    fn projection_jacobians_match_finite_differences() {
+        let k = test_intrinsics();
+        let xc = Vector3::new(80.0, -55.0, 420.0);
+        let p = k.project_camera_point(&xc).unwrap();
+        let h = 1e-6;
+        for c in 0..3 {
+            let mut a = xc;
+            let mut b = xc;
+            a[c] += h;
+            b[c] -= h;
+            let fd = (k.project_camera_point(&a).unwrap().pixel - k.project_camera_point(&b).unwrap().pixel)
+                / (2.0 * h);
+            assert!((fd - p.d_camera_point.column(c)).norm() < 1e-6, "camera point column {c}");
+        }
+        for c in 0..N_INTRINSICS {
+            let mut a = k.to_array();
+            let mut b = k.to_array();
+            a[c] += h;
+            b[c] -= h;
+            let pa = Intrinsics::from_array(a).project_camera_point(&xc).unwrap().pixel;
+            let pb = Intrinsics::from_array(b).project_camera_point(&xc).unwrap().pixel;
+            let fd = (pa - pb) / (2.0 * h);
+            assert!(
+                (fd - p.d_intrinsics.column(c)).norm() < 1e-5,
+                "intrinsic column {c}: {fd} vs {}",
+                p.d_intrinsics.column(c)
+            );
+        }
+    }
+
+    #[test]
+    fn undistortion_inverts_distortion() {
+        let k = test_intrinsics();
+        for &(x, y) in &[(0.0, 0.0), (0.3, -0.2), (-0.55, 0.4), (0.6, 0.45)] {
+            let xn = Vector2::new(x, y);
+            let back = k.pixel_to_normalized(k.distort_to_pixel(xn));
+            assert!((back - xn).norm() < 1e-12, "({x},{y}) -> {back}");
+        }
+    }
+
+    #[test]
+    fn project_matches_closed_form_without_distortion() {
+        let k = Intrinsics { fx: 500.0, fy: 400.0, skew: 0.0, cx: 320.0, cy: 240.0, k1: 0.0, k2: 0.0 };
+        let cam = Camera {
+            width: 640,
+            height: 480,
+            intrinsics: k,
+            rotation: Matrix3::identity(),
+            translation: Vector3::new(0.0, 0.0, 100.0),
+        };
+        let p = cam.project(&Vector3::new(10.0, 20.0, 100.0)).unwrap();
+        assert!((p.x - (320.0 + 500.0 * 10.0 / 200.0)).abs() < 1e-12);
+        assert!((p.y - (240.0 + 400.0 * 20.0 / 200.0)).abs() < 1e-12);
+        assert!(cam.project(&Vector3::new(0.0, 0.0, -150.0)).is_none());
+        assert!(cam.in_image(&p));
     }
 }

@@ -1,2 +1,3 @@
 //! Pure estimation for ecoself (see `docs/architecture.md`).
 pub mod camera;
+pub mod lm;

@@ -1,1 +1,1 @@
-//! sim (see `docs/architecture.md`).
+//! Synthetic robots with known parameters: the ground truth the estimators are checked against.
