@@ -388,8 +388,8 @@ mod tests {
         let mut p = data(truth, None);
         let rep = solve(&mut p, &[false; 3], &Options::default());
         assert!(rep.termination.converged(), "{rep:?}");
-        for k in 0..3 {
-            assert!((p.p[k] - truth[k]).abs() < 1e-9, "param {k}: {} vs {}", p.p[k], truth[k]);
+        for (k, t) in truth.iter().enumerate() {
+            assert!((p.p[k] - t).abs() < 1e-9, "param {k}: {} vs {t}", p.p[k]);
         }
         assert!(rep.final_cost < 1e-20);
     }

@@ -1,0 +1,238 @@
+//! Least-squares circle in 3D, after the NIST Algorithm Testing System (Shakarji 1998), the
+//! method the paper uses for Circle Point Analysis: a total-least-squares plane, an
+//! algebraic circle in that plane as the start, then a geometric refinement in 3D that
+//! minimises each point's distance to the circle (out-of-plane and radial components).
+
+use crate::lm::{self, Problem};
+use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
+use std::ops::Range;
+
+/// A circle in space. `normal` is a unit vector; its sign is the caller's to choose.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Circle {
+    pub centre: Vector3<f64>,
+    pub normal: Vector3<f64>,
+    pub radius: f64,
+}
+
+/// Why a set of points defines no circle.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum CircleError {
+    #[error("a circle needs at least 3 points, got {0}")]
+    TooFewPoints(usize),
+    #[error("points are (nearly) collinear or coincident: spread {spread:.3e} mm across the arc, {thickness:.3e} mm across it")]
+    Degenerate { spread: f64, thickness: f64 },
+    #[error("non-finite coordinate in point {0}")]
+    NonFinite(usize),
+}
+
+/// Two unit vectors completing `n` to a right-handed orthonormal basis.
+pub fn orthonormal_basis(n: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let e1 = n.cross(&helper).normalize();
+    let e2 = n.cross(&e1);
+    (e1, e2)
+}
+
+/// Fits a circle to `points` (mm).
+pub fn fit(points: &[Vector3<f64>]) -> Result<Circle, CircleError> {
+    if points.len() < 3 {
+        return Err(CircleError::TooFewPoints(points.len()));
+    }
+    if let Some(i) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(CircleError::NonFinite(i));
+    }
+    let n = points.len() as f64;
+    let centroid = points.iter().sum::<Vector3<f64>>() / n;
+    let scatter: Matrix3<f64> = points.iter().map(|p| (p - centroid) * (p - centroid).transpose()).sum();
+    let eig = SymmetricEigen::new(scatter);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
+    let spread = (eig.eigenvalues[order[2]].max(0.0) / n).sqrt();
+    let thickness = (eig.eigenvalues[order[1]].max(0.0) / n).sqrt();
+    if thickness <= 1e-9 * spread.max(1e-300) || spread < 1e-12 {
+        return Err(CircleError::Degenerate { spread, thickness });
+    }
+    let normal = eig.eigenvectors.column(order[0]).normalize();
+    let (e1, e2) = orthonormal_basis(&normal);
+
+    // Algebraic (Kåsa) circle in the plane: x² + y² + a·x + b·y + c = 0, centred coordinates
+    // for conditioning.
+    let mut ata = Matrix3::zeros();
+    let mut atb = Vector3::zeros();
+    for p in points {
+        let d = p - centroid;
+        let (x, y) = (d.dot(&e1), d.dot(&e2));
+        let row = Vector3::new(x, y, 1.0);
+        ata += row * row.transpose();
+        atb -= row * (x * x + y * y);
+    }
+    let sol = ata.lu().solve(&atb).ok_or(CircleError::Degenerate { spread, thickness })?;
+    let (cx, cy) = (-sol.x / 2.0, -sol.y / 2.0);
+    let r2 = cx * cx + cy * cy - sol.z;
+    if r2.is_nan() || r2 <= 0.0 {
+        return Err(CircleError::Degenerate { spread, thickness });
+    }
+    let mut problem = CircleProblem {
+        points,
+        circle: Circle { centre: centroid + e1 * cx + e2 * cy, normal, radius: r2.sqrt() },
+    };
+    lm::solve(&mut problem, &[false; 6], &lm::Options::default());
+    Ok(problem.circle)
+}
+
+/// Geometric 3D fit: per point, the out-of-plane distance and the in-plane radial error.
+#[derive(Clone)]
+struct CircleProblem<'a> {
+    points: &'a [Vector3<f64>],
+    circle: Circle,
+}
+
+impl CircleProblem<'_> {
+    /// Residuals of one point, `(h, ρ − R)`, and the pieces of their derivatives.
+    fn point_terms(&self, p: &Vector3<f64>) -> (f64, f64, Vector3<f64>) {
+        let w = p - self.circle.centre;
+        let h = w.dot(&self.circle.normal);
+        let rho = (w.norm_squared() - h * h).max(0.0).sqrt();
+        (h, rho, w)
+    }
+}
+
+impl Problem for CircleProblem<'_> {
+    fn dim(&self) -> usize {
+        6
+    }
+    fn residual_count(&self) -> usize {
+        2 * self.points.len()
+    }
+    fn residuals(&self, r: &mut DVector<f64>) {
+        for (k, p) in self.points.iter().enumerate() {
+            let (h, rho, _) = self.point_terms(p);
+            r[2 * k] = h;
+            r[2 * k + 1] = rho - self.circle.radius;
+        }
+    }
+    fn residuals_and_jacobian(&self, r: &mut DVector<f64>, j: &mut DMatrix<f64>) {
+        let n = self.circle.normal;
+        let (e1, e2) = orthonormal_basis(&n);
+        for (k, p) in self.points.iter().enumerate() {
+            let (h, rho, w) = self.point_terms(p);
+            r[2 * k] = h;
+            r[2 * k + 1] = rho - self.circle.radius;
+            // h = w·n: ∂/∂c = −n, ∂/∂n = w.   ρ² = |w|² − h²: ∂ρ/∂c = (h·n − w)/ρ, ∂ρ/∂n = −h·w/ρ.
+            let drho_dc = if rho > 0.0 { (n * h - w) / rho } else { Vector3::zeros() };
+            let drho_dn = if rho > 0.0 { -w * (h / rho) } else { Vector3::zeros() };
+            for c in 0..3 {
+                j[(2 * k, c)] = -n[c];
+                j[(2 * k + 1, c)] = drho_dc[c];
+            }
+            j[(2 * k, 3)] = w.dot(&e1);
+            j[(2 * k, 4)] = w.dot(&e2);
+            j[(2 * k + 1, 3)] = drho_dn.dot(&e1);
+            j[(2 * k + 1, 4)] = drho_dn.dot(&e2);
+            j[(2 * k, 5)] = 0.0;
+            j[(2 * k + 1, 5)] = -1.0;
+        }
+    }
+    fn retract(&mut self, d: &DVector<f64>) {
+        let (e1, e2) = orthonormal_basis(&self.circle.normal);
+        self.circle.centre += Vector3::new(d[0], d[1], d[2]);
+        self.circle.normal = (self.circle.normal + e1 * d[3] + e2 * d[4]).normalize();
+        self.circle.radius += d[5];
+    }
+    fn robust_blocks(&self) -> Vec<Range<usize>> {
+        (0..self.points.len()).map(|k| 2 * k..2 * k + 2).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn arc(c: Circle, angles: &[f64]) -> Vec<Vector3<f64>> {
+        let (e1, e2) = orthonormal_basis(&c.normal);
+        angles.iter().map(|&a| c.centre + (e1 * a.cos() + e2 * a.sin()) * c.radius).collect()
+    }
+
+    fn same_circle(a: &Circle, b: &Circle, tol: f64) -> bool {
+        (a.centre - b.centre).norm() < tol
+            && a.normal.dot(&b.normal).abs() > 1.0 - tol
+            && (a.radius - b.radius).abs() < tol
+    }
+
+    #[test]
+    fn three_points_define_the_circle_exactly() {
+        let truth = Circle {
+            centre: Vector3::new(10.0, -20.0, 300.0),
+            normal: Vector3::new(0.3, -0.5, 0.8).normalize(),
+            radius: 127.0,
+        };
+        let fitted = fit(&arc(truth, &[0.1, 0.4, 0.9])).unwrap();
+        assert!(same_circle(&fitted, &truth, 1e-9), "{fitted:?}");
+    }
+
+    proptest! {
+        #[test]
+        fn noise_free_arcs_are_fitted_exactly(
+            cx in -500.0..500.0f64, cy in -500.0..500.0f64, cz in -500.0..500.0f64,
+            nx in -1.0..1.0f64, ny in -1.0..1.0f64, nz in 0.1..1.0f64,
+            radius in 5.0..400.0f64, start in -3.0..3.0f64, span in 0.2..6.0f64, count in 3usize..30,
+        ) {
+            let truth = Circle { centre: Vector3::new(cx, cy, cz), normal: Vector3::new(nx, ny, nz).normalize(), radius };
+            let angles: Vec<f64> = (0..count).map(|k| start + span * k as f64 / (count - 1) as f64).collect();
+            let fitted = fit(&arc(truth, &angles)).unwrap();
+            prop_assert!(same_circle(&fitted, &truth, 1e-7), "{:?} vs {:?}", fitted, truth);
+        }
+    }
+
+    #[test]
+    fn circle_jacobian_matches_finite_differences() {
+        let pts = arc(
+            Circle { centre: Vector3::new(1.0, 2.0, 3.0), normal: Vector3::z(), radius: 50.0 },
+            &[0.0, 0.7, 1.9, 2.5],
+        );
+        let perturbed: Vec<Vector3<f64>> = pts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| p + Vector3::new(0.3, -0.2, 0.5) * (i as f64 - 1.5))
+            .collect();
+        let problem = CircleProblem {
+            points: &perturbed,
+            circle: Circle {
+                centre: Vector3::new(1.5, 2.2, 2.0),
+                normal: Vector3::new(0.1, 0.2, 1.0).normalize(),
+                radius: 48.0,
+            },
+        };
+        let m = problem.residual_count();
+        let (mut r, mut j) = (DVector::zeros(m), DMatrix::zeros(m, 6));
+        problem.residuals_and_jacobian(&mut r, &mut j);
+        let h = 1e-7;
+        for p in 0..6 {
+            let mut d = DVector::zeros(6);
+            d[p] = h;
+            let mut plus = problem.clone();
+            plus.retract(&d);
+            d[p] = -h;
+            let mut minus = problem.clone();
+            minus.retract(&d);
+            let (mut rp, mut rm) = (DVector::zeros(m), DVector::zeros(m));
+            plus.residuals(&mut rp);
+            minus.residuals(&mut rm);
+            let fd = (rp - rm) / (2.0 * h);
+            assert!((fd - j.column(p)).norm() < 1e-5, "column {p}");
+        }
+    }
+
+    #[test]
+    fn degenerate_inputs_are_refused() {
+        assert_eq!(fit(&[Vector3::zeros(), Vector3::x()]), Err(CircleError::TooFewPoints(2)));
+        let line = [Vector3::zeros(), Vector3::x(), Vector3::x() * 2.0];
+        assert!(matches!(fit(&line), Err(CircleError::Degenerate { .. })));
+        let same = [Vector3::x(); 4];
+        assert!(matches!(fit(&same), Err(CircleError::Degenerate { .. })));
+        let nan = [Vector3::zeros(), Vector3::x(), Vector3::new(f64::NAN, 0.0, 0.0)];
+        assert_eq!(fit(&nan), Err(CircleError::NonFinite(2)));
+    }
+}

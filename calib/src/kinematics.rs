@@ -1,0 +1,389 @@
+//! Serial chain of revolute joints in Denavit-Hartenberg form (paper §II-A), with the paper's
+//! encoder model: motor reading `q = θ̂ + G·θ` (eq. 2), so the DH angle is `θ = (q − θ̂)/G`.
+//!
+//! `T_i = Rz(θ_i)·Tz(D_i)·Tx(r_i)·Rx(α_i)` maps frame *i* to frame *i+1*; joint *i* turns about
+//! `z_i`. The base pose `M_0` maps frame 1 into the measurement (world) frame and the
+//! end-effector is the point `tool` in frame *n+1*: `E = M_0·T_1⋯T_n·tool` (eq. 1).
+//!
+//! Tangent-space parameter layout used by every estimator (`Chain::dim`):
+//! `[ω_base (3, local), v_base (3, local)] ++ per joint [D, r, α, θ̂, G] ++ tool [x, y, z]`.
+
+use nalgebra::{DMatrix, Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// One revolute joint: DH geometry and encoder model.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Joint {
+    /// Distance along `z_i` between `x_i` and `x_{i+1}` (mm).
+    pub d: f64,
+    /// Joint radius along `x_{i+1}` (mm).
+    pub r: f64,
+    /// Angle from `z_i` to `z_{i+1}` about `x_{i+1}` (rad).
+    pub alpha: f64,
+    /// Encoder offset θ̂ (rad, in motor units).
+    pub offset: f64,
+    /// Gear ratio G (motor radians per joint radian).
+    pub gear: f64,
+}
+
+impl Joint {
+    /// DH angle for a motor reading.
+    pub fn angle(&self, q: f64) -> f64 {
+        (q - self.offset) / self.gear
+    }
+
+    /// Motor reading for a DH angle (eq. 2).
+    pub fn reading(&self, theta: f64) -> f64 {
+        self.offset + self.gear * theta
+    }
+}
+
+/// A rigid transform `X_world = R·X_local + t`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    pub rotation: Matrix3<f64>,
+    pub translation: Vector3<f64>,
+}
+
+impl Pose {
+    pub fn identity() -> Self {
+        Pose { rotation: Matrix3::identity(), translation: Vector3::zeros() }
+    }
+
+    pub fn transform(&self, x: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation * x + self.translation
+    }
+
+    pub fn compose(&self, other: &Pose) -> Pose {
+        Pose {
+            rotation: self.rotation * other.rotation,
+            translation: self.rotation * other.translation + self.translation,
+        }
+    }
+
+    /// The DH link transform `Rz(θ)·Tz(d)·Tx(r)·Rx(α)`.
+    pub fn dh(theta: f64, d: f64, r: f64, alpha: f64) -> Pose {
+        let (st, ct) = theta.sin_cos();
+        let (sa, ca) = alpha.sin_cos();
+        Pose {
+            rotation: Matrix3::new(ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca),
+            translation: Vector3::new(r * ct, r * st, d),
+        }
+    }
+}
+
+/// `exp` of a rotation vector.
+pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
+    Rotation3::new(*w).into_inner()
+}
+
+/// Number of tangent parameters of the base pose.
+pub const BASE_DIM: usize = 6;
+/// Number of parameters per joint.
+pub const JOINT_DIM: usize = 5;
+/// Offsets of a joint's parameters inside its block.
+pub const D: usize = 0;
+pub const R: usize = 1;
+pub const ALPHA: usize = 2;
+pub const OFFSET: usize = 3;
+pub const GEAR: usize = 4;
+
+/// Kinematic chain: base pose, joints, end-effector point.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Chain {
+    pub base: Pose,
+    pub joints: Vec<Joint>,
+    pub tool: Vector3<f64>,
+}
+
+/// World-frame geometry of every joint at one configuration, for Jacobians and for callers
+/// that need the axes (link lengths, CPA checks).
+#[derive(Clone, Debug)]
+pub struct ChainFrames {
+    /// Frame *i* (before joint *i*'s rotation) for i = 1..=n, then frame n+1.
+    pub frames: Vec<Pose>,
+    /// DH angles θ_i.
+    pub angles: Vec<f64>,
+    /// End-effector in the world frame.
+    pub end_effector: Vector3<f64>,
+}
+
+impl Chain {
+    pub fn joint_count(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Tangent dimension of the chain's parameter vector.
+    pub fn dim(&self) -> usize {
+        BASE_DIM + JOINT_DIM * self.joints.len() + 3
+    }
+
+    /// Index of joint `i`'s (0-based) parameter `k` (one of `D, R, ALPHA, OFFSET, GEAR`).
+    pub fn joint_index(i: usize, k: usize) -> usize {
+        BASE_DIM + JOINT_DIM * i + k
+    }
+
+    /// Index of the tool's coordinate `k` (0 = x, 1 = y, 2 = z).
+    pub fn tool_index(&self, k: usize) -> usize {
+        BASE_DIM + JOINT_DIM * self.joints.len() + k
+    }
+
+    /// Human-readable name of parameter `i`, 1-based joints as in the paper.
+    pub fn parameter_name(&self, i: usize) -> String {
+        const BASE: [&str; 6] = ["base.rx", "base.ry", "base.rz", "base.tx", "base.ty", "base.tz"];
+        const JOINT: [&str; 5] = ["d", "r", "alpha", "offset", "gear"];
+        if i < BASE_DIM {
+            return BASE[i].to_string();
+        }
+        let j = i - BASE_DIM;
+        if j < JOINT_DIM * self.joints.len() {
+            return format!("joint{}.{}", j / JOINT_DIM + 1, JOINT[j % JOINT_DIM]);
+        }
+        format!("tool.{}", ["x", "y", "z"][j - JOINT_DIM * self.joints.len()])
+    }
+
+    /// Frames of the chain at motor readings `q`.
+    pub fn frames(&self, q: &[f64]) -> ChainFrames {
+        assert_eq!(q.len(), self.joints.len(), "one motor reading per joint");
+        let mut frames = Vec::with_capacity(self.joints.len() + 1);
+        let mut angles = Vec::with_capacity(self.joints.len());
+        let mut a = self.base;
+        for (joint, &qi) in self.joints.iter().zip(q) {
+            frames.push(a);
+            let theta = joint.angle(qi);
+            angles.push(theta);
+            a = a.compose(&Pose::dh(theta, joint.d, joint.r, joint.alpha));
+        }
+        frames.push(a);
+        let end_effector = a.transform(&self.tool);
+        ChainFrames { frames, angles, end_effector }
+    }
+
+    /// End-effector position in the world frame (eq. 1).
+    pub fn end_effector(&self, q: &[f64]) -> Vector3<f64> {
+        self.frames(q).end_effector
+    }
+
+    /// End-effector position and its Jacobian (3 × `dim`) w.r.t. a tangent step, written
+    /// into columns `col0..col0+dim` of `jac` starting at row `row0`.
+    ///
+    /// Each DH parameter moves the end-effector as a screw in a known world frame: a joint
+    /// angle or α is a rotation about a world axis through a world point (`a × (E − o)`),
+    /// a length is a translation along a world axis. So the Jacobian costs one pass over
+    /// the frames.
+    pub fn end_effector_jacobian(
+        &self,
+        q: &[f64],
+        jac: &mut DMatrix<f64>,
+        row0: usize,
+        col0: usize,
+    ) -> Vector3<f64> {
+        let f = self.frames(q);
+        let e = f.end_effector;
+        let mut set = |col: usize, v: Vector3<f64>| {
+            for k in 0..3 {
+                jac[(row0 + k, col0 + col)] = v[k];
+            }
+        };
+        let r0 = self.base.rotation;
+        for k in 0..3 {
+            let axis = r0.column(k).into_owned();
+            set(k, axis.cross(&(e - self.base.translation)));
+            set(3 + k, axis);
+        }
+        for (i, joint) in self.joints.iter().enumerate() {
+            let frame = &f.frames[i];
+            let z = frame.rotation.column(2).into_owned();
+            let o = frame.translation;
+            let theta = f.angles[i];
+            let d_theta = z.cross(&(e - o));
+            let (st, ct) = theta.sin_cos();
+            let x_next = frame.rotation * Vector3::new(ct, st, 0.0);
+            let o_next = o + z * joint.d + x_next * joint.r;
+            let base = Self::joint_index(i, 0);
+            set(base + D, z);
+            set(base + R, x_next);
+            set(base + ALPHA, x_next.cross(&(e - o_next)));
+            set(base + OFFSET, d_theta * (-1.0 / joint.gear));
+            set(base + GEAR, d_theta * (-theta / joint.gear));
+        }
+        let rt = f.frames[self.joints.len()].rotation;
+        for k in 0..3 {
+            set(self.tool_index(k), rt.column(k).into_owned());
+        }
+        e
+    }
+
+    /// Applies a tangent step: the base multiplicatively in its local frame, the rest additively.
+    pub fn retract(&mut self, delta: &[f64]) {
+        assert_eq!(delta.len(), self.dim());
+        let w = Vector3::new(delta[0], delta[1], delta[2]);
+        let v = Vector3::new(delta[3], delta[4], delta[5]);
+        self.base.translation += self.base.rotation * v;
+        self.base.rotation *= so3_exp(&w);
+        for (i, joint) in self.joints.iter_mut().enumerate() {
+            let b = BASE_DIM + JOINT_DIM * i;
+            joint.d += delta[b + D];
+            joint.r += delta[b + R];
+            joint.alpha += delta[b + ALPHA];
+            joint.offset += delta[b + OFFSET];
+            joint.gear += delta[b + GEAR];
+        }
+        let t = BASE_DIM + JOINT_DIM * self.joints.len();
+        self.tool += Vector3::new(delta[t], delta[t + 1], delta[t + 2]);
+    }
+
+    /// The structural gauge pins (see `docs/architecture.md`): parameters no data can fix.
+    /// `parallel_tolerance` (rad) decides when consecutive axes count as parallel.
+    pub fn gauge_pins(&self, parallel_tolerance: f64) -> Vec<bool> {
+        let n = self.joints.len();
+        let mut pinned = vec![false; self.dim()];
+        pinned[2] = true; // base rotation about z_1 ≡ offset of joint 1
+        pinned[5] = true; // base translation along z_1 ≡ D of joint 1
+        for (i, joint) in self.joints.iter().enumerate().take(n.saturating_sub(1)) {
+            if joint.alpha.sin().abs() < parallel_tolerance.sin() {
+                pinned[Self::joint_index(i, D)] = true;
+            }
+        }
+        if n > 0 {
+            for k in [D, R, ALPHA] {
+                pinned[Self::joint_index(n - 1, k)] = true;
+            }
+        }
+        pinned[self.tool_index(1)] = true;
+        pinned
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::FRAC_PI_2;
+
+    fn planar_two_link() -> Chain {
+        Chain {
+            base: Pose::identity(),
+            joints: vec![
+                Joint { d: 0.0, r: 100.0, alpha: 0.0, offset: 0.0, gear: 1.0 },
+                Joint { d: 0.0, r: 0.0, alpha: 0.0, offset: 0.0, gear: 1.0 },
+            ],
+            tool: Vector3::new(50.0, 0.0, 0.0),
+        }
+    }
+
+    #[test]
+    fn planar_arm_matches_hand_computed_positions() {
+        let c = planar_two_link();
+        // Straight out along x.
+        assert!((c.end_effector(&[0.0, 0.0]) - Vector3::new(150.0, 0.0, 0.0)).norm() < 1e-12);
+        // Shoulder at 90°: along y.
+        assert!((c.end_effector(&[FRAC_PI_2, 0.0]) - Vector3::new(0.0, 150.0, 0.0)).norm() < 1e-12);
+        // Elbow at 90°: (100, 50).
+        assert!((c.end_effector(&[0.0, FRAC_PI_2]) - Vector3::new(100.0, 50.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn encoder_model_maps_readings_to_angles() {
+        let mut c = planar_two_link();
+        c.joints[0].offset = 0.3;
+        c.joints[0].gear = -2.0;
+        // q = θ̂ + Gθ ⇒ θ = 90° at q = 0.3 − π.
+        let q = c.joints[0].reading(FRAC_PI_2);
+        assert!((q - (0.3 - std::f64::consts::PI)).abs() < 1e-12);
+        assert!((c.end_effector(&[q, 0.0]) - Vector3::new(0.0, 150.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn alpha_and_d_follow_the_dh_convention() {
+        // Joint 1 about z; α = 90° turns z_2 onto −y_1... at θ1 = 0, z_2 = Rx(90°)·z = −y.
+        let c = Chain {
+            base: Pose { rotation: Matrix3::identity(), translation: Vector3::new(1.0, 2.0, 3.0) },
+            joints: vec![
+                Joint { d: 10.0, r: 20.0, alpha: FRAC_PI_2, offset: 0.0, gear: 1.0 },
+                Joint { d: 0.0, r: 0.0, alpha: 0.0, offset: 0.0, gear: 1.0 },
+            ],
+            tool: Vector3::new(0.0, 0.0, 30.0),
+        };
+        // Tool 30 along z_3 = z_2 = −y, from origin (1+20, 2, 3+10).
+        let e = c.end_effector(&[0.0, 0.7]);
+        assert!((e - Vector3::new(21.0, 2.0 - 30.0, 13.0)).norm() < 1e-12, "{e}");
+    }
+
+    fn random_chain(seed: u64) -> Chain {
+        let mut s = seed;
+        let mut next = move || {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let base = Pose {
+            rotation: so3_exp(&Vector3::new(next(), next(), next())),
+            translation: Vector3::new(100.0 * next(), 100.0 * next(), 500.0),
+        };
+        let joints = (0..5)
+            .map(|_| Joint {
+                d: 50.0 * next(),
+                r: 80.0 * next(),
+                alpha: 2.0 * next(),
+                offset: next(),
+                gear: 1.0 + next().abs() * 50.0,
+            })
+            .collect();
+        Chain { base, joints, tool: Vector3::new(40.0 * next(), 10.0 * next(), 30.0 * next()) }
+    }
+
+    #[test]
+    fn analytic_jacobian_matches_finite_differences() {
+        for seed in 0..20 {
+            let c = random_chain(seed);
+            let q: Vec<f64> = (0..5).map(|i| 0.3 * i as f64 - 0.5 + seed as f64 * 0.1).collect();
+            let mut jac = DMatrix::zeros(3, c.dim());
+            c.end_effector_jacobian(&q, &mut jac, 0, 0);
+            let h = 1e-6;
+            for p in 0..c.dim() {
+                let mut delta = vec![0.0; c.dim()];
+                delta[p] = h;
+                let mut plus = c.clone();
+                plus.retract(&delta);
+                delta[p] = -h;
+                let mut minus = c.clone();
+                minus.retract(&delta);
+                let fd = (plus.end_effector(&q) - minus.end_effector(&q)) / (2.0 * h);
+                let an = jac.column(p);
+                assert!(
+                    (fd - an).norm() < 1e-5 * (1.0 + fd.norm()),
+                    "seed {seed} {}: fd {fd} analytic {an}",
+                    c.parameter_name(p)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn gauge_pins_cover_the_known_symmetries() {
+        let mut c = random_chain(3);
+        c.joints[1].alpha = 0.0; // z_2 ∥ z_3
+        let pins = c.gauge_pins(1e-3);
+        let names: Vec<String> = (0..c.dim()).filter(|&i| pins[i]).map(|i| c.parameter_name(i)).collect();
+        assert_eq!(
+            names,
+            ["base.rz", "base.tz", "joint2.d", "joint5.d", "joint5.r", "joint5.alpha", "tool.y"]
+        );
+    }
+
+    #[test]
+    fn pinned_gauge_directions_are_exact_symmetries() {
+        // Moving along a gauge direction, compensated by its partner, leaves every
+        // end-effector position unchanged: proves the pins remove true null directions.
+        let c = random_chain(5);
+        let q = [0.1, -0.4, 0.9, 0.3, -1.2];
+        let e = c.end_effector(&q);
+        // base rotation about z_1 by ε ≡ offset of joint 1 increased by G·ε.
+        let eps = 0.01;
+        let mut moved = c.clone();
+        let mut delta = vec![0.0; c.dim()];
+        delta[2] = eps;
+        delta[Chain::joint_index(0, OFFSET)] = c.joints[0].gear * eps;
+        moved.retract(&delta);
+        assert!((moved.end_effector(&q) - e).norm() < 1e-9);
+    }
+}
