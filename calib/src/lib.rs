@@ -1,5 +1,10 @@
 //! Pure estimation for ecoself (see `docs/architecture.md`).
 pub mod camera;
 pub mod circle;
+pub mod cpa;
 pub mod kinematics;
 pub mod lm;
+pub mod model;
+pub mod refine;
+pub mod samples;
+pub mod triangulate;

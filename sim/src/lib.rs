@@ -1,1 +1,7 @@
-//! Synthetic robots with known parameters: the ground truth the estimators are checked against.
+//! Synthetic robots with known parameters: the ground truth the estimators are checked
+//! against, and the data the demo and the documentation's experiments run on. Everything is
+//! deterministic from the caller's seeded RNG.
+
+pub mod cameras;
+pub mod robots;
+pub mod sampling;

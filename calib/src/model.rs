@@ -1,0 +1,187 @@
+//! The combined kinematic + visual model (paper §II-C, eq. 5): the chain in the cameras'
+//! world frame, and the cameras. Defines the full parameter vector the full-model
+//! refinement works on, its names (for pinning and reports) and its gauge.
+//!
+//! Layout: the chain's parameters (`Chain::dim`), then per camera 13:
+//! `[fx, fy, skew, cx, cy, k1, k2, rot1, rot2, rot3, pos1, pos2, pos3]`. `rot` is a
+//! rotation step `R ← Exp(ω)·R`. `pos` moves the camera centre: for camera 1 along the world
+//! axes; for the others in a basis around camera 1's centre whose third direction (`pos3`)
+//! is the distance from camera 1, so the stereo baseline, the model's only metric scale,
+//! can be pinned on its own.
+
+use crate::camera::{Camera, Intrinsics, N_INTRINSICS};
+use crate::circle::orthonormal_basis;
+use crate::kinematics::{so3_exp, Chain};
+use nalgebra::{Matrix3, Point2, Vector3};
+
+/// Parameters per camera.
+pub const CAMERA_DIM: usize = 13;
+const CAMERA_NAMES: [&str; CAMERA_DIM] =
+    ["fx", "fy", "skew", "cx", "cy", "k1", "k2", "rot1", "rot2", "rot3", "pos1", "pos2", "pos3"];
+
+/// Arm and cameras in one frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Model {
+    pub chain: Chain,
+    pub cameras: Vec<Camera>,
+}
+
+impl Model {
+    pub fn dim(&self) -> usize {
+        self.chain.dim() + CAMERA_DIM * self.cameras.len()
+    }
+
+    /// Index of camera `k`'s first parameter.
+    pub fn camera_offset(&self, k: usize) -> usize {
+        self.chain.dim() + CAMERA_DIM * k
+    }
+
+    /// Name of parameter `i`: the chain's names, then `cameraK.<name>` with K 1-based.
+    pub fn parameter_name(&self, i: usize) -> String {
+        let c = self.chain.dim();
+        if i < c {
+            self.chain.parameter_name(i)
+        } else {
+            format!("camera{}.{}", (i - c) / CAMERA_DIM + 1, CAMERA_NAMES[(i - c) % CAMERA_DIM])
+        }
+    }
+
+    /// Parameter names in layout order.
+    pub fn parameter_names(&self) -> Vec<String> {
+        (0..self.dim()).map(|i| self.parameter_name(i)).collect()
+    }
+
+    /// Basis in which camera `k`'s centre moves (columns): world axes for camera 1; for the
+    /// others two directions orthogonal to the baseline, then the baseline direction.
+    pub fn centre_basis(&self, k: usize) -> Matrix3<f64> {
+        if k == 0 {
+            return Matrix3::identity();
+        }
+        let u = (self.cameras[k].centre() - self.cameras[0].centre()).normalize();
+        let (e1, e2) = orthonormal_basis(&u);
+        Matrix3::from_columns(&[e1, e2, u])
+    }
+
+    /// Applies a tangent step of length `dim`.
+    pub fn retract(&mut self, delta: &[f64]) {
+        let c = self.chain.dim();
+        self.chain.retract(&delta[..c]);
+        let origin = self.cameras.first().map(|c| c.centre());
+        for k in 0..self.cameras.len() {
+            let d = &delta[self.camera_offset(k)..self.camera_offset(k) + CAMERA_DIM];
+            let basis = self.centre_basis(k);
+            let cam = &mut self.cameras[k];
+            let mut a = cam.intrinsics.to_array();
+            for (p, dp) in a.iter_mut().zip(&d[..N_INTRINSICS]) {
+                *p += dp;
+            }
+            cam.intrinsics = Intrinsics::from_array(a);
+            let centre = cam.centre();
+            let new_centre = match origin {
+                Some(o) if k > 0 => {
+                    let rel = centre - o;
+                    let moved = rel + basis.column(0) * d[10] + basis.column(1) * d[11];
+                    o + moved.normalize() * (rel.norm() + d[12])
+                }
+                _ => centre + Vector3::new(d[10], d[11], d[12]),
+            };
+            cam.rotation = so3_exp(&Vector3::new(d[7], d[8], d[9])) * cam.rotation;
+            cam.translation = -(cam.rotation * new_centre);
+        }
+    }
+
+    /// Structural gauge (see `docs/architecture.md`): the chain's, plus camera 1's pose
+    /// (it defines the world frame) and the baseline of camera 2 (the metric scale).
+    pub fn gauge_pins(&self, parallel_tolerance: f64) -> Vec<bool> {
+        let mut pins = self.chain.gauge_pins(parallel_tolerance);
+        pins.resize(self.dim(), false);
+        if !self.cameras.is_empty() {
+            let o = self.camera_offset(0);
+            pins[o + 7..o + CAMERA_DIM].iter_mut().for_each(|p| *p = true);
+        }
+        if self.cameras.len() > 1 {
+            pins[self.camera_offset(1) + 12] = true;
+        }
+        pins
+    }
+
+    /// Predicted end-effector position for motor readings `q`.
+    pub fn predict_point(&self, q: &[f64]) -> Vector3<f64> {
+        self.chain.end_effector(q)
+    }
+
+    /// Predicted pixels in every camera (`None` behind a camera or outside its image).
+    pub fn predict_pixels(&self, q: &[f64]) -> Vec<Option<Point2<f64>>> {
+        let x = self.predict_point(q);
+        self.cameras.iter().map(|c| c.project(&x).filter(|p| c.in_image(p))).collect()
+    }
+}
+
+/// Resolves pin specifications against parameter names. A spec pins every parameter whose
+/// name equals it or starts with it followed by `.` (`joint2` pins all of joint 2,
+/// `camera1` all of camera 1), or is one of the groups: `kinematics`, `cameras`,
+/// `intrinsics`, `distortion`, `extrinsics`, `base`, `tool`, `offsets`, `gears`.
+/// Returns the unknown spec on failure.
+pub fn resolve_pins(names: &[String], specs: &[String]) -> Result<Vec<bool>, String> {
+    let mut pins = vec![false; names.len()];
+    for spec in specs {
+        let mut hit = false;
+        for (i, name) in names.iter().enumerate() {
+            if pin_matches(spec, name) {
+                pins[i] = true;
+                hit = true;
+            }
+        }
+        if !hit {
+            return Err(spec.clone());
+        }
+    }
+    Ok(pins)
+}
+
+fn pin_matches(spec: &str, name: &str) -> bool {
+    let field = name.rsplit('.').next().unwrap_or(name);
+    let is_camera = name.starts_with("camera");
+    match spec {
+        "kinematics" => !is_camera,
+        "cameras" => is_camera,
+        "intrinsics" => is_camera && CAMERA_NAMES[..N_INTRINSICS].contains(&field),
+        "distortion" => is_camera && (field == "k1" || field == "k2"),
+        "extrinsics" => is_camera && CAMERA_NAMES[N_INTRINSICS..].contains(&field),
+        "offsets" => !is_camera && field == "offset",
+        "gears" => !is_camera && field == "gear",
+        _ => name == spec || name.strip_prefix(spec).is_some_and(|rest| rest.starts_with('.')),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pin_groups_resolve_to_names() {
+        let names: Vec<String> = [
+            "joint1.gear",
+            "joint1.offset",
+            "tool.x",
+            "camera1.fx",
+            "camera1.k1",
+            "camera1.rot1",
+            "camera2.pos3",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let get = |spec: &str| {
+            let p = resolve_pins(&names, &[spec.to_string()]).unwrap();
+            names.iter().zip(p).filter(|(_, p)| *p).map(|(n, _)| n.as_str()).collect::<Vec<_>>()
+        };
+        assert_eq!(get("intrinsics"), ["camera1.fx", "camera1.k1"]);
+        assert_eq!(get("distortion"), ["camera1.k1"]);
+        assert_eq!(get("extrinsics"), ["camera1.rot1", "camera2.pos3"]);
+        assert_eq!(get("kinematics"), ["joint1.gear", "joint1.offset", "tool.x"]);
+        assert_eq!(get("joint1"), ["joint1.gear", "joint1.offset"]);
+        assert_eq!(get("gears"), ["joint1.gear"]);
+        assert_eq!(resolve_pins(&names, &["joint"].map(String::from)), Err("joint".to_string()));
+    }
+}
