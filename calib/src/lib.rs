@@ -2,9 +2,11 @@
 pub mod camera;
 pub mod circle;
 pub mod cpa;
+pub mod identify;
 pub mod kinematics;
 pub mod lm;
 pub mod model;
+pub mod pipeline;
 pub mod refine;
 pub mod samples;
 pub mod triangulate;

@@ -1,0 +1,52 @@
+//! Identifiability: what the data cannot determine, found before solving from the rank of
+//! the column-scaled Jacobian at the starting estimate, and named parameter by parameter.
+
+use nalgebra::{DMatrix, SymmetricEigen};
+
+/// A direction of parameter space the data does not constrain.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Unidentifiable {
+    /// Parameters taking part in the null direction, largest share first.
+    pub parameters: Vec<String>,
+    pub reason: String,
+}
+
+/// Relative eigenvalue below which a direction counts as unobserved. Far above round-off
+/// of well-posed problems (~1e-16) and far below any honest but weak direction.
+const RANK_TOLERANCE: f64 = 1e-12;
+
+/// Checks the free columns of `jacobian`; `names[i]` names column `i`.
+pub fn check(jacobian: &DMatrix<f64>, pinned: &[bool], names: &[String]) -> Result<(), Unidentifiable> {
+    let free: Vec<usize> = (0..jacobian.ncols()).filter(|&i| !pinned[i]).collect();
+    let norms: Vec<f64> = free.iter().map(|&i| jacobian.column(i).norm()).collect();
+    let scale = norms.iter().cloned().fold(0.0, f64::max);
+    let dead: Vec<String> = free
+        .iter()
+        .zip(&norms)
+        .filter(|(_, &n)| n <= 1e-12 * scale.max(1e-300))
+        .map(|(&i, _)| names[i].clone())
+        .collect();
+    if !dead.is_empty() {
+        return Err(Unidentifiable { parameters: dead, reason: "no residual depends on it".into() });
+    }
+    let mut scaled = DMatrix::zeros(jacobian.nrows(), free.len());
+    for (k, &i) in free.iter().enumerate() {
+        scaled.set_column(k, &(jacobian.column(i) / norms[k]));
+    }
+    let eig = SymmetricEigen::new(scaled.tr_mul(&scaled));
+    let max = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
+    let (k, &min) =
+        eig.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).expect("free parameters");
+    if min > RANK_TOLERANCE * max {
+        return Ok(());
+    }
+    let v = eig.eigenvectors.column(k);
+    let mut shares: Vec<(usize, f64)> = (0..free.len()).map(|c| (c, v[c].abs())).collect();
+    shares.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let parameters =
+        shares.iter().take_while(|(_, s)| *s > 0.1).map(|(c, _)| names[free[*c]].clone()).collect();
+    Err(Unidentifiable {
+        parameters,
+        reason: "the data moves them only together, so they cannot be separated (pin one, or add poses that move them differently)".into(),
+    })
+}

@@ -1,0 +1,373 @@
+//! The paper's estimator end to end: CPA → offset/gear → LM against 3D points → full
+//! kinematic + visual LM against pixels (§III), and tool adaptation by retraining the
+//! initialised model (§IV-D), staged and with the earlier fit as a prior.
+
+use crate::camera::Camera;
+use crate::cpa::{self, CpaError, CpaOptions};
+use crate::identify;
+use crate::kinematics::{Chain, OFFSET};
+use crate::lm::{self, Loss, Problem, Report, Termination};
+use crate::model::{resolve_pins, Model};
+use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, WithPrior};
+use crate::samples::Sample;
+use crate::triangulate::triangulate;
+use nalgebra::{DMatrix, DVector, Vector3};
+
+/// Settings of a calibration or adaptation.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub cpa: CpaOptions,
+    /// Pin specifications (see `model::resolve_pins`).
+    pub pins: Vec<String>,
+    /// Robust loss on 3D residuals (mm).
+    pub loss_3d: Loss,
+    /// Robust loss on pixel residuals (px).
+    pub loss_2d: Loss,
+    /// Run the full kinematic + visual refinement when cameras and pixels are present.
+    pub full_model: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            cpa: CpaOptions::default(),
+            pins: Vec::new(),
+            loss_3d: Loss::Huber(3.0),
+            loss_2d: Loss::Huber(2.0),
+            full_model: true,
+        }
+    }
+}
+
+/// Why a calibration cannot be computed from the given input.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum CalibError {
+    #[error("sample {sample}: {found} joint readings, expected {expected}")]
+    WrongJointCount { sample: usize, found: usize, expected: usize },
+    #[error("sample {sample}: pixels for {found} cameras, but {expected} cameras are given")]
+    WrongCameraCount { sample: usize, found: usize, expected: usize },
+    #[error("sample {sample}: non-finite {field}")]
+    NonFinite { sample: usize, field: &'static str },
+    #[error("no 3D points: give x,y,z columns, or pixels seen by two cameras together with a cameras file")]
+    NoPoints,
+    #[error("pixels need cameras: give a cameras file")]
+    NoCameras,
+    #[error(transparent)]
+    Cpa(#[from] CpaError),
+    #[error("unknown pin `{0}`: use a parameter name (e.g. joint2.gear, camera1.fx), a prefix (joint2, camera1, tool, base) or a group (kinematics, cameras, intrinsics, distortion, extrinsics, offsets, gears)")]
+    UnknownPin(String),
+    #[error("{stage}: cannot determine {}: {reason}", parameters.join(", "))]
+    Unidentifiable { stage: &'static str, parameters: Vec<String>, reason: String },
+    #[error("{stage}: {residuals} residuals cannot determine {parameters} free parameters; add samples")]
+    TooFewObservations { stage: &'static str, residuals: usize, parameters: usize },
+}
+
+/// What one estimation stage did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StageReport {
+    pub name: &'static str,
+    /// Observations used (3D points or pixel pairs).
+    pub observations: usize,
+    pub free_parameters: usize,
+    /// RMS error per observation before and after (mm or px).
+    pub initial_rms: f64,
+    pub final_rms: f64,
+    pub iterations: usize,
+    pub termination: Termination,
+}
+
+/// A fitted model, its uncertainty and how it was obtained.
+#[derive(Clone, Debug)]
+pub struct Calibration {
+    pub model: Model,
+    pub stages: Vec<StageReport>,
+    /// Covariance over `model`'s full parameter vector (zero rows for pinned parameters).
+    pub covariance: Option<DMatrix<f64>>,
+    pub pinned: Vec<bool>,
+}
+
+/// Calibrates from no prior model.
+pub fn calibrate(
+    samples: &[Sample],
+    joints: usize,
+    cameras: Option<&[Camera]>,
+    opts: &Options,
+) -> Result<Calibration, CalibError> {
+    validate(samples, joints, cameras)?;
+    let points = measured_points(samples, cameras);
+    if points.iter().all(Option::is_none) {
+        return Err(CalibError::NoPoints);
+    }
+    let cpa = cpa::analyse(samples, &points, joints, &opts.cpa)?;
+    let mut model = Model { chain: cpa.chain, cameras: cameras.map(<[Camera]>::to_vec).unwrap_or_default() };
+    let gauge = model.gauge_pins(opts.cpa.parallel_tolerance);
+    let user = resolve_pins(&model.parameter_names(), &opts.pins).map_err(CalibError::UnknownPin)?;
+    let pinned: Vec<bool> = gauge.iter().zip(&user).map(|(g, u)| *g || *u).collect();
+
+    let point_data: Vec<PointObservation> = samples
+        .iter()
+        .zip(&points)
+        .filter_map(|(s, p)| p.map(|point| PointObservation { q: s.q.clone(), point }))
+        .collect();
+    let cdim = model.chain.dim();
+    let (chain, stage, report) =
+        refine_points(&model.chain, &point_data, &pinned[..cdim], opts.loss_3d, "3D refinement")?;
+    model.chain = chain;
+    let mut stages = vec![stage];
+    let mut covariance = report.full_covariance(cdim).map(|c| embed(&c, model.dim()));
+
+    let (readings, pixel_data) = pixel_observations(samples);
+    if opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty() {
+        let (m, stage, report) = refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, None)?;
+        model = m;
+        stages.push(stage);
+        covariance = report.full_covariance(model.dim());
+    }
+    Ok(Calibration { model, stages, covariance, pinned })
+}
+
+/// Retrains an initialised model on new samples (a gripped tool, a knocked camera): first
+/// only what a grip changes (the end-effector point and the last joint's offset, its
+/// angular position), then everything, held to the earlier fit by its covariance as a prior.
+pub fn adapt(
+    previous: &Model,
+    covariance: Option<&DMatrix<f64>>,
+    samples: &[Sample],
+    opts: &Options,
+) -> Result<Calibration, CalibError> {
+    let joints = previous.chain.joint_count();
+    let cams = (!previous.cameras.is_empty()).then_some(previous.cameras.as_slice());
+    validate(samples, joints, cams)?;
+    let mut model = previous.clone();
+    let gauge = model.gauge_pins(opts.cpa.parallel_tolerance);
+    let user = resolve_pins(&model.parameter_names(), &opts.pins).map_err(CalibError::UnknownPin)?;
+    let pinned: Vec<bool> = gauge.iter().zip(&user).map(|(g, u)| *g || *u).collect();
+    let last = joints - 1;
+    let tool_params =
+        [Chain::joint_index(last, OFFSET), model.chain.tool_index(0), model.chain.tool_index(2)];
+    let only_tool: Vec<bool> = (0..model.dim()).map(|i| pinned[i] || !tool_params.contains(&i)).collect();
+    let prior = covariance.and_then(|c| prior_information(c, &pinned, &tool_params));
+
+    let tracked: Vec<PointObservation> = samples
+        .iter()
+        .filter_map(|s| s.point.map(|point| PointObservation { q: s.q.clone(), point }))
+        .collect();
+    let (readings, pixel_data) = pixel_observations(samples);
+    let mut stages = Vec::new();
+    let cov;
+    if !tracked.is_empty() {
+        let cdim = model.chain.dim();
+        let (chain, stage, _) =
+            refine_points(&model.chain, &tracked, &only_tool[..cdim], opts.loss_3d, "tool")?;
+        model.chain = chain;
+        stages.push(stage);
+        let chain_prior = prior.as_ref().map(|s| s.columns(0, cdim).into_owned());
+        let (chain, stage, report) =
+            refine_points_with_prior(&model.chain, &tracked, &pinned[..cdim], opts.loss_3d, chain_prior)?;
+        model.chain = chain;
+        stages.push(stage);
+        cov = report.full_covariance(cdim).map(|c| embed(&c, model.dim()));
+    } else if !pixel_data.is_empty() && !model.cameras.is_empty() {
+        let (m, stage, _) = refine_pixels(&model, &readings, &pixel_data, &only_tool, opts.loss_2d, None)?;
+        model = m;
+        stages.push(stage);
+        let (m, stage, report) = refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, prior)?;
+        model = m;
+        stages.push(stage);
+        cov = report.full_covariance(model.dim());
+    } else {
+        return Err(CalibError::NoPoints);
+    }
+    Ok(Calibration { model, stages, covariance: cov, pinned })
+}
+
+/// LM of the chain against 3D points.
+pub fn refine_points(
+    chain: &Chain,
+    data: &[PointObservation],
+    pinned: &[bool],
+    loss: Loss,
+    stage: &'static str,
+) -> Result<(Chain, StageReport, Report), CalibError> {
+    let problem = PointProblem { chain: chain.clone(), data };
+    let names: Vec<String> = (0..chain.dim()).map(|i| chain.parameter_name(i)).collect();
+    let (p, st, rep) = run_stage(problem, pinned, &names, loss, stage, 3)?;
+    Ok((p.chain, st, rep))
+}
+
+fn refine_points_with_prior(
+    chain: &Chain,
+    data: &[PointObservation],
+    pinned: &[bool],
+    loss: Loss,
+    prior: Option<DMatrix<f64>>,
+) -> Result<(Chain, StageReport, Report), CalibError> {
+    let Some(s) = prior else {
+        return refine_points(chain, data, pinned, loss, "all parameters");
+    };
+    let names: Vec<String> = (0..chain.dim()).map(|i| chain.parameter_name(i)).collect();
+    let problem = WithPrior::new(PointProblem { chain: chain.clone(), data }, s);
+    let (p, st, rep) = run_stage(problem, pinned, &names, loss, "all parameters (with prior)", 3)?;
+    Ok((p.inner.chain, st, rep))
+}
+
+/// LM of the whole model against pixels, optionally with a prior (rows of `S`, `SᵀS` the
+/// information over the model's parameters).
+pub fn refine_pixels(
+    model: &Model,
+    readings: &[Vec<f64>],
+    data: &[PixelObservation],
+    pinned: &[bool],
+    loss: Loss,
+    prior: Option<DMatrix<f64>>,
+) -> Result<(Model, StageReport, Report), CalibError> {
+    let names = model.parameter_names();
+    let problem = ImageProblem { model: model.clone(), readings, data };
+    match prior {
+        None => {
+            let (p, st, rep) = run_stage(problem, pinned, &names, loss, "full-model refinement", 2)?;
+            Ok((p.model, st, rep))
+        }
+        Some(s) => {
+            let (p, st, rep) = run_stage(
+                WithPrior::new(problem, s),
+                pinned,
+                &names,
+                loss,
+                "full-model refinement (with prior)",
+                2,
+            )?;
+            Ok((p.inner.model, st, rep))
+        }
+    }
+}
+
+/// Checks identifiability, solves, and reports; `block` is the residual size of one
+/// observation. The reported RMS ignores prior rows.
+fn run_stage<P: Problem>(
+    mut problem: P,
+    pinned: &[bool],
+    names: &[String],
+    loss: Loss,
+    stage: &'static str,
+    block: usize,
+) -> Result<(P, StageReport, Report), CalibError> {
+    let m = problem.residual_count();
+    let free = pinned.iter().filter(|p| !**p).count();
+    let observations = problem.robust_blocks().len();
+    if observations * block < free {
+        return Err(CalibError::TooFewObservations {
+            stage,
+            residuals: observations * block,
+            parameters: free,
+        });
+    }
+    let mut r = DVector::zeros(m);
+    let mut j = DMatrix::zeros(m, problem.dim());
+    problem.residuals_and_jacobian(&mut r, &mut j);
+    identify::check(&j, pinned, names).map_err(|u| CalibError::Unidentifiable {
+        stage,
+        parameters: u.parameters,
+        reason: u.reason,
+    })?;
+    let rms =
+        |r: &DVector<f64>| (r.rows(0, observations * block).norm_squared() / observations as f64).sqrt();
+    let initial_rms = rms(&r);
+    let report = lm::solve(&mut problem, pinned, &lm::Options { loss, ..lm::Options::default() });
+    problem.residuals(&mut r);
+    let st = StageReport {
+        name: stage,
+        observations,
+        free_parameters: free,
+        initial_rms,
+        final_rms: rms(&r),
+        iterations: report.iterations,
+        termination: report.termination,
+    };
+    Ok((problem, st, report))
+}
+
+/// Square root of the prior information over the free parameters a grip does not touch:
+/// the marginal covariance of those parameters, inverted.
+fn prior_information(cov: &DMatrix<f64>, pinned: &[bool], released: &[usize]) -> Option<DMatrix<f64>> {
+    let dim = cov.nrows();
+    let keep: Vec<usize> =
+        (0..dim).filter(|&i| !pinned[i] && !released.contains(&i) && cov[(i, i)] > 0.0).collect();
+    if keep.is_empty() {
+        return None;
+    }
+    let marginal = DMatrix::from_fn(keep.len(), keep.len(), |a, b| cov[(keep[a], keep[b])]);
+    let info = marginal.cholesky()?.inverse();
+    let l = info.cholesky()?.l();
+    let mut s = DMatrix::zeros(keep.len(), dim);
+    for (a, _) in keep.iter().enumerate() {
+        for (b, &col) in keep.iter().enumerate() {
+            s[(a, col)] = l[(b, a)];
+        }
+    }
+    Some(s)
+}
+
+fn embed(c: &DMatrix<f64>, dim: usize) -> DMatrix<f64> {
+    let mut out = DMatrix::zeros(dim, dim);
+    out.view_mut((0, 0), (c.nrows(), c.ncols())).copy_from(c);
+    out
+}
+
+fn validate(samples: &[Sample], joints: usize, cameras: Option<&[Camera]>) -> Result<(), CalibError> {
+    for (k, s) in samples.iter().enumerate() {
+        if s.q.len() != joints {
+            return Err(CalibError::WrongJointCount { sample: k, found: s.q.len(), expected: joints });
+        }
+        if s.q.iter().any(|q| !q.is_finite()) {
+            return Err(CalibError::NonFinite { sample: k, field: "joint reading" });
+        }
+        if s.point.is_some_and(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(CalibError::NonFinite { sample: k, field: "3D point" });
+        }
+        if s.pixels.iter().flatten().any(|p| !(p.x.is_finite() && p.y.is_finite())) {
+            return Err(CalibError::NonFinite { sample: k, field: "pixel" });
+        }
+        if s.views() > 0 {
+            let n = cameras.map_or(0, <[Camera]>::len);
+            if n == 0 {
+                return Err(CalibError::NoCameras);
+            }
+            if s.pixels.len() > n {
+                return Err(CalibError::WrongCameraCount { sample: k, found: s.pixels.len(), expected: n });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The 3D point of each sample: the tracker's when present, else triangulated.
+fn measured_points(samples: &[Sample], cameras: Option<&[Camera]>) -> Vec<Option<Vector3<f64>>> {
+    samples
+        .iter()
+        .map(|s| {
+            s.point.or_else(|| {
+                let cams = cameras?;
+                let views: Vec<_> =
+                    s.pixels.iter().enumerate().filter_map(|(c, p)| p.map(|p| (&cams[c], p))).collect();
+                triangulate(&views)
+            })
+        })
+        .collect()
+}
+
+/// Every sample's readings and every (sample, camera) pixel.
+fn pixel_observations(samples: &[Sample]) -> (Vec<Vec<f64>>, Vec<PixelObservation>) {
+    let readings = samples.iter().map(|s| s.q.clone()).collect();
+    let data = samples
+        .iter()
+        .enumerate()
+        .flat_map(|(k, s)| {
+            s.pixels
+                .iter()
+                .enumerate()
+                .filter_map(move |(c, p)| p.map(|pixel| PixelObservation { sample: k, camera: c, pixel }))
+        })
+        .collect();
+    (readings, data)
+}
