@@ -2,6 +2,7 @@
 pub mod camera;
 pub mod circle;
 pub mod cpa;
+pub mod formats;
 pub mod identify;
 pub mod kinematics;
 pub mod lm;

@@ -1,0 +1,372 @@
+//! Cameras JSON and model JSON (`docs/formats.md`). Unknown fields are refused, so a typo or
+//! a distortion term ecoself cannot represent (`k3`, `p1`) is an error, never dropped.
+
+use crate::camera::{Camera, Intrinsics};
+use crate::kinematics::{Chain, Joint, Pose};
+use crate::model::Model;
+use crate::pipeline::Calibration;
+use nalgebra::{DMatrix, Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// Model file format identifier and version.
+pub const MODEL_FORMAT: &str = "ecoself-model";
+pub const MODEL_FORMAT_VERSION: u32 = 1;
+
+/// A JSON document that does not describe a valid camera set or model.
+#[derive(Debug, thiserror::Error)]
+pub enum JsonError {
+    #[error("{0}")]
+    Syntax(#[from] serde_json::Error),
+    #[error("{place}: {reason}")]
+    Invalid { place: String, reason: String },
+}
+
+fn invalid(place: impl Into<String>, reason: impl Into<String>) -> JsonError {
+    JsonError::Invalid { place: place.into(), reason: reason.into() }
+}
+
+/// One camera as written in files.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraJson {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub skew: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub k1: f64,
+    pub k2: f64,
+    /// Row-major rotation, `x_cam = R·X + t`.
+    #[serde(rename = "R")]
+    pub r: [f64; 9],
+    pub t: [f64; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CamerasJson {
+    cameras: Vec<CameraJson>,
+}
+
+fn rotation_from(place: &str, r: &[f64; 9]) -> Result<Matrix3<f64>, JsonError> {
+    let m = Matrix3::from_row_slice(r);
+    if !r.iter().all(|v| v.is_finite()) {
+        return Err(invalid(place, "R has a non-finite entry"));
+    }
+    if (m.transpose() * m - Matrix3::identity()).norm() > 1e-6 || m.determinant() < 0.0 {
+        return Err(invalid(place, "R is not a rotation (orthonormal, determinant +1)"));
+    }
+    Ok(m)
+}
+
+fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
+    let mut out = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[3 * r + c] = m[(r, c)];
+        }
+    }
+    out
+}
+
+impl CameraJson {
+    pub fn from_camera(c: &Camera) -> Self {
+        let i = &c.intrinsics;
+        CameraJson {
+            width: c.width,
+            height: c.height,
+            fx: i.fx,
+            fy: i.fy,
+            skew: i.skew,
+            cx: i.cx,
+            cy: i.cy,
+            k1: i.k1,
+            k2: i.k2,
+            r: row_major(&c.rotation),
+            t: c.translation.into(),
+        }
+    }
+
+    /// Validates and converts; `place` names the camera in messages.
+    pub fn to_camera(&self, place: &str) -> Result<Camera, JsonError> {
+        let vals = [self.fx, self.fy, self.skew, self.cx, self.cy, self.k1, self.k2];
+        if !vals.iter().chain(&self.t).all(|v| v.is_finite()) {
+            return Err(invalid(place, "non-finite intrinsic or translation"));
+        }
+        if self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err(invalid(place, "fx and fy must be positive"));
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(invalid(place, "width and height must be positive"));
+        }
+        Ok(Camera {
+            width: self.width,
+            height: self.height,
+            intrinsics: Intrinsics {
+                fx: self.fx,
+                fy: self.fy,
+                skew: self.skew,
+                cx: self.cx,
+                cy: self.cy,
+                k1: self.k1,
+                k2: self.k2,
+            },
+            rotation: rotation_from(place, &self.r)?,
+            translation: Vector3::from(self.t),
+        })
+    }
+}
+
+fn cameras_from(list: &[CameraJson]) -> Result<Vec<Camera>, JsonError> {
+    list.iter().enumerate().map(|(k, c)| c.to_camera(&format!("camera {}", k + 1))).collect()
+}
+
+/// Parses a cameras file.
+pub fn parse_cameras(text: &str) -> Result<Vec<Camera>, JsonError> {
+    let doc: CamerasJson = serde_json::from_str(text)?;
+    if doc.cameras.is_empty() {
+        return Err(invalid("cameras", "the list is empty"));
+    }
+    cameras_from(&doc.cameras)
+}
+
+/// Writes a cameras file.
+pub fn write_cameras(cameras: &[Camera]) -> String {
+    let doc = CamerasJson { cameras: cameras.iter().map(CameraJson::from_camera).collect() };
+    serde_json::to_string_pretty(&doc).expect("plain data serialises") + "\n"
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct JointJson {
+    d: f64,
+    r: f64,
+    alpha: f64,
+    offset: f64,
+    gear: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PoseJson {
+    #[serde(rename = "R")]
+    r: [f64; 9],
+    t: [f64; 3],
+}
+
+/// One estimation stage as recorded in the model file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageJson {
+    pub name: String,
+    pub observations: usize,
+    pub free_parameters: usize,
+    pub initial_rms: f64,
+    pub final_rms: f64,
+    pub iterations: usize,
+    pub termination: String,
+}
+
+/// The model file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ModelJson {
+    format: String,
+    format_version: u32,
+    /// Monotonic model version; 0 for offline fits.
+    version: u64,
+    /// Version this model was derived from (0: none).
+    parent_version: u64,
+    joints: Vec<JointJson>,
+    base: PoseJson,
+    tool: [f64; 3],
+    cameras: Vec<CameraJson>,
+    parameters: Vec<String>,
+    pinned: Vec<bool>,
+    /// Standard deviation per parameter (0 where pinned).
+    std: Vec<f64>,
+    /// Row-major covariance over `parameters`, or empty when unknown.
+    covariance: Vec<Vec<f64>>,
+    stages: Vec<StageJson>,
+}
+
+/// A model file's content.
+#[derive(Clone, Debug)]
+pub struct ModelFile {
+    pub version: u64,
+    pub parent_version: u64,
+    pub calibration: Calibration,
+    pub stages: Vec<StageJson>,
+}
+
+/// Writes a model file.
+pub fn write_model(cal: &Calibration, version: u64, parent_version: u64) -> String {
+    let m = &cal.model;
+    let dim = m.dim();
+    let (std, covariance) = match &cal.covariance {
+        Some(c) => (
+            (0..dim).map(|i| c[(i, i)].max(0.0).sqrt()).collect(),
+            (0..dim).map(|i| c.row(i).iter().copied().collect()).collect(),
+        ),
+        None => (vec![0.0; dim], Vec::new()),
+    };
+    let doc = ModelJson {
+        format: MODEL_FORMAT.into(),
+        format_version: MODEL_FORMAT_VERSION,
+        version,
+        parent_version,
+        joints: m
+            .chain
+            .joints
+            .iter()
+            .map(|j| JointJson { d: j.d, r: j.r, alpha: j.alpha, offset: j.offset, gear: j.gear })
+            .collect(),
+        base: PoseJson { r: row_major(&m.chain.base.rotation), t: m.chain.base.translation.into() },
+        tool: m.chain.tool.into(),
+        cameras: m.cameras.iter().map(CameraJson::from_camera).collect(),
+        parameters: m.parameter_names(),
+        pinned: cal.pinned.clone(),
+        std,
+        covariance,
+        stages: cal
+            .stages
+            .iter()
+            .map(|s| StageJson {
+                name: s.name.into(),
+                observations: s.observations,
+                free_parameters: s.free_parameters,
+                initial_rms: s.initial_rms,
+                final_rms: s.final_rms,
+                iterations: s.iterations,
+                termination: format!("{:?}", s.termination),
+            })
+            .collect(),
+    };
+    serde_json::to_string_pretty(&doc).expect("plain data serialises") + "\n"
+}
+
+/// Parses and validates a model file.
+pub fn parse_model(text: &str) -> Result<ModelFile, JsonError> {
+    let doc: ModelJson = serde_json::from_str(text)?;
+    if doc.format != MODEL_FORMAT {
+        return Err(invalid("format", format!("expected `{MODEL_FORMAT}`, found `{}`", doc.format)));
+    }
+    if doc.format_version != MODEL_FORMAT_VERSION {
+        return Err(invalid(
+            "format_version",
+            format!("this ecoself reads version {MODEL_FORMAT_VERSION}, found {}", doc.format_version),
+        ));
+    }
+    if doc.joints.is_empty() || doc.joints.len() > 16 {
+        return Err(invalid("joints", format!("1 to 16 joints supported, found {}", doc.joints.len())));
+    }
+    let mut joints = Vec::with_capacity(doc.joints.len());
+    for (k, j) in doc.joints.iter().enumerate() {
+        if ![j.d, j.r, j.alpha, j.offset, j.gear].iter().all(|v| v.is_finite()) || j.gear == 0.0 {
+            return Err(invalid(format!("joints[{k}]"), "parameters must be finite and gear non-zero"));
+        }
+        joints.push(Joint { d: j.d, r: j.r, alpha: j.alpha, offset: j.offset, gear: j.gear });
+    }
+    let base = Pose { rotation: rotation_from("base", &doc.base.r)?, translation: Vector3::from(doc.base.t) };
+    let model = Model {
+        chain: Chain { base, joints, tool: Vector3::from(doc.tool) },
+        cameras: cameras_from(&doc.cameras)?,
+    };
+    let dim = model.dim();
+    if doc.parameters != model.parameter_names() {
+        return Err(invalid(
+            "parameters",
+            "names do not match the model's layout (joint or camera count changed?)",
+        ));
+    }
+    if doc.pinned.len() != dim || doc.std.len() != dim {
+        return Err(invalid("pinned/std", format!("expected {dim} entries")));
+    }
+    let covariance = match doc.covariance.len() {
+        0 => None,
+        n if n == dim && doc.covariance.iter().all(|r| r.len() == dim) => {
+            Some(DMatrix::from_fn(dim, dim, |a, b| doc.covariance[a][b]))
+        }
+        _ => return Err(invalid("covariance", format!("expected {dim}×{dim} or empty"))),
+    };
+    Ok(ModelFile {
+        version: doc.version,
+        parent_version: doc.parent_version,
+        calibration: Calibration { model, stages: Vec::new(), covariance, pinned: doc.pinned },
+        stages: doc.stages,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::so3_exp;
+
+    fn model() -> Model {
+        let r = so3_exp(&Vector3::new(0.1, -0.2, 0.3));
+        Model {
+            chain: Chain {
+                base: Pose { rotation: r, translation: Vector3::new(1.0, 2.0, 3.0) },
+                joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, offset: 0.1, gear: 2.0 }; 2],
+                tool: Vector3::new(5.0, 0.0, 7.0),
+            },
+            cameras: vec![Camera {
+                width: 640,
+                height: 480,
+                intrinsics: Intrinsics {
+                    fx: 500.0,
+                    fy: 501.0,
+                    skew: 0.1,
+                    cx: 320.0,
+                    cy: 240.0,
+                    k1: -0.1,
+                    k2: 0.01,
+                },
+                rotation: r,
+                translation: Vector3::new(4.0, 5.0, 6.0),
+            }],
+        }
+    }
+
+    #[test]
+    fn model_round_trip_keeps_everything() {
+        let m = model();
+        let dim = m.dim();
+        let cov = DMatrix::from_fn(dim, dim, |a, b| if a == b { 0.5 + a as f64 } else { 0.0 });
+        let cal = Calibration { model: m, stages: vec![], covariance: Some(cov), pinned: vec![false; dim] };
+        let back = parse_model(&write_model(&cal, 7, 6)).unwrap();
+        assert_eq!((back.version, back.parent_version), (7, 6));
+        assert!((back.calibration.model.chain.base.rotation - cal.model.chain.base.rotation).norm() < 1e-15);
+        assert_eq!(back.calibration.model.cameras, cal.model.cameras);
+        assert_eq!(back.calibration.covariance, cal.covariance);
+    }
+
+    #[test]
+    fn cameras_round_trip_and_refuse_unknown_distortion() {
+        let cams = model().cameras;
+        assert_eq!(parse_cameras(&write_cameras(&cams)).unwrap(), cams);
+        let with_k3 = write_cameras(&cams).replace("\"k2\"", "\"k3\": 0.1, \"k2\"");
+        let e = parse_cameras(&with_k3).unwrap_err().to_string();
+        assert!(e.contains("k3"), "{e}");
+        let mut scaled = CameraJson::from_camera(&cams[0]);
+        scaled.r.iter_mut().for_each(|v| *v *= 2.0);
+        let e = scaled.to_camera("camera 1").unwrap_err().to_string();
+        assert!(e.contains("camera 1") && e.contains("not a rotation"), "{e}");
+    }
+
+    #[test]
+    fn invalid_models_name_the_field() {
+        let m = model();
+        let dim = m.dim();
+        let cal = Calibration { model: m, stages: vec![], covariance: None, pinned: vec![false; dim] };
+        let text = write_model(&cal, 1, 0);
+        let e = parse_model(&text.replace("\"gear\": 2.0", "\"gear\": 0.0")).unwrap_err().to_string();
+        assert!(e.contains("joints[0]"), "{e}");
+        let e = parse_model(&text.replace("\"format_version\": 1", "\"format_version\": 9"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("format_version"), "{e}");
+    }
+}
