@@ -4,7 +4,7 @@
 //! minimises each point's distance to the circle (out-of-plane and radial components).
 
 use crate::lm::{self, Problem};
-use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x2, SymmetricEigen, Vector2, Vector3};
 use std::ops::Range;
 
 /// A circle in space. `normal` is a unit vector; its sign is the caller's to choose.
@@ -24,6 +24,16 @@ pub enum CircleError {
     Degenerate { spread: f64, thickness: f64 },
     #[error("non-finite coordinate in point {0}")]
     NonFinite(usize),
+}
+
+impl Circle {
+    /// Euclidean distance from a point to the circle.
+    pub fn distance(&self, p: &Vector3<f64>) -> f64 {
+        let w = p - self.centre;
+        let h = w.dot(&self.normal);
+        let rho = (w.norm_squared() - h * h).max(0.0).sqrt();
+        (h * h + (rho - self.radius).powi(2)).sqrt()
+    }
 }
 
 /// Two unit vectors completing `n` to a right-handed orthonormal basis.
@@ -79,6 +89,79 @@ pub fn fit(points: &[Vector3<f64>]) -> Result<Circle, CircleError> {
     };
     lm::solve(&mut problem, &[false; 6], &lm::Options::default());
     Ok(problem.circle)
+}
+
+/// Fits the circle traced by one joint when each point's joint reading is known too: the
+/// point at reading `q` is `C + s·Q·(cos ωq, sin ωq)` with `Q` two orthonormal columns
+/// spanning the circle's plane, `s` the radius and `ω` the inverse gear ratio. For a given
+/// `ω` the best `C, s, Q` are closed-form (orthogonal Procrustes with scale), so a 1-D search
+/// over the arc's total angle (0..2π) finds the global optimum. Tying points to readings
+/// keeps the fit from collapsing onto noise where a free circle would (a small wrist circle
+/// seen through stereo), and the normal comes out oriented so a growing reading turns
+/// positively.
+pub fn fit_arc(points: &[Vector3<f64>], readings: &[f64]) -> Result<Circle, CircleError> {
+    // One more unknown (ω) than the free circle, so one more point than its minimum.
+    if points.len() < 4 {
+        return Err(CircleError::TooFewPoints(points.len()));
+    }
+    if let Some(i) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(CircleError::NonFinite(i));
+    }
+    let n = points.len() as f64;
+    let q0 = readings.iter().sum::<f64>() / n;
+    let span = readings.iter().fold(0.0f64, |m, q| m.max((q - q0).abs())) * 2.0;
+    let degenerate = CircleError::Degenerate { spread: span, thickness: 0.0 };
+    if span <= 0.0 {
+        return Err(degenerate);
+    }
+    let p_mean = points.iter().sum::<Vector3<f64>>() / n;
+    let solve = |omega: f64| -> (f64, Circle) {
+        let unit: Vec<Vector2<f64>> = readings
+            .iter()
+            .map(|q| {
+                let (s, c) = (omega * (q - q0)).sin_cos();
+                Vector2::new(c, s)
+            })
+            .collect();
+        let u_mean = unit.iter().sum::<Vector2<f64>>() / n;
+        let mut cross = Matrix3x2::zeros();
+        let mut var = 0.0;
+        for (p, u) in points.iter().zip(&unit) {
+            let du = u - u_mean;
+            cross += (p - p_mean) * du.transpose();
+            var += du.norm_squared();
+        }
+        let svd = cross.svd(true, true);
+        let q = svd.u.expect("requested") * svd.v_t.expect("requested");
+        let scale = (q.transpose() * cross).trace() / var;
+        let centre = p_mean - q * u_mean * scale;
+        let sse = points.iter().zip(&unit).map(|(p, u)| (centre + q * u * scale - p).norm_squared()).sum();
+        let normal = q.column(0).cross(&q.column(1));
+        (sse, Circle { centre, normal, radius: scale })
+    };
+    // Coarse grid over the total arc angle, then golden-section refinement around the best.
+    let steps = 180usize;
+    let at = |k: f64| std::f64::consts::TAU * k / steps as f64 / span;
+    let best = (1..steps)
+        .map(|k| (k, solve(at(k as f64)).0))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .expect("non-empty grid")
+        .0 as f64;
+    let (mut lo, mut hi) = (at(best - 1.0), at(best + 1.0));
+    let g = (5f64.sqrt() - 1.0) / 2.0;
+    for _ in 0..60 {
+        let (m1, m2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+        if solve(m1).0 < solve(m2).0 {
+            hi = m2;
+        } else {
+            lo = m1;
+        }
+    }
+    let (_, circle) = solve(0.5 * (lo + hi));
+    if !(circle.radius > 0.0 && circle.radius.is_finite()) {
+        return Err(degenerate);
+    }
+    Ok(circle)
 }
 
 /// Geometric 3D fit: per point, the out-of-plane distance and the in-plane radial error.
@@ -223,6 +306,37 @@ mod tests {
             let fd = (rp - rm) / (2.0 * h);
             assert!((fd - j.column(p)).norm() < 1e-5, "column {p}");
         }
+    }
+
+    #[test]
+    fn reading_tied_fit_is_exact_without_noise_and_keeps_small_noisy_circles() {
+        let truth = Circle {
+            centre: Vector3::new(-80.0, 100.0, 420.0),
+            normal: Vector3::new(0.2, -0.9, 0.3).normalize(),
+            radius: 25.0,
+        };
+        let readings: Vec<f64> = (0..15).map(|k| -1.2 + 2.4 * k as f64 / 14.0).collect();
+        let gear = 1.7;
+        let angles: Vec<f64> = readings.iter().map(|q| q / gear).collect();
+        let exact = arc(truth, &angles);
+        let fitted = fit_arc(&exact, &readings).unwrap();
+        assert!(same_circle(&fitted, &truth, 1e-6), "{fitted:?}");
+        assert!(fitted.normal.dot(&truth.normal) > 0.0, "growing readings turn positively");
+        // 3 mm of depth noise on a 25 mm wrist circle, over many seeds: tying points to
+        // readings must estimate the axis better than the free fit does.
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let depth = Normal::new(0.0, 3.0).unwrap();
+        let (mut free_err, mut tied_err) = (0.0, 0.0);
+        for seed in 0..50 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let noisy: Vec<Vector3<f64>> =
+                exact.iter().map(|p| p + Vector3::new(0.0, 0.0, depth.sample(&mut rng))).collect();
+            let angle = |c: Circle| c.normal.dot(&truth.normal).abs().min(1.0).acos();
+            free_err += angle(fit(&noisy).unwrap()) / 50.0;
+            tied_err += angle(fit_arc(&noisy, &readings).unwrap()) / 50.0;
+        }
+        assert!(tied_err < free_err, "axis error: tied {tied_err} rad, free {free_err} rad");
     }
 
     #[test]

@@ -23,7 +23,7 @@ pub struct CpaOptions {
 
 impl Default for CpaOptions {
     fn default() -> Self {
-        CpaOptions { parallel_tolerance: 2f64.to_radians(), still_tolerance: 1e-3 }
+        CpaOptions { parallel_tolerance: 10f64.to_radians(), still_tolerance: 1e-3 }
     }
 }
 
@@ -81,7 +81,8 @@ pub fn analyse(
         }
         home.push(values.iter().sum::<f64>() / values.len() as f64);
     }
-    let p_home = homes.iter().map(|&k| points[k].unwrap()).sum::<Vector3<f64>>() / homes.len() as f64;
+    // Coordinate-wise median: one bad home detection must not move every circle.
+    let p_home = Vector3::from_fn(|c, _| median(homes.iter().map(|&k| points[k].unwrap()[c]).collect()));
 
     let mut circles = Vec::with_capacity(joints);
     let mut arcs: Vec<Vec<usize>> = Vec::with_capacity(joints);
@@ -109,7 +110,11 @@ pub fn analyse(
         }
         let pts: Vec<Vector3<f64>> =
             std::iter::once(p_home).chain(arc.iter().map(|&k| points[k].unwrap())).collect();
-        let mut c = circle::fit(&pts).map_err(|source| CpaError::Circle { joint: j + 1, source })?;
+        let readings: Vec<f64> =
+            std::iter::once(home[j]).chain(arc.iter().map(|&k| samples[k].q[j])).collect();
+        let (mut c, inliers) =
+            robust_circle(&pts, &readings).map_err(|source| CpaError::Circle { joint: j + 1, source })?;
+        let arc: Vec<usize> = arc.iter().zip(&inliers[1..]).filter(|(_, &ok)| ok).map(|(&k, _)| k).collect();
         // Orient z so a growing reading turns the end-effector positively (G > 0).
         let turn: f64 = arc
             .iter()
@@ -144,10 +149,47 @@ pub fn analyse(
             pairs.push((theta, samples[k].q[j]));
         }
         let (offset, gear) = fit_offset_gear(&pairs).ok_or(CpaError::GearUnidentifiable { joint: j + 1 })?;
-        let (d, r, alpha) = links[j];
-        chain_joints.push(Joint { d, r, alpha, offset, gear });
+        let [d, r, alpha, beta] = links[j];
+        chain_joints.push(Joint { d, r, alpha, beta, offset, gear });
     }
     Ok(Cpa { chain: Chain { base, joints: chain_joints, tool }, circles, home, angle_estimates })
+}
+
+/// Median of a non-empty list.
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// A joint's circle with gross outliers removed: fit, drop points farther from the circle
+/// than 4 robust standard deviations (MAD), refit, until stable (at most 5 rounds). Point 0 (home) is always
+/// kept. With enough poses the fit ties each point to its reading (robust on small, noisy
+/// arcs); at the paper's minimum of home + 2 poses the free NIST fit is exact.
+fn robust_circle(points: &[Vector3<f64>], readings: &[f64]) -> Result<(Circle, Vec<bool>), CircleError> {
+    let mut keep = vec![true; points.len()];
+    for round in 0.. {
+        let (p, q): (Vec<Vector3<f64>>, Vec<f64>) =
+            points.iter().zip(readings).zip(&keep).filter(|(_, &k)| k).map(|((p, q), _)| (*p, *q)).unzip();
+        let circle = if p.len() >= 5 { circle::fit_arc(&p, &q)? } else { circle::fit(&p)? };
+        if p.len() <= 5 {
+            return Ok((circle, keep));
+        }
+        let dist: Vec<f64> = points.iter().map(|x| circle.distance(x)).collect();
+        let sigma = 1.4826 * median(dist.iter().zip(&keep).filter(|(_, &k)| k).map(|(d, _)| *d).collect());
+        let limit = (4.0 * sigma).max(1e-6);
+        let next: Vec<bool> = dist.iter().enumerate().map(|(i, &d)| i == 0 || d <= limit).collect();
+        // A few rounds suffice; the cap also ends a (rare) two-state oscillation.
+        if next == keep || next.iter().filter(|&&k| k).count() < 5 || round == 4 {
+            return Ok((circle, keep));
+        }
+        keep = next;
+    }
+    unreachable!("the loop returns")
 }
 
 /// Least-squares `q = offset + gear·θ` over `(θ, q)` pairs.
@@ -185,11 +227,15 @@ fn angle_about(a: &Vector3<f64>, b: &Vector3<f64>, n: &Vector3<f64>) -> f64 {
     n.dot(&a.cross(b)).atan2(a.dot(b))
 }
 
-type Links = Vec<(f64, f64, f64)>;
+/// Per joint `(D, r, α, β)`.
+type Links = Vec<[f64; 4]>;
 
-/// DH frames from the axis lines at home: base pose, `(D, r, α)` per joint, home angles
-/// and the end-effector point in the last frame. Frame 1's origin is the foot of the first
-/// common normal, and `x_1 = x_2`, so joint 1's home angle is zero (the base gauge).
+/// Link parameters and frames from the axis lines at home: base pose, `(D, r, α, β)` per
+/// joint, home angles and the end-effector point in the last frame. Frame 1's origin is the
+/// foot of the first common normal (or the first circle's centre when the first two axes
+/// are parallel) and `x_1` is the first link's x axis, so joint 1's home angle is zero (the
+/// base gauge). Nearly parallel pairs use Hayati's form (D = 0, β free): `x_{i+1}` runs in
+/// the plane normal to `z_i` from `O_i` to where that plane meets axis i+1.
 fn dh_from_axes(
     circles: &[Circle],
     p_home: &Vector3<f64>,
@@ -197,52 +243,76 @@ fn dh_from_axes(
 ) -> Result<(Pose, Links, Vec<f64>, Vector3<f64>), CpaError> {
     let n = circles.len();
     let sin_tol = opts.parallel_tolerance.sin();
-    // Walk the chain: origin O_i and x_i of each frame, computing x_{i+1} from the next axis.
+    let z = |i: usize| circles[i].normal;
+    // Frame i: origin and x axis (its z is the joint axis). Frame 1's origin comes first.
     let mut origins: Vec<Vector3<f64>> = Vec::with_capacity(n + 1);
     let mut xs: Vec<Vector3<f64>> = Vec::with_capacity(n + 1);
     let mut links: Links = Vec::with_capacity(n);
-    let z = |i: usize| circles[i].normal;
+    // x_{i+1} of each link: the direction joint i's angle is measured to.
+    let mut link_x: Vec<Vector3<f64>> = Vec::with_capacity(n);
     for i in 0..n {
         let zi = z(i);
-        let (a, b, x_next) = if i + 1 < n {
-            let zn = z(i + 1);
-            let cross = zi.cross(&zn);
-            if cross.norm() < sin_tol {
-                // Parallel: D_i = 0, x_{i+1} runs from O_i straight across to axis i+1.
-                let a = if i == 0 { circles[0].centre } else { origins[i] };
-                let c = circles[i + 1].centre;
-                let b = c + zn * zn.dot(&(a - c));
-                let gap = b - a;
-                if gap.norm() < 1e-9 * (1.0 + a.norm()) {
-                    return Err(CpaError::CoincidentAxes { joint: i + 1, next: i + 2 });
-                }
-                (a, b, gap.normalize())
-            } else {
-                let (a, b) = closest_points(&circles[i].centre, &zi, &circles[i + 1].centre, &zn);
-                (a, b, cross.normalize())
-            }
-        } else {
-            // Last frame: x_{n+1} points at the end-effector.
-            let a = if i == 0 { circles[0].centre } else { origins[i] };
-            let w = p_home - a;
+        let start = |origins: &[Vector3<f64>], a: Vector3<f64>| if i == 0 { a } else { origins[i] };
+        if i + 1 == n {
+            // Last frame: x_{n+1} points at the end-effector; D = r = α = β = 0.
+            let o = start(&origins, circles[0].centre);
+            let w = p_home - o;
             let perp = w - zi * zi.dot(&w);
             if perp.norm() < 1e-6 {
                 return Err(CpaError::EndEffectorOnAxis { joint: i + 1, radius: perp.norm() });
             }
-            (a, a, perp.normalize())
-        };
-        if i == 0 {
-            origins.push(a);
-            xs.push(x_next);
+            let x = perp.normalize();
+            if i == 0 {
+                origins.push(o);
+                xs.push(x);
+            }
+            links.push([0.0; 4]);
+            link_x.push(x);
+            origins.push(o);
+            xs.push(x);
+            continue;
         }
-        let d = (a - origins[i]).dot(&zi);
-        let r = (b - a).dot(&x_next);
-        let alpha = if i + 1 < n { angle_about(&zi, &z(i + 1), &x_next) } else { 0.0 };
-        links.push((d, r, alpha));
-        origins.push(b);
-        xs.push(x_next);
+        let zn = z(i + 1);
+        let cross = zi.cross(&zn);
+        if cross.norm() < sin_tol {
+            let o = start(&origins, circles[0].centre);
+            let c = circles[i + 1].centre;
+            let b = c + zn * ((o - c).dot(&zi) / zn.dot(&zi));
+            let gap = b - o;
+            if gap.norm() < 1e-9 * (1.0 + o.norm()) {
+                return Err(CpaError::CoincidentAxes { joint: i + 1, next: i + 2 });
+            }
+            let x = gap.normalize();
+            let y = zi.cross(&x);
+            // z_{i+1} = Rx(α)·Ry(β)·e_z = (sin β, −sin α cos β, cos α cos β) in (x, y, z_i).
+            let beta = zn.dot(&x).clamp(-1.0, 1.0).asin();
+            let alpha = (-zn.dot(&y)).atan2(zn.dot(&zi));
+            let (sa, ca) = alpha.sin_cos();
+            let (sb, cb) = beta.sin_cos();
+            let frame_x = x * cb + y * (sa * sb) - zi * (ca * sb);
+            if i == 0 {
+                origins.push(o);
+                xs.push(x);
+            }
+            links.push([0.0, gap.norm(), alpha, beta]);
+            link_x.push(x);
+            origins.push(b);
+            xs.push(frame_x);
+        } else {
+            let (a, b) = closest_points(&circles[i].centre, &zi, &circles[i + 1].centre, &zn);
+            let x = cross.normalize();
+            if i == 0 {
+                origins.push(a);
+                xs.push(x);
+            }
+            let d = (a - origins[i]).dot(&zi);
+            links.push([d, (b - a).dot(&x), angle_about(&zi, &zn, &x), 0.0]);
+            link_x.push(x);
+            origins.push(b);
+            xs.push(x);
+        }
     }
-    let home_angles: Vec<f64> = (0..n).map(|i| angle_about(&xs[i], &xs[i + 1], &z(i))).collect();
+    let home_angles: Vec<f64> = (0..n).map(|i| angle_about(&xs[i], &link_x[i], &z(i))).collect();
     let z1 = z(0);
     let base =
         Pose { rotation: Matrix3::from_columns(&[xs[0], z1.cross(&xs[0]), z1]), translation: origins[0] };

@@ -1,12 +1,16 @@
 //! Serial chain of revolute joints in Denavit-Hartenberg form (paper §II-A), with the paper's
 //! encoder model: motor reading `q = θ̂ + G·θ` (eq. 2), so the DH angle is `θ = (q − θ̂)/G`.
 //!
-//! `T_i = Rz(θ_i)·Tz(D_i)·Tx(r_i)·Rx(α_i)` maps frame *i* to frame *i+1*; joint *i* turns about
-//! `z_i`. The base pose `M_0` maps frame 1 into the measurement (world) frame and the
+//! `T_i = Rz(θ_i)·Tz(D_i)·Tx(r_i)·Rx(α_i)·Ry(β_i)` maps frame *i* to frame *i+1*; joint *i*
+//! turns about `z_i`. `β` is Hayati's parameter: plain DH (β = 0) is singular for (nearly)
+//! parallel consecutive axes, where the common normal runs off to infinity and `D_i`, `D_{i+1}`
+//! trade against each other. For such pairs `D_i` is pinned to 0 and `β_i` is free, which
+//! describes any nearly parallel next axis with small, well-conditioned numbers; elsewhere
+//! `β_i` is pinned to 0 and the model is the paper's DH. The base pose `M_0` maps frame 1 into the measurement (world) frame and the
 //! end-effector is the point `tool` in frame *n+1*: `E = M_0·T_1⋯T_n·tool` (eq. 1).
 //!
 //! Tangent-space parameter layout used by every estimator (`Chain::dim`):
-//! `[ω_base (3, local), v_base (3, local)] ++ per joint [D, r, α, θ̂, G] ++ tool [x, y, z]`.
+//! `[ω_base (3, local), v_base (3, local)] ++ per joint [D, r, α, β, θ̂, G] ++ tool [x, y, z]`.
 
 use nalgebra::{DMatrix, Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -20,6 +24,9 @@ pub struct Joint {
     pub r: f64,
     /// Angle from `z_i` to `z_{i+1}` about `x_{i+1}` (rad).
     pub alpha: f64,
+    /// Hayati's rotation about the new y axis (rad); 0 in plain DH.
+    #[serde(default)]
+    pub beta: f64,
     /// Encoder offset θ̂ (rad, in motor units).
     pub offset: f64,
     /// Gear ratio G (motor radians per joint radian).
@@ -61,14 +68,18 @@ impl Pose {
         }
     }
 
-    /// The DH link transform `Rz(θ)·Tz(d)·Tx(r)·Rx(α)`.
-    pub fn dh(theta: f64, d: f64, r: f64, alpha: f64) -> Pose {
+    /// The link transform `Rz(θ)·Tz(d)·Tx(r)·Rx(α)·Ry(β)`.
+    pub fn link(theta: f64, joint: &Joint) -> Pose {
         let (st, ct) = theta.sin_cos();
-        let (sa, ca) = alpha.sin_cos();
-        Pose {
-            rotation: Matrix3::new(ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca),
-            translation: Vector3::new(r * ct, r * st, d),
-        }
+        let (sa, ca) = joint.alpha.sin_cos();
+        let dh = Matrix3::new(ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca);
+        let rotation = if joint.beta == 0.0 {
+            dh
+        } else {
+            let (sb, cb) = joint.beta.sin_cos();
+            dh * Matrix3::new(cb, 0.0, sb, 0.0, 1.0, 0.0, -sb, 0.0, cb)
+        };
+        Pose { rotation, translation: Vector3::new(joint.r * ct, joint.r * st, joint.d) }
     }
 }
 
@@ -80,13 +91,14 @@ pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
 /// Number of tangent parameters of the base pose.
 pub const BASE_DIM: usize = 6;
 /// Number of parameters per joint.
-pub const JOINT_DIM: usize = 5;
+pub const JOINT_DIM: usize = 6;
 /// Offsets of a joint's parameters inside its block.
 pub const D: usize = 0;
 pub const R: usize = 1;
 pub const ALPHA: usize = 2;
-pub const OFFSET: usize = 3;
-pub const GEAR: usize = 4;
+pub const BETA: usize = 3;
+pub const OFFSET: usize = 4;
+pub const GEAR: usize = 5;
 
 /// Kinematic chain: base pose, joints, end-effector point.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -118,7 +130,7 @@ impl Chain {
         BASE_DIM + JOINT_DIM * self.joints.len() + 3
     }
 
-    /// Index of joint `i`'s (0-based) parameter `k` (one of `D, R, ALPHA, OFFSET, GEAR`).
+    /// Index of joint `i`'s (0-based) parameter `k` (one of `D, R, ALPHA, BETA, OFFSET, GEAR`).
     pub fn joint_index(i: usize, k: usize) -> usize {
         BASE_DIM + JOINT_DIM * i + k
     }
@@ -131,7 +143,7 @@ impl Chain {
     /// Human-readable name of parameter `i`, 1-based joints as in the paper.
     pub fn parameter_name(&self, i: usize) -> String {
         const BASE: [&str; 6] = ["base.rx", "base.ry", "base.rz", "base.tx", "base.ty", "base.tz"];
-        const JOINT: [&str; 5] = ["d", "r", "alpha", "offset", "gear"];
+        const JOINT: [&str; JOINT_DIM] = ["d", "r", "alpha", "beta", "offset", "gear"];
         if i < BASE_DIM {
             return BASE[i].to_string();
         }
@@ -152,7 +164,7 @@ impl Chain {
             frames.push(a);
             let theta = joint.angle(qi);
             angles.push(theta);
-            a = a.compose(&Pose::dh(theta, joint.d, joint.r, joint.alpha));
+            a = a.compose(&Pose::link(theta, joint));
         }
         frames.push(a);
         let end_effector = a.transform(&self.tool);
@@ -204,6 +216,9 @@ impl Chain {
             set(base + D, z);
             set(base + R, x_next);
             set(base + ALPHA, x_next.cross(&(e - o_next)));
+            // β turns about the y axis after Rx(α), i.e. frame i+1's y axis.
+            let y_next = f.frames[i + 1].rotation.column(1).into_owned();
+            set(base + BETA, y_next.cross(&(e - o_next)));
             set(base + OFFSET, d_theta * (-1.0 / joint.gear));
             set(base + GEAR, d_theta * (-theta / joint.gear));
         }
@@ -226,11 +241,19 @@ impl Chain {
             joint.d += delta[b + D];
             joint.r += delta[b + R];
             joint.alpha += delta[b + ALPHA];
+            joint.beta += delta[b + BETA];
             joint.offset += delta[b + OFFSET];
             joint.gear += delta[b + GEAR];
         }
         let t = BASE_DIM + JOINT_DIM * self.joints.len();
         self.tool += Vector3::new(delta[t], delta[t + 1], delta[t + 2]);
+    }
+
+    /// Whether joint `i` and the next have (nearly) parallel axes, so that the link uses
+    /// Hayati's `β` instead of `D`.
+    pub fn is_parallel_link(&self, i: usize, parallel_tolerance: f64) -> bool {
+        let j = &self.joints[i];
+        i + 1 < self.joints.len() && (j.beta != 0.0 || j.alpha.sin().abs() < parallel_tolerance.sin())
     }
 
     /// The structural gauge pins (see `docs/architecture.md`): parameters no data can fix.
@@ -240,13 +263,12 @@ impl Chain {
         let mut pinned = vec![false; self.dim()];
         pinned[2] = true; // base rotation about z_1 ≡ offset of joint 1
         pinned[5] = true; // base translation along z_1 ≡ D of joint 1
-        for (i, joint) in self.joints.iter().enumerate().take(n.saturating_sub(1)) {
-            if joint.alpha.sin().abs() < parallel_tolerance.sin() {
-                pinned[Self::joint_index(i, D)] = true;
-            }
+        for i in 0..n.saturating_sub(1) {
+            let k = if self.is_parallel_link(i, parallel_tolerance) { D } else { BETA };
+            pinned[Self::joint_index(i, k)] = true;
         }
         if n > 0 {
-            for k in [D, R, ALPHA] {
+            for k in [D, R, ALPHA, BETA] {
                 pinned[Self::joint_index(n - 1, k)] = true;
             }
         }
@@ -264,8 +286,8 @@ mod tests {
         Chain {
             base: Pose::identity(),
             joints: vec![
-                Joint { d: 0.0, r: 100.0, alpha: 0.0, offset: 0.0, gear: 1.0 },
-                Joint { d: 0.0, r: 0.0, alpha: 0.0, offset: 0.0, gear: 1.0 },
+                Joint { d: 0.0, r: 100.0, alpha: 0.0, beta: 0.0, offset: 0.0, gear: 1.0 },
+                Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: 0.0, gear: 1.0 },
             ],
             tool: Vector3::new(50.0, 0.0, 0.0),
         }
@@ -299,8 +321,8 @@ mod tests {
         let c = Chain {
             base: Pose { rotation: Matrix3::identity(), translation: Vector3::new(1.0, 2.0, 3.0) },
             joints: vec![
-                Joint { d: 10.0, r: 20.0, alpha: FRAC_PI_2, offset: 0.0, gear: 1.0 },
-                Joint { d: 0.0, r: 0.0, alpha: 0.0, offset: 0.0, gear: 1.0 },
+                Joint { d: 10.0, r: 20.0, alpha: FRAC_PI_2, beta: 0.0, offset: 0.0, gear: 1.0 },
+                Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: 0.0, gear: 1.0 },
             ],
             tool: Vector3::new(0.0, 0.0, 30.0),
         };
@@ -324,6 +346,7 @@ mod tests {
                 d: 50.0 * next(),
                 r: 80.0 * next(),
                 alpha: 2.0 * next(),
+                beta: 0.3 * next(),
                 offset: next(),
                 gear: 1.0 + next().abs() * 50.0,
             })
@@ -361,13 +384,39 @@ mod tests {
     #[test]
     fn gauge_pins_cover_the_known_symmetries() {
         let mut c = random_chain(3);
-        c.joints[1].alpha = 0.0; // z_2 ∥ z_3
+        c.joints.iter_mut().for_each(|j| j.beta = 0.0);
+        c.joints[1].alpha = 0.0; // z_2 ∥ z_3: Hayati form for link 2
         let pins = c.gauge_pins(1e-3);
         let names: Vec<String> = (0..c.dim()).filter(|&i| pins[i]).map(|i| c.parameter_name(i)).collect();
-        assert_eq!(
-            names,
-            ["base.rz", "base.tz", "joint2.d", "joint5.d", "joint5.r", "joint5.alpha", "tool.y"]
-        );
+        let expected = [
+            "base.rz",
+            "base.tz",
+            "joint1.beta",
+            "joint2.d",
+            "joint3.beta",
+            "joint4.beta",
+            "joint5.d",
+            "joint5.r",
+            "joint5.alpha",
+            "joint5.beta",
+            "tool.y",
+        ];
+        assert_eq!(names, expected);
+    }
+
+    #[test]
+    fn parallel_links_trade_depths_exactly() {
+        // For z_i ∥ z_{i+1}, D_i and D_{i+1} translate along the same line: the reason the
+        // Hayati form pins D_i.
+        let mut c = random_chain(8);
+        c.joints[1].alpha = 0.0;
+        c.joints[1].beta = 0.0;
+        let q = [0.2, 0.5, -0.3, 0.8, 0.1];
+        let e = c.end_effector(&q);
+        let mut moved = c.clone();
+        moved.joints[1].d += 7.0;
+        moved.joints[2].d -= 7.0;
+        assert!((moved.end_effector(&q) - e).norm() < 1e-9);
     }
 
     #[test]

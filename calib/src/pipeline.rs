@@ -341,18 +341,33 @@ fn validate(samples: &[Sample], joints: usize, cameras: Option<&[Camera]>) -> Re
     Ok(())
 }
 
-/// The 3D point of each sample: the tracker's when present, else triangulated.
+/// The 3D point of each sample: the tracker's when present, else triangulated. A
+/// triangulated point whose views disagree (reprojection error over 3 px and over five
+/// times the median) is dropped: one camera saw something else, and a CPA circle would
+/// be bent by it.
 fn measured_points(samples: &[Sample], cameras: Option<&[Camera]>) -> Vec<Option<Vector3<f64>>> {
-    samples
+    let triangulated: Vec<Option<(Vector3<f64>, f64)>> = samples
         .iter()
         .map(|s| {
-            s.point.or_else(|| {
-                let cams = cameras?;
-                let views: Vec<_> =
-                    s.pixels.iter().enumerate().filter_map(|(c, p)| p.map(|p| (&cams[c], p))).collect();
-                triangulate(&views)
-            })
+            let cams = cameras?;
+            let views: Vec<_> =
+                s.pixels.iter().enumerate().filter_map(|(c, p)| p.map(|p| (&cams[c], p))).collect();
+            let x = triangulate(&views)?;
+            let err = views
+                .iter()
+                .map(|(c, p)| c.project(&x).map_or(f64::INFINITY, |q| (q - p).norm_squared()))
+                .sum::<f64>()
+                / views.len() as f64;
+            Some((x, err.sqrt()))
         })
+        .collect();
+    let mut errors: Vec<f64> = triangulated.iter().flatten().map(|(_, e)| *e).collect();
+    errors.sort_by(f64::total_cmp);
+    let limit = errors.get(errors.len() / 2).map_or(f64::INFINITY, |m| (5.0 * m).max(3.0));
+    samples
+        .iter()
+        .zip(triangulated)
+        .map(|(s, t)| s.point.or_else(|| t.filter(|(_, e)| *e <= limit).map(|(x, _)| x)))
         .collect()
 }
 

@@ -195,9 +195,9 @@ mod tests {
                 translation: Vector3::new(-20.0, 30.0, 380.0),
             },
             joints: vec![
-                Joint { d: 5.0, r: 10.0, alpha: 1.2, offset: 0.1, gear: 1.5 },
-                Joint { d: -3.0, r: 120.0, alpha: 0.0, offset: -0.2, gear: 0.8 },
-                Joint { d: 0.0, r: 0.0, alpha: 0.0, offset: 0.05, gear: 2.0 },
+                Joint { d: 5.0, r: 10.0, alpha: 1.2, beta: 0.0, offset: 0.1, gear: 1.5 },
+                Joint { d: -3.0, r: 120.0, alpha: 0.0, beta: 0.0, offset: -0.2, gear: 0.8 },
+                Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: 0.05, gear: 2.0 },
             ],
             tool: Vector3::new(60.0, 0.0, 20.0),
         };

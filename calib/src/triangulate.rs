@@ -1,8 +1,9 @@
-//! Triangulation from two or more calibrated views (paper §II-B): linear DLT on undistorted
-//! normalised coordinates, then Gauss-Newton on the pixel reprojection error.
+//! Triangulation from two or more calibrated views (paper §II-B): a linear least-squares
+//! intersection of the undistorted viewing rays, then Gauss-Newton on the pixel
+//! reprojection error.
 
 use crate::camera::Camera;
-use nalgebra::{Matrix3, Matrix4, Point2, SymmetricEigen, Vector3, Vector4};
+use nalgebra::{Matrix3, Point2, SymmetricEigen, Vector3};
 
 /// A view of the point: the camera and the observed pixel.
 pub type View<'a> = (&'a Camera, Point2<f64>);
@@ -13,23 +14,22 @@ pub fn triangulate(views: &[View]) -> Option<Vector3<f64>> {
     if views.len() < 2 {
         return None;
     }
-    let mut a = Matrix4::zeros();
+    // Linear start: the point nearest to every viewing ray in the least-squares sense,
+    // Σ (I − d dᵀ) X = Σ (I − d dᵀ) C. Unlike the homogeneous DLT it needs no
+    // normalisation, as every term is in millimetres.
+    let mut a = Matrix3::zeros();
+    let mut b = Vector3::zeros();
     for (cam, px) in views {
         let xn = cam.intrinsics.pixel_to_normalized(*px);
-        let p = projection_matrix(cam);
-        for row in [p.row(0) - p.row(2) * xn.x, p.row(1) - p.row(2) * xn.y] {
-            let r = row.transpose();
-            let r = r / r.norm();
-            a += r * r.transpose();
-        }
+        let d = (cam.rotation.transpose() * Vector3::new(xn.x, xn.y, 1.0)).normalize();
+        let m = Matrix3::identity() - d * d.transpose();
+        a += m;
+        b += m * cam.centre();
     }
-    let eig = SymmetricEigen::new(a);
-    let (k, _) = eig.eigenvalues.iter().enumerate().min_by(|x, y| x.1.total_cmp(y.1))?;
-    let h: Vector4<f64> = eig.eigenvectors.column(k).into_owned();
-    if h.w.abs() < 1e-12 * h.norm() {
+    if SymmetricEigen::new(a).eigenvalues.min() < 1e-12 {
         return None;
     }
-    let mut x = h.xyz() / h.w;
+    let mut x = a.cholesky()?.solve(&b);
     for _ in 0..10 {
         let mut jtj = Matrix3::zeros();
         let mut jtr = Vector3::zeros();
@@ -47,14 +47,6 @@ pub fn triangulate(views: &[View]) -> Option<Vector3<f64>> {
         }
     }
     views.iter().all(|(cam, _)| cam.to_camera_frame(&x).z > 0.0).then_some(x)
-}
-
-/// The 3×4 matrix `[R | t]` mapping homogeneous world points to the camera frame.
-fn projection_matrix(cam: &Camera) -> nalgebra::Matrix3x4<f64> {
-    let mut p = nalgebra::Matrix3x4::zeros();
-    p.fixed_view_mut::<3, 3>(0, 0).copy_from(&cam.rotation);
-    p.set_column(3, &cam.translation);
-    p
 }
 
 #[cfg(test)]
@@ -96,6 +88,20 @@ mod tests {
             let t = triangulate(&views).unwrap();
             assert!((t - x).norm() < 1e-9, "{t} vs {x}");
         }
+    }
+
+    #[test]
+    fn noisy_pixels_triangulate_near_the_point() {
+        // Regression: a homogeneous DLT without normalisation failed on such input.
+        let cams = rig();
+        let x = Vector3::new(-80.0, 108.0, 417.0);
+        let views: Vec<View> = cams
+            .iter()
+            .enumerate()
+            .map(|(k, c)| (c, c.project(&x).unwrap() + nalgebra::Vector2::new(0.4, -0.3) * (k as f64 - 0.5)))
+            .collect();
+        let t = triangulate(&views).expect("well-posed stereo geometry");
+        assert!((t - x).norm() < 5.0, "{t} vs {x}");
     }
 
     #[test]

@@ -31,7 +31,7 @@ fn train_and_test(rig: &Rig, seed: u64, per_joint: usize, random: usize) -> (Vec
 #[test]
 fn random_robots_with_3_to_7_joints_are_recovered_exactly() {
     use AxisRelation::*;
-    let layouts: [&[AxisRelation]; 8] = [
+    let layouts: [&[AxisRelation]; 10] = [
         &[General, General],
         &[Parallel, Intersecting],
         &[Intersecting, General, Parallel],
@@ -40,6 +40,8 @@ fn random_robots_with_3_to_7_joints_are_recovered_exactly() {
         &[General, General, Parallel, Intersecting, General],
         &[Parallel, Intersecting, General, Intersecting, Parallel, General],
         &[General, Parallel],
+        &[NearlyParallel, Intersecting, NearlyParallel],
+        &[Intersecting, NearlyParallel, NearlyParallel, General, Intersecting, NearlyParallel],
     ];
     for (seed, layout) in layouts.iter().enumerate() {
         for rep in 0..3u64 {

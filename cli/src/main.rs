@@ -1,1 +1,44 @@
-fn main() {}
+//! `ecoself`: the offline command line of the ecoself calibration system.
+
+mod commands;
+mod files;
+mod report;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "ecoself",
+    version,
+    about = "Learn a robot's arm kinematics and stereo calibration from watching its end-effector"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Calibrate from no prior model: CPA, offset/gear, 3D and full-model refinement.
+    Calibrate(commands::CalibrateArgs),
+    /// Predict end-effector position and pixels for the joint readings of a samples file.
+    Predict(commands::PredictArgs),
+    /// Retrain an initialised model on new samples (tool use).
+    Adapt(commands::AdaptArgs),
+    /// Write sample and camera files from the simulated robot.
+    Simulate(commands::SimulateArgs),
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Calibrate(a) => commands::calibrate(a),
+        Command::Predict(a) => commands::predict(a),
+        Command::Adapt(a) => commands::adapt(a),
+        Command::Simulate(a) => commands::simulate(a),
+    };
+    if let Err(e) = result {
+        eprintln!("ecoself: error: {e:#}");
+        std::process::exit(1);
+    }
+}

@@ -55,10 +55,10 @@ pub fn nico_arm() -> Robot {
     let chain = Chain {
         base,
         joints: vec![
-            Joint { d: 0.0, r: 0.0, alpha: FRAC_PI_2, offset: 0.12, gear: 1.0 },
-            Joint { d: 0.0, r: NICO_UPPER_ARM, alpha: 0.0, offset: -0.31, gear: 1.0 },
-            Joint { d: 0.0, r: 0.0, alpha: FRAC_PI_2, offset: 0.07, gear: 1.0 },
-            Joint { d: 0.0, r: 0.0, alpha: 0.0, offset: -0.18, gear: 1.0 },
+            Joint { d: 0.0, r: 0.0, alpha: FRAC_PI_2, beta: 0.0, offset: 0.12, gear: 1.0 },
+            Joint { d: 0.0, r: NICO_UPPER_ARM, alpha: 0.0, beta: 0.0, offset: -0.31, gear: 1.0 },
+            Joint { d: 0.0, r: 0.0, alpha: FRAC_PI_2, beta: 0.0, offset: 0.07, gear: 1.0 },
+            Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: -0.18, gear: 1.0 },
         ],
         tool: Vector3::new(NICO_MARKER_OFFSET, 0.0, tool_z),
     };
@@ -75,6 +75,8 @@ pub fn nico_arm() -> Robot {
 pub enum AxisRelation {
     General,
     Parallel,
+    /// Parallel up to a few degrees of manufacturing error (Hayati's case).
+    NearlyParallel,
     Intersecting,
 }
 
@@ -84,15 +86,19 @@ pub fn random_robot<R: Rng>(rng: &mut R, relations: &[AxisRelation]) -> Robot {
     let n = relations.len() + 1;
     let mut joints = Vec::with_capacity(n);
     for rel in relations {
-        let (r, alpha) = match rel {
-            AxisRelation::General => (rng.gen_range(30.0..120.0), rng.gen_range(0.4..1.4) * sign(rng)),
-            AxisRelation::Parallel => (rng.gen_range(60.0..140.0), 0.0),
-            AxisRelation::Intersecting => (0.0, rng.gen_range(0.6..1.5) * sign(rng)),
+        let tilt = |rng: &mut R| rng.gen_range(0.5f64..3.0).to_radians() * sign(rng);
+        let (r, alpha, beta) = match rel {
+            AxisRelation::General => (rng.gen_range(30.0..120.0), rng.gen_range(0.4..1.4) * sign(rng), 0.0),
+            AxisRelation::Parallel => (rng.gen_range(60.0..140.0), 0.0, 0.0),
+            AxisRelation::NearlyParallel => (rng.gen_range(60.0..140.0), tilt(rng), tilt(rng)),
+            AxisRelation::Intersecting => (0.0, rng.gen_range(0.6..1.5) * sign(rng), 0.0),
         };
+        let parallel = matches!(rel, AxisRelation::Parallel | AxisRelation::NearlyParallel);
         joints.push(Joint {
-            d: if *rel == AxisRelation::Parallel { 0.0 } else { rng.gen_range(-50.0..50.0) },
+            d: if parallel { 0.0 } else { rng.gen_range(-50.0..50.0) },
             r,
             alpha,
+            beta,
             offset: rng.gen_range(-0.5..0.5),
             gear: rng.gen_range(0.5..3.0),
         });
@@ -101,6 +107,7 @@ pub fn random_robot<R: Rng>(rng: &mut R, relations: &[AxisRelation]) -> Robot {
         d: 0.0,
         r: 0.0,
         alpha: 0.0,
+        beta: 0.0,
         offset: rng.gen_range(-0.5..0.5),
         gear: rng.gen_range(0.5..3.0),
     });
@@ -117,4 +124,10 @@ fn sign<R: Rng>(rng: &mut R) -> f64 {
     } else {
         -1.0
     }
+}
+
+/// A screwdriver of `length` mm held in the hand: mostly along the forearm direction (the
+/// last frame's z), slightly off it, as a real grip is.
+pub fn tool_offset(length: f64) -> Vector3<f64> {
+    Vector3::new(0.15, 0.1, 0.98).normalize() * length
 }

@@ -115,29 +115,26 @@ impl Rig {
     }
 
     /// CPA protocol (paper Algorithm 1): per joint, the home pose then `per_joint` poses of
-    /// that joint alone, spread over its range. Poses the rig cannot see are skipped, so a
-    /// joint may get fewer; `home_each_arc` repeats the home pose before every arc.
+    /// that joint alone, evenly spread from home to both ends of its range, alternating
+    /// sides. Poses the rig cannot see are skipped, so a joint may get fewer;
+    /// `home_each_arc` repeats the home pose before every arc.
     pub fn cpa<R: Rng>(&self, rng: &mut R, per_joint: usize, home_each_arc: bool) -> Dataset {
         let home = self.robot.home_angles();
         let mut out = Dataset::default();
+        let per_side = per_joint.div_ceil(2);
         for j in 0..self.robot.limits.len() {
             if j == 0 || home_each_arc {
                 out.push(self.observe(rng, Tag::Home, &home));
             }
             let (lo, hi) = self.robot.limits[j];
             let mut taken = 0;
-            // Alternate sides of home, outward, so a partial arc still spans both directions.
-            for k in 0..4 * per_joint {
+            for k in 0..2 * per_side {
                 if taken == per_joint {
                     break;
                 }
-                let step = (k / 2 + 1) as f64 / (2 * per_joint) as f64;
+                let f = (k / 2 + 1) as f64 / per_side as f64;
                 let mut a = home.clone();
-                a[j] = if k % 2 == 0 {
-                    home[j] + step * (hi - home[j])
-                } else {
-                    home[j] - step * (home[j] - lo)
-                };
+                a[j] = if k % 2 == 0 { home[j] + f * (hi - home[j]) } else { home[j] - f * (home[j] - lo) };
                 if let Some(s) = self.observe(rng, Tag::Arc(j), &a) {
                     out.push(Some(s));
                     taken += 1;

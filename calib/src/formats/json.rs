@@ -144,8 +144,15 @@ struct JointJson {
     d: f64,
     r: f64,
     alpha: f64,
+    /// Hayati's β (rad); present only for (nearly) parallel consecutive axes.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    beta: f64,
     offset: f64,
     gear: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -221,7 +228,7 @@ pub fn write_model(cal: &Calibration, version: u64, parent_version: u64) -> Stri
             .chain
             .joints
             .iter()
-            .map(|j| JointJson { d: j.d, r: j.r, alpha: j.alpha, offset: j.offset, gear: j.gear })
+            .map(|j| JointJson { d: j.d, r: j.r, alpha: j.alpha, beta: 0.0, offset: j.offset, gear: j.gear })
             .collect(),
         base: PoseJson { r: row_major(&m.chain.base.rotation), t: m.chain.base.translation.into() },
         tool: m.chain.tool.into(),
@@ -264,10 +271,10 @@ pub fn parse_model(text: &str) -> Result<ModelFile, JsonError> {
     }
     let mut joints = Vec::with_capacity(doc.joints.len());
     for (k, j) in doc.joints.iter().enumerate() {
-        if ![j.d, j.r, j.alpha, j.offset, j.gear].iter().all(|v| v.is_finite()) || j.gear == 0.0 {
+        if ![j.d, j.r, j.alpha, j.beta, j.offset, j.gear].iter().all(|v| v.is_finite()) || j.gear == 0.0 {
             return Err(invalid(format!("joints[{k}]"), "parameters must be finite and gear non-zero"));
         }
-        joints.push(Joint { d: j.d, r: j.r, alpha: j.alpha, offset: j.offset, gear: j.gear });
+        joints.push(Joint { d: j.d, r: j.r, alpha: j.alpha, beta: 0.0, offset: j.offset, gear: j.gear });
     }
     let base = Pose { rotation: rotation_from("base", &doc.base.r)?, translation: Vector3::from(doc.base.t) };
     let model = Model {
@@ -309,7 +316,7 @@ mod tests {
         Model {
             chain: Chain {
                 base: Pose { rotation: r, translation: Vector3::new(1.0, 2.0, 3.0) },
-                joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, offset: 0.1, gear: 2.0 }; 2],
+                joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, beta: 0.0, offset: 0.1, gear: 2.0 }; 2],
                 tool: Vector3::new(5.0, 0.0, 7.0),
             },
             cameras: vec![Camera {

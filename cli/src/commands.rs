@@ -1,0 +1,284 @@
+//! The subcommands.
+
+use crate::{files, report};
+use anyhow::{bail, Context, Result};
+use calib::formats::{json, samples_csv};
+use calib::lm::Loss;
+use calib::pipeline::{self, CalibError, Options};
+use clap::{Args, ValueEnum};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sim::sampling::{Noise, Rig, Visibility};
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+/// Estimation settings shared by `calibrate` and `adapt`.
+#[derive(Args)]
+pub struct FitArgs {
+    /// Pin parameters or groups (repeatable): a name such as `joint2.gear` or `camera1.fx`,
+    /// a prefix (`joint2`, `camera1`, `tool`, `base`) or a group (`kinematics`, `cameras`,
+    /// `intrinsics`, `distortion`, `extrinsics`, `offsets`, `gears`).
+    #[arg(long = "pin", value_name = "SPEC")]
+    pins: Vec<String>,
+    /// Huber threshold for 3D residuals (mm); 0 for plain least squares.
+    #[arg(long, default_value_t = 3.0)]
+    huber_mm: f64,
+    /// Huber threshold for pixel residuals (px); 0 for plain least squares.
+    #[arg(long, default_value_t = 2.0)]
+    huber_px: f64,
+    /// Stop after the 3D refinement (no full-model refinement against pixels).
+    #[arg(long)]
+    no_full_model: bool,
+}
+
+impl FitArgs {
+    fn options(&self) -> Options {
+        let huber = |c: f64| if c > 0.0 { Loss::Huber(c) } else { Loss::Squared };
+        Options {
+            pins: self.pins.clone(),
+            loss_3d: huber(self.huber_mm),
+            loss_2d: huber(self.huber_px),
+            full_model: !self.no_full_model,
+            ..Options::default()
+        }
+    }
+}
+
+/// Maps a calibration error about a sample index to the file line it came from.
+fn explain(e: CalibError, path: &Path, lines: &[usize]) -> anyhow::Error {
+    let at = |k: usize| lines.get(k).copied().unwrap_or(0);
+    let msg = match &e {
+        CalibError::WrongJointCount { sample, .. }
+        | CalibError::WrongCameraCount { sample, .. }
+        | CalibError::NonFinite { sample, .. } => format!("{}: line {}: {e}", path.display(), at(*sample)),
+        CalibError::Cpa(calib::cpa::CpaError::ArcMovesOtherJoint { sample, .. }) => {
+            format!("{}: line {}: {e}", path.display(), at(*sample))
+        }
+        _ => format!("{}: {e}", path.display()),
+    };
+    anyhow::anyhow!(msg)
+}
+
+#[derive(Args)]
+pub struct CalibrateArgs {
+    /// Samples CSV (home/arcJ rows for CPA, random rows for refinement).
+    #[arg(long)]
+    samples: PathBuf,
+    /// Cameras JSON; needed when the samples carry pixels instead of x,y,z.
+    #[arg(long)]
+    cameras: Option<PathBuf>,
+    /// Output model JSON.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    fit: FitArgs,
+}
+
+pub fn calibrate(a: CalibrateArgs) -> Result<()> {
+    let file = files::samples(&a.samples)?;
+    let cameras = a.cameras.as_deref().map(files::cameras).transpose()?;
+    if let Some(c) = &cameras {
+        if file.cameras > c.len() {
+            bail!(
+                "{}: pixel columns for {} cameras, {} has {}",
+                a.samples.display(),
+                file.cameras,
+                a.cameras.unwrap().display(),
+                c.len()
+            );
+        }
+    }
+    eprintln!("calibrating {} joints from {} samples…", file.joints, file.samples.len());
+    let cal = pipeline::calibrate(&file.samples, file.joints, cameras.as_deref(), &a.fit.options())
+        .map_err(|e| explain(e, &a.samples, &file.lines))?;
+    print!("{}", report::render(&cal));
+    files::write_atomic(&a.out, &json::write_model(&cal, 0, 0))?;
+    eprintln!("wrote {}", a.out.display());
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct PredictArgs {
+    /// Model JSON.
+    #[arg(long)]
+    model: PathBuf,
+    /// Samples CSV (only the q columns are used).
+    #[arg(long)]
+    samples: PathBuf,
+    /// Output CSV: x,y,z,u1,v1,… per input row (pixels empty when out of view).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn predict(a: PredictArgs) -> Result<()> {
+    let model = files::model(&a.model)?.calibration.model;
+    let file = files::samples(&a.samples)?;
+    if file.joints != model.chain.joint_count() {
+        bail!(
+            "{}: {} joint columns, the model has {} joints",
+            a.samples.display(),
+            file.joints,
+            model.chain.joint_count()
+        );
+    }
+    let mut out = String::from("x,y,z");
+    (1..=model.cameras.len()).for_each(|c| write!(out, ",u{c},v{c}").unwrap());
+    out.push('\n');
+    for s in &file.samples {
+        let x = model.predict_point(&s.q);
+        write!(out, "{:.9},{:.9},{:.9}", x.x, x.y, x.z).unwrap();
+        for p in model.predict_pixels(&s.q) {
+            match p {
+                Some(p) => write!(out, ",{:.6},{:.6}", p.x, p.y).unwrap(),
+                None => out.push_str(",,"),
+            }
+        }
+        out.push('\n');
+    }
+    files::write_atomic(&a.out, &out)?;
+    eprintln!("wrote {} predictions to {}", file.samples.len(), a.out.display());
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct AdaptArgs {
+    /// Model JSON to start from.
+    #[arg(long)]
+    model: PathBuf,
+    /// New samples (random rows; x,y,z and/or pixels).
+    #[arg(long)]
+    samples: PathBuf,
+    /// Output model JSON.
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    fit: FitArgs,
+}
+
+pub fn adapt(a: AdaptArgs) -> Result<()> {
+    let previous = files::model(&a.model)?;
+    let file = files::samples(&a.samples)?;
+    eprintln!("adapting model version {} to {} samples…", previous.version, file.samples.len());
+    let cal = pipeline::adapt(
+        &previous.calibration.model,
+        previous.calibration.covariance.as_ref(),
+        &file.samples,
+        &a.fit.options(),
+    )
+    .map_err(|e| explain(e, &a.samples, &file.lines))?;
+    print!("{}", report::render(&cal));
+    files::write_atomic(&a.out, &json::write_model(&cal, previous.version + 1, previous.version))?;
+    eprintln!("wrote {}", a.out.display());
+    Ok(())
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum RobotKind {
+    /// The paper's 4-DOF Nico arm.
+    Nico,
+    /// A random chain (see --joints).
+    Random,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Sensor {
+    /// A Vicon-like 3D tracker: x,y,z columns.
+    Tracker,
+    /// The stereo pair: u1,v1,u2,v2 columns, poses out of view discarded.
+    Stereo,
+}
+
+#[derive(Args)]
+pub struct SimulateArgs {
+    #[arg(long, value_enum, default_value = "nico")]
+    robot: RobotKind,
+    /// Joints of a random robot (3 to 7 exercised in the tests).
+    #[arg(long, default_value_t = 5)]
+    joints: usize,
+    #[arg(long, value_enum, default_value = "stereo")]
+    sensor: Sensor,
+    /// CPA poses per joint (plus the home pose).
+    #[arg(long, default_value_t = 15)]
+    cpa_per_joint: usize,
+    /// Random training poses.
+    #[arg(long, default_value_t = 100)]
+    random: usize,
+    /// Random test poses.
+    #[arg(long, default_value_t = 100)]
+    test: usize,
+    /// Also simulate a gripped tool of this length (mm) and write tool-train/tool-test files.
+    #[arg(long)]
+    tool_mm: Option<f64>,
+    /// Training samples with the tool.
+    #[arg(long, default_value_t = 52)]
+    tool_samples: usize,
+    /// Noise-free data.
+    #[arg(long)]
+    exact: bool,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory (created).
+    #[arg(long)]
+    out_dir: PathBuf,
+}
+
+pub fn simulate(a: SimulateArgs) -> Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+    let robot = match a.robot {
+        RobotKind::Nico => sim::robots::nico_arm(),
+        RobotKind::Random => {
+            if !(2..=16).contains(&a.joints) {
+                bail!("--joints must be 2 to 16, got {}", a.joints);
+            }
+            let relations: Vec<_> = (0..a.joints - 1)
+                .map(|k| {
+                    [
+                        sim::robots::AxisRelation::General,
+                        sim::robots::AxisRelation::Parallel,
+                        sim::robots::AxisRelation::Intersecting,
+                    ][k % 3]
+                })
+                .collect();
+            sim::robots::random_robot(&mut rng, &relations)
+        }
+    };
+    let truth_cameras = sim::cameras::stereo_rig();
+    let visibility = match a.sensor {
+        Sensor::Tracker => Visibility::Tracker,
+        Sensor::Stereo => Visibility::AllCameras,
+    };
+    let noise = if a.exact { Noise::none() } else { Noise::realistic() };
+    let rig = Rig { robot: robot.clone(), cameras: truth_cameras.clone(), noise, visibility };
+    let mut train = rig.cpa(&mut rng, a.cpa_per_joint, false);
+    train.extend(rig.random(&mut rng, a.random));
+    let test = rig.random(&mut rng, a.test);
+    std::fs::create_dir_all(&a.out_dir).with_context(|| format!("cannot create {}", a.out_dir.display()))?;
+    let n = robot.chain.joint_count();
+    let cams = if visibility == Visibility::AllCameras { 2 } else { 0 };
+    let put = |name: &str, text: &str| files::write_atomic(&a.out_dir.join(name), text);
+    put("train.csv", &samples_csv::write(&train.samples, n, cams))?;
+    put("test.csv", &samples_csv::write(&test.samples, n, cams))?;
+    put("cameras-true.json", &json::write_cameras(&truth_cameras))?;
+    let calibrated =
+        if a.exact { truth_cameras } else { sim::cameras::imperfect_calibration(&truth_cameras, &mut rng) };
+    put("cameras.json", &json::write_cameras(&calibrated))?;
+    let mut written = vec!["train.csv", "test.csv", "cameras.json", "cameras-true.json"];
+    if let Some(len) = a.tool_mm {
+        let tooled = Rig { robot: robot.with_tool(sim::robots::tool_offset(len)), ..rig };
+        put(
+            "tool-train.csv",
+            &samples_csv::write(&tooled.random(&mut rng, a.tool_samples).samples, n, cams),
+        )?;
+        put("tool-test.csv", &samples_csv::write(&tooled.random(&mut rng, a.test).samples, n, cams))?;
+        written.extend(["tool-train.csv", "tool-test.csv"]);
+    }
+    eprintln!(
+        "{}: {} training, {} test samples; wrote {} in {}",
+        robot.name,
+        train.len(),
+        test.len(),
+        written.join(", "),
+        a.out_dir.display()
+    );
+    Ok(())
+}
