@@ -25,6 +25,57 @@ pub struct Options {
     pub loss_2d: Loss,
     /// Run the full kinematic + visual refinement when cameras and pixels are present.
     pub full_model: bool,
+    /// How far the given cameras may be off (their calibration's uncertainty). `Some` holds
+    /// the full-model refinement to them by a Gaussian prior, so the pixels refine the
+    /// cameras only where they carry information: without it the depth scale (focal length
+    /// against distance) is weakly observed from an arm's small workspace and the 3D fit
+    /// can drift while the 2D fit improves.
+    pub camera_prior: Option<CameraPrior>,
+}
+
+/// Standard deviations of a camera calibration, for `Options::camera_prior`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CameraPrior {
+    /// Relative, of fx and fy.
+    pub focal: f64,
+    /// Of skew, cx and cy (px).
+    pub pixel: f64,
+    /// Of k1 and k2.
+    pub distortion: f64,
+    /// Of each rotation component (rad).
+    pub rotation: f64,
+    /// Of each centre component (mm).
+    pub position: f64,
+}
+
+impl CameraPrior {
+    /// What a chessboard calibration typically achieves.
+    pub fn chessboard() -> Self {
+        CameraPrior { focal: 0.003, pixel: 1.0, distortion: 0.02, rotation: 5e-4, position: 0.5 }
+    }
+
+    /// Rows `S` of the prior `S·δ` over the model's parameters.
+    pub fn rows(&self, model: &Model) -> DMatrix<f64> {
+        let k = model.cameras.len();
+        let mut s = DMatrix::zeros(13 * k, model.dim());
+        for (c, cam) in model.cameras.iter().enumerate() {
+            let o = model.camera_offset(c);
+            let i = &cam.intrinsics;
+            let sigma = [
+                self.focal * i.fx,
+                self.focal * i.fy,
+                self.pixel,
+                self.pixel,
+                self.pixel,
+                self.distortion,
+                self.distortion,
+            ];
+            for (p, sd) in sigma.iter().chain(&[self.rotation; 3]).chain(&[self.position; 3]).enumerate() {
+                s[(13 * c + p, o + p)] = 1.0 / sd;
+            }
+        }
+        s
+    }
 }
 
 impl Default for Options {
@@ -35,6 +86,7 @@ impl Default for Options {
             loss_3d: Loss::Huber(3.0),
             loss_2d: Loss::Huber(2.0),
             full_model: true,
+            camera_prior: None,
         }
     }
 }
@@ -118,7 +170,8 @@ pub fn calibrate(
 
     let (readings, pixel_data) = pixel_observations(samples);
     if opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty() {
-        let (m, stage, report) = refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, None)?;
+        let prior = opts.camera_prior.map(|p| p.rows(&model));
+        let (m, stage, report) = refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, prior)?;
         model = m;
         stages.push(stage);
         covariance = report.full_covariance(model.dim());
@@ -255,12 +308,9 @@ fn run_stage<P: Problem>(
     let m = problem.residual_count();
     let free = pinned.iter().filter(|p| !**p).count();
     let observations = problem.robust_blocks().len();
-    if observations * block < free {
-        return Err(CalibError::TooFewObservations {
-            stage,
-            residuals: observations * block,
-            parameters: free,
-        });
+    // Prior rows count: they are information too.
+    if m < free {
+        return Err(CalibError::TooFewObservations { stage, residuals: m, parameters: free });
     }
     let mut r = DVector::zeros(m);
     let mut j = DMatrix::zeros(m, problem.dim());
@@ -345,7 +395,7 @@ fn validate(samples: &[Sample], joints: usize, cameras: Option<&[Camera]>) -> Re
 /// triangulated point whose views disagree (reprojection error over 3 px and over five
 /// times the median) is dropped: one camera saw something else, and a CPA circle would
 /// be bent by it.
-fn measured_points(samples: &[Sample], cameras: Option<&[Camera]>) -> Vec<Option<Vector3<f64>>> {
+pub fn measured_points(samples: &[Sample], cameras: Option<&[Camera]>) -> Vec<Option<Vector3<f64>>> {
     let triangulated: Vec<Option<(Vector3<f64>, f64)>> = samples
         .iter()
         .map(|s| {
@@ -372,7 +422,7 @@ fn measured_points(samples: &[Sample], cameras: Option<&[Camera]>) -> Vec<Option
 }
 
 /// Every sample's readings and every (sample, camera) pixel.
-fn pixel_observations(samples: &[Sample]) -> (Vec<Vec<f64>>, Vec<PixelObservation>) {
+pub fn pixel_observations(samples: &[Sample]) -> (Vec<Vec<f64>>, Vec<PixelObservation>) {
     let readings = samples.iter().map(|s| s.q.clone()).collect();
     let data = samples
         .iter()

@@ -29,6 +29,11 @@ pub struct FitArgs {
     /// Stop after the 3D refinement (no full-model refinement against pixels).
     #[arg(long)]
     no_full_model: bool,
+    /// Let the pixels move the cameras freely (the paper's method). By default the
+    /// full-model refinement holds them to the given calibration by a chessboard-grade
+    /// prior, which keeps the weakly observed depth scale from drifting.
+    #[arg(long)]
+    no_camera_prior: bool,
 }
 
 impl FitArgs {
@@ -39,6 +44,7 @@ impl FitArgs {
             loss_3d: huber(self.huber_mm),
             loss_2d: huber(self.huber_px),
             full_model: !self.no_full_model,
+            camera_prior: (!self.no_camera_prior).then(pipeline::CameraPrior::chessboard),
             ..Options::default()
         }
     }

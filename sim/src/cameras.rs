@@ -38,9 +38,10 @@ pub fn stereo_rig() -> Vec<Camera> {
     vec![left, right]
 }
 
-/// A "standard techniques" calibration of `truth`: every parameter off by a realistic
-/// error (focal lengths ~0.5 %, principal point ~2 px, distortion ~10 %, extrinsic
-/// rotation ~0.1°), as the paper's stereo system was before full-model learning.
+/// A "standard techniques" calibration of `truth`: every parameter off by the error a
+/// chessboard calibration typically leaves (focal lengths ~0.2 %, principal point
+/// ~0.5 px, distortion ~5 %, camera-2 rotation ~0.02°), which reconstructs a 28 mm
+/// square to about the paper's 1.66 mm before full-model learning.
 pub fn imperfect_calibration<R: Rng>(truth: &[Camera], rng: &mut R) -> Vec<Camera> {
     let n = |s: f64| Normal::new(0.0, s).unwrap();
     truth
@@ -49,16 +50,16 @@ pub fn imperfect_calibration<R: Rng>(truth: &[Camera], rng: &mut R) -> Vec<Camer
         .map(|(k, c)| {
             let mut cam = c.clone();
             let i = &mut cam.intrinsics;
-            i.fx *= 1.0 + n(0.005).sample(rng);
-            i.fy *= 1.0 + n(0.005).sample(rng);
-            i.cx += n(2.0).sample(rng);
-            i.cy += n(2.0).sample(rng);
-            i.k1 *= 1.0 + n(0.1).sample(rng);
-            i.k2 *= 1.0 + n(0.1).sample(rng);
+            i.fx *= 1.0 + n(0.002).sample(rng);
+            i.fy *= 1.0 + n(0.002).sample(rng);
+            i.cx += n(0.5).sample(rng);
+            i.cy += n(0.5).sample(rng);
+            i.k1 *= 1.0 + n(0.05).sample(rng);
+            i.k2 *= 1.0 + n(0.05).sample(rng);
             if k > 0 {
                 // Camera 1 defines the world frame; the others carry the stereo error.
                 let centre = c.centre();
-                let w = Vector3::new(n(0.002).sample(rng), n(0.002).sample(rng), n(0.002).sample(rng));
+                let w = Vector3::new(n(3e-4).sample(rng), n(3e-4).sample(rng), n(3e-4).sample(rng));
                 cam.rotation = so3_exp(&w) * c.rotation;
                 cam.translation = -(cam.rotation * centre);
             }

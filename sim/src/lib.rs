@@ -3,5 +3,6 @@
 //! deterministic from the caller's seeded RNG.
 
 pub mod cameras;
+pub mod experiments;
 pub mod robots;
 pub mod sampling;

@@ -1,0 +1,277 @@
+//! The paper's experiments (§IV) on the simulated Nico arm, each beside an *oracle*: the same
+//! solver on the same data started from the true parameters, the best any estimator can
+//! do. `docs/results.md` is generated from these by the `paper-results` binary.
+
+use crate::cameras::{imperfect_calibration, stereo_rig};
+use crate::robots::{nico_arm, tool_offset, Robot};
+use crate::sampling::{Dataset, Noise, Rig, Visibility};
+use calib::camera::Camera;
+use calib::model::Model;
+use calib::pipeline::{self, Calibration, Options};
+use calib::refine::PointObservation;
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// Mean and standard deviation over pooled test samples.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Stat {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+impl Stat {
+    pub fn of(values: &[f64]) -> Stat {
+        let n = values.len().max(1) as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+        Stat { mean, sd: var.sqrt() }
+    }
+}
+
+impl std::fmt::Display for Stat {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let p = f.precision().unwrap_or(2);
+        write!(f, "{:.p$} (SD {:.p$})", self.mean, self.sd)
+    }
+}
+
+/// Test errors of one estimate: 3D against the true position (mm), 2D against the detected
+/// pixels in both cameras (px).
+#[derive(Clone, Debug, Default)]
+pub struct Errors {
+    pub mm: Vec<f64>,
+    pub px: Vec<f64>,
+}
+
+impl Errors {
+    pub fn add(&mut self, model: &Model, test: &Dataset) {
+        for (s, x) in test.samples.iter().zip(&test.truth) {
+            self.mm.push((model.predict_point(&s.q) - x).norm());
+            if model.cameras.is_empty() {
+                continue;
+            }
+            let pred = model.predict_pixels(&s.q);
+            for (p, o) in pred.iter().zip(&s.pixels) {
+                if let (Some(p), Some(o)) = (p, o) {
+                    self.px.push((p - o).norm());
+                }
+            }
+        }
+    }
+
+    pub fn mm(&self) -> Stat {
+        Stat::of(&self.mm)
+    }
+
+    pub fn px(&self) -> Stat {
+        Stat::of(&self.px)
+    }
+}
+
+/// One estimate and its oracle, pooled over seeds.
+#[derive(Clone, Debug, Default)]
+pub struct Comparison {
+    pub ours: Errors,
+    pub oracle: Errors,
+}
+
+/// Experiment scale: seeds per experiment.
+#[derive(Clone, Copy, Debug)]
+pub struct Scale {
+    pub seeds: u64,
+}
+
+fn rig(robot: Robot, visibility: Visibility) -> Rig {
+    Rig { robot, cameras: stereo_rig(), noise: Noise::realistic(), visibility }
+}
+
+fn points(data: &[calib::samples::Sample], cams: Option<&[Camera]>) -> Vec<PointObservation> {
+    data.iter()
+        .zip(pipeline::measured_points(data, cams))
+        .filter_map(|(s, p)| p.map(|point| PointObservation { q: s.q.clone(), point }))
+        .collect()
+}
+
+/// The oracle of the 3D refinement: start from the truth, same data, pins and loss.
+fn oracle_3d(truth: &Robot, data: &[calib::samples::Sample], cams: Option<&[Camera]>) -> Model {
+    let opts = Options::default();
+    let pins = truth.chain.gauge_pins(opts.cpa.parallel_tolerance);
+    let (chain, _, _) =
+        pipeline::refine_points(&truth.chain, &points(data, cams), &pins, opts.loss_3d, "oracle")
+            .expect("the truth is identifiable");
+    Model { chain, cameras: cams.map(<[Camera]>::to_vec).unwrap_or_default() }
+}
+
+/// The oracle of the full-model refinement, from the true arm and the true cameras.
+fn oracle_full(truth: &Robot, cams: &[Camera], data: &[calib::samples::Sample], pins: &[String]) -> Model {
+    let opts = Options::default();
+    let model = Model { chain: truth.chain.clone(), cameras: cams.to_vec() };
+    let gauge = model.gauge_pins(opts.cpa.parallel_tolerance);
+    let user = calib::model::resolve_pins(&model.parameter_names(), pins).expect("known pins");
+    let pinned: Vec<bool> = gauge.iter().zip(&user).map(|(g, u)| *g || *u).collect();
+    let (readings, obs) = pipeline::pixel_observations(data);
+    pipeline::refine_pixels(&model, &readings, &obs, &pinned, opts.loss_2d, None).expect("identifiable").0
+}
+
+/// Fig. 3/4: Vicon-like tracker, CPA with `per_joint` poses per joint plus `random` random
+/// refinement poses; errors after CPA alone and after nonlinear refinement.
+pub struct TrackerRun {
+    pub cpa_points: usize,
+    pub random: usize,
+    pub cpa: Errors,
+    pub refined: Comparison,
+}
+
+pub fn tracker(scale: Scale, per_joint: usize, random: usize) -> TrackerRun {
+    let rig = rig(nico_arm(), Visibility::Tracker);
+    let mut run =
+        TrackerRun { cpa_points: 0, random, cpa: Errors::default(), refined: Comparison::default() };
+    for seed in 0..scale.seeds {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut train = rig.cpa(&mut rng, per_joint, per_joint > 2);
+        run.cpa_points = train.len();
+        train.extend(rig.random(&mut rng, random));
+        let test = rig.random(&mut rng, 100);
+        let cal = pipeline::calibrate(&train.samples, 4, None, &Options::default()).expect("calibrates");
+        let pts = pipeline::measured_points(&train.samples, None);
+        let cpa = calib::cpa::analyse(&train.samples, &pts, 4, &Options::default().cpa).expect("CPA");
+        run.cpa.add(&Model { chain: cpa.chain, cameras: vec![] }, &test);
+        run.refined.ours.add(&cal.model, &test);
+        run.refined.oracle.add(&oracle_3d(&rig.robot, &train.samples, None), &test);
+    }
+    run
+}
+
+/// §IV-B and Figs. 5–7: 60 CPA + 100 random training samples through the stereo pair,
+/// calibrated by "standard techniques" (i.e. imperfectly), 100 test samples.
+#[derive(Default)]
+pub struct StereoRun {
+    pub kinematic: Comparison,
+    pub full: Comparison,
+    pub intrinsics_pinned: Comparison,
+    /// Full model held to the given cameras by their calibration uncertainty.
+    pub full_with_prior: Comparison,
+    /// Link lengths (upper arm, forearm) of each full-model estimate (mm).
+    pub links: Vec<[f64; 2]>,
+    /// Wall time of one `calibrate` (s), per seed.
+    pub seconds: Vec<f64>,
+}
+
+pub fn stereo(scale: Scale) -> StereoRun {
+    let rig = rig(nico_arm(), Visibility::AllCameras);
+    let mut run = StereoRun::default();
+    for seed in 0..scale.seeds {
+        let (train, test, cams) = stereo_data(&rig, seed);
+        let kin_opts = Options { full_model: false, ..Options::default() };
+        let kin = pipeline::calibrate(&train.samples, 4, Some(&cams), &kin_opts).expect("calibrates");
+        run.kinematic.ours.add(&kin.model, &test);
+        run.kinematic.oracle.add(&oracle_3d(&rig.robot, &train.samples, Some(&cams)), &test);
+        let t0 = std::time::Instant::now();
+        let full =
+            pipeline::calibrate(&train.samples, 4, Some(&cams), &Options::default()).expect("calibrates");
+        run.seconds.push(t0.elapsed().as_secs_f64());
+        run.full.ours.add(&full.model, &test);
+        run.full.oracle.add(&oracle_full(&rig.robot, &rig.cameras, &train.samples, &[]), &test);
+        run.links.push(link_lengths(&full.model));
+        let prior = Options { camera_prior: Some(pipeline::CameraPrior::chessboard()), ..Options::default() };
+        let fp = pipeline::calibrate(&train.samples, 4, Some(&cams), &prior).expect("calibrates");
+        run.full_with_prior.ours.add(&fp.model, &test);
+        let oracle_fp = oracle_full_prior(&rig.robot, &cams, &train.samples, &prior);
+        run.full_with_prior.oracle.add(&oracle_fp, &test);
+        let pinned = Options { pins: vec!["intrinsics".into()], ..Options::default() };
+        let ip = pipeline::calibrate(&train.samples, 4, Some(&cams), &pinned).expect("calibrates");
+        run.intrinsics_pinned.ours.add(&ip.model, &test);
+        let oracle_ip = oracle_full(
+            &rig.robot,
+            &cams_with_true_extrinsics(&cams, &rig.cameras),
+            &train.samples,
+            &["intrinsics".into()],
+        );
+        run.intrinsics_pinned.oracle.add(&oracle_ip, &test);
+    }
+    run
+}
+
+/// The oracle of the full model with a camera prior: the same problem (prior centred on
+/// the calibrated cameras the robot believes in) started from the true arm.
+fn oracle_full_prior(
+    truth: &Robot,
+    calibrated: &[Camera],
+    data: &[calib::samples::Sample],
+    opts: &Options,
+) -> Model {
+    let start = Model { chain: truth.chain.clone(), cameras: calibrated.to_vec() };
+    let pinned = start.gauge_pins(opts.cpa.parallel_tolerance);
+    let s = opts.camera_prior.expect("prior").rows(&start);
+    let (readings, obs) = pipeline::pixel_observations(data);
+    pipeline::refine_pixels(&start, &readings, &obs, &pinned, opts.loss_2d, Some(s)).expect("identifiable").0
+}
+
+/// With intrinsics pinned, the best reachable model keeps the imperfect intrinsics; its
+/// oracle starts from them with the true extrinsics.
+fn cams_with_true_extrinsics(calibrated: &[Camera], truth: &[Camera]) -> Vec<Camera> {
+    calibrated.iter().zip(truth).map(|(c, t)| Camera { intrinsics: c.intrinsics, ..t.clone() }).collect()
+}
+
+/// The stereo experiment's data for one seed: training set (60 CPA + 100 random), test set
+/// and the imperfectly calibrated cameras the robot starts with.
+pub fn stereo_data(rig: &Rig, seed: u64) -> (Dataset, Dataset, Vec<Camera>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut train = rig.cpa(&mut rng, 15, false);
+    train.extend(rig.random(&mut rng, 100));
+    let test = rig.random(&mut rng, 100);
+    let cams = imperfect_calibration(&rig.cameras, &mut rng);
+    (train, test, cams)
+}
+
+/// Shoulder→elbow and elbow→end-effector distances, as measured on the real robot: the
+/// shoulder is where axes 1 and 2 (nearly) meet, the elbow where axes 3 and 4 do.
+pub fn link_lengths(model: &Model) -> [f64; 2] {
+    let f = model.chain.frames(&[0.0; 4]);
+    let axis = |i: usize| (f.frames[i].translation, f.frames[i].rotation.column(2).into_owned());
+    let meet = |a: (Vector3<f64>, Vector3<f64>), b: (Vector3<f64>, Vector3<f64>)| {
+        let w = a.0 - b.0;
+        let (u, v) = (a.1, b.1);
+        let bb = u.dot(&v);
+        let den = 1.0 - bb * bb;
+        let s = (bb * v.dot(&w) - u.dot(&w)) / den;
+        let t = (v.dot(&w) - bb * u.dot(&w)) / den;
+        0.5 * (a.0 + u * s + b.0 + v * t)
+    };
+    let shoulder = meet(axis(0), axis(1));
+    let elbow = meet(axis(2), axis(3));
+    [(elbow - shoulder).norm(), (f.end_effector - elbow).norm()]
+}
+
+/// §IV-D: the fully trained stereo model retrained with a 100 mm screwdriver in the hand
+/// from `samples` random poses; test on 100 tool poses.
+pub struct ToolRun {
+    pub samples: usize,
+    pub before: Errors,
+    pub adapted: Comparison,
+}
+
+pub fn tool(scale: Scale, samples: usize) -> ToolRun {
+    let rig = rig(nico_arm(), Visibility::AllCameras);
+    let mut run = ToolRun { samples, before: Errors::default(), adapted: Comparison::default() };
+    for seed in 0..scale.seeds {
+        let (train, _, cams) = stereo_data(&rig, seed);
+        let cal: Calibration =
+            pipeline::calibrate(&train.samples, 4, Some(&cams), &Options::default()).expect("calibrates");
+        let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
+        let mut rng = ChaCha8Rng::seed_from_u64(1000 + seed);
+        let new = tooled.random(&mut rng, samples);
+        let test = tooled.random(&mut rng, 100);
+        run.before.add(&cal.model, &test);
+        let adapted = pipeline::adapt(&cal.model, cal.covariance.as_ref(), &new.samples, &Options::default())
+            .expect("adapts");
+        run.adapted.ours.add(&adapted.model, &test);
+        // Oracle: the same adaptation started from the true tooled arm and true cameras.
+        let truth = Model { chain: tooled.robot.chain.clone(), cameras: tooled.cameras.clone() };
+        let oracle = pipeline::adapt(&truth, cal.covariance.as_ref(), &new.samples, &Options::default())
+            .expect("adapts");
+        run.adapted.oracle.add(&oracle.model, &test);
+    }
+    run
+}
