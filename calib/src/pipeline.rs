@@ -338,7 +338,8 @@ fn run_stage<P: Problem>(
 }
 
 /// Square root of the prior information over the free parameters a grip does not touch:
-/// the marginal covariance of those parameters, inverted.
+/// the marginal covariance of those parameters, inverted. Parameters the earlier fit did
+/// not estimate (zero variance) get no prior.
 fn prior_information(cov: &DMatrix<f64>, pinned: &[bool], released: &[usize]) -> Option<DMatrix<f64>> {
     let dim = cov.nrows();
     let keep: Vec<usize> =
@@ -346,7 +347,11 @@ fn prior_information(cov: &DMatrix<f64>, pinned: &[bool], released: &[usize]) ->
     if keep.is_empty() {
         return None;
     }
-    let marginal = DMatrix::from_fn(keep.len(), keep.len(), |a, b| cov[(keep[a], keep[b])]);
+    // Floor (σ ≥ 1e-5 mm or rad): a fit to exact data reports zero covariance, which as a
+    // prior would be infinitely stiff and numerically singular.
+    let marginal = DMatrix::from_fn(keep.len(), keep.len(), |a, b| {
+        cov[(keep[a], keep[b])] + if a == b { 1e-10 } else { 0.0 }
+    });
     let info = marginal.cholesky()?.inverse();
     let l = info.cholesky()?.l();
     let mut s = DMatrix::zeros(keep.len(), dim);

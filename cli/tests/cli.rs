@@ -1,0 +1,168 @@
+//! The `ecoself` binary end to end: simulate → calibrate → predict → adapt round trips, and
+//! every class of bad input failing with a message that names the place, a non-zero exit
+//! and no output file.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn ecoself(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ecoself")).args(args).output().expect("runs")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ecoself-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+fn ok(out: Output) -> String {
+    assert!(out.status.success(), "failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Fails, says `needle` on stderr, and leaves no `out` file.
+fn fails(out: Output, needle: &str, output: &Path) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "should fail: {needle}");
+    assert!(err.contains(needle), "stderr `{err}` should contain `{needle}`");
+    assert!(!output.exists(), "no partial output on failure");
+}
+
+fn read_csv(p: &Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(p).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().split(',').map(String::from).collect();
+    (header, lines.map(|l| l.split(',').map(String::from).collect()).collect())
+}
+
+#[test]
+fn exact_round_trip_predicts_the_test_set() {
+    let d = tmp("exact");
+    ok(ecoself(&["simulate", "--exact", "--out-dir", s(&d), "--tool-mm", "100", "--tool-samples", "8"]));
+    let model = d.join("model.json");
+    let report = ok(ecoself(&[
+        "calibrate",
+        "--samples",
+        s(&d.join("train.csv")),
+        "--cameras",
+        s(&d.join("cameras.json")),
+        "--out",
+        s(&model),
+    ]));
+    assert!(report.contains("full-model refinement") && report.contains("joint4.gear"), "{report}");
+    let pred = d.join("pred.csv");
+    ok(ecoself(&["predict", "--model", s(&model), "--samples", s(&d.join("test.csv")), "--out", s(&pred)]));
+    let (header, rows) = read_csv(&pred);
+    assert_eq!(header, ["x", "y", "z", "u1", "v1", "u2", "v2"]);
+    let (theader, trows) = read_csv(&d.join("test.csv"));
+    assert_eq!(rows.len(), trows.len());
+    let col = |name: &str| theader.iter().position(|h| h == name).unwrap();
+    for (p, t) in rows.iter().zip(&trows) {
+        for (k, name) in ["u1", "v1", "u2", "v2"].iter().enumerate() {
+            let (a, b): (f64, f64) = (p[3 + k].parse().unwrap(), t[col(name)].parse().unwrap());
+            assert!((a - b).abs() < 1e-4, "{name}: predicted {a}, observed {b}");
+        }
+    }
+    let adapted = d.join("model2.json");
+    let out = ok(ecoself(&[
+        "adapt",
+        "--model",
+        s(&model),
+        "--samples",
+        s(&d.join("tool-train.csv")),
+        "--out",
+        s(&adapted),
+    ]));
+    assert!(out.contains("tool"), "{out}");
+    let pred2 = d.join("pred2.csv");
+    ok(ecoself(&[
+        "predict",
+        "--model",
+        s(&adapted),
+        "--samples",
+        s(&d.join("tool-test.csv")),
+        "--out",
+        s(&pred2),
+    ]));
+    let (_, rows) = read_csv(&pred2);
+    let (_, trows) = read_csv(&d.join("tool-test.csv"));
+    for (p, t) in rows.iter().zip(&trows) {
+        let (a, b): (f64, f64) = (p[3].parse().unwrap(), t[col("u1")].parse().unwrap());
+        assert!((a - b).abs() < 1e-3, "after adaptation: predicted u1 {a}, observed {b}");
+    }
+    let model2 = std::fs::read_to_string(&adapted).unwrap();
+    assert!(model2.contains("\"version\": 1") && model2.contains("\"parent_version\": 0"));
+}
+
+#[test]
+fn tracker_data_calibrates_without_cameras() {
+    let d = tmp("tracker");
+    ok(ecoself(&[
+        "simulate",
+        "--robot",
+        "random",
+        "--joints",
+        "5",
+        "--sensor",
+        "tracker",
+        "--out-dir",
+        s(&d),
+    ]));
+    let report =
+        ok(ecoself(&["calibrate", "--samples", s(&d.join("train.csv")), "--out", s(&d.join("m.json"))]));
+    assert!(report.contains("3D refinement") && !report.contains("full-model"), "{report}");
+}
+
+#[test]
+fn bad_input_is_refused_with_its_place() {
+    let d = tmp("bad");
+    ok(ecoself(&["simulate", "--out-dir", s(&d), "--cpa-per-joint", "4", "--random", "10", "--test", "5"]));
+    let train = std::fs::read_to_string(d.join("train.csv")).unwrap();
+    let cams = s(&d.join("cameras.json")).to_string();
+    let out = d.join("out.json");
+    let write = |name: &str, text: &str| {
+        let p = d.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let calib = |samples: &Path, cameras: &str, extra: &[&str]| {
+        let mut a = vec!["calibrate", "--samples", s(samples), "--cameras", cameras, "--out", s(&out)];
+        a.extend_from_slice(extra);
+        ecoself(&a)
+    };
+    // Malformed row: a word where a reading belongs, on line 3.
+    let mut lines: Vec<String> = train.lines().map(String::from).collect();
+    let mut cells: Vec<String> = lines[2].split(',').map(String::from).collect();
+    cells[2] = "abc".into();
+    lines[2] = cells.join(",");
+    let p = write("malformed.csv", &(lines.join("\n") + "\n"));
+    fails(calib(&p, &cams, &[]), "malformed.csv: line 3, column `q2`: not a number", &out);
+    // NaN pixel.
+    let mut lines: Vec<String> = train.lines().map(String::from).collect();
+    let mut cells: Vec<String> = lines[4].split(',').map(String::from).collect();
+    let last = cells.len() - 1;
+    cells[last] = "NaN".into();
+    lines[4] = cells.join(",");
+    let p = write("nan.csv", &(lines.join("\n") + "\n"));
+    fails(calib(&p, &cams, &[]), "line 5, column `v2`: not a finite number", &out);
+    // Config typo: an unknown pin.
+    fails(calib(&d.join("train.csv"), &cams, &["--pin", "intrinsic"]), "unknown pin `intrinsic`", &out);
+    // A distortion model ecoself cannot represent.
+    let k3 = std::fs::read_to_string(&cams).unwrap().replace("\"k2\"", "\"k3\": 0.01, \"k2\"");
+    let p3 = write("k3.json", &k3);
+    fails(calib(&d.join("train.csv"), s(&p3), &[]), "unknown field `k3`", &out);
+    // Data that cannot identify a parameter: joint 2 never moved on its arc.
+    let still: String = train.lines().filter(|l| !l.starts_with("arc2,")).map(|l| format!("{l}\n")).collect();
+    let p = write("still.csv", &still);
+    fails(calib(&p, &cams, &[]), "joint 2: CPA needs at least 2 arc poses", &out);
+    // A cameras file with fewer cameras than pixel columns.
+    let one = std::fs::read_to_string(&cams).unwrap();
+    let doc: Vec<&str> = one.split("},").collect();
+    let p1 = write("one.json", &(doc[0].to_string() + "}]}\n"));
+    fails(calib(&d.join("train.csv"), s(&p1), &[]), "pixel columns for 2 cameras", &out);
+}
