@@ -140,7 +140,7 @@ pub fn fit_arc(points: &[Vector3<f64>], readings: &[f64]) -> Result<Circle, Circ
         (sse, Circle { centre, normal, radius: scale })
     };
     // Coarse grid over the total arc angle, then golden-section refinement around the best.
-    let steps = 180usize;
+    let steps = 90usize;
     let at = |k: f64| std::f64::consts::TAU * k / steps as f64 / span;
     let best = (1..steps)
         .map(|k| (k, solve(at(k as f64)).0))
@@ -149,7 +149,7 @@ pub fn fit_arc(points: &[Vector3<f64>], readings: &[f64]) -> Result<Circle, Circ
         .0 as f64;
     let (mut lo, mut hi) = (at(best - 1.0), at(best + 1.0));
     let g = (5f64.sqrt() - 1.0) / 2.0;
-    for _ in 0..60 {
+    for _ in 0..40 {
         let (m1, m2) = (hi - g * (hi - lo), lo + g * (hi - lo));
         if solve(m1).0 < solve(m2).0 {
             hi = m2;

@@ -1,7 +1,7 @@
 //! Identifiability: what the data cannot determine, found before solving from the rank of
 //! the column-scaled Jacobian at the starting estimate, and named parameter by parameter.
 
-use nalgebra::{DMatrix, SymmetricEigen};
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
 /// A direction of parameter space the data does not constrain.
 #[derive(Clone, Debug, PartialEq)]
@@ -33,7 +33,26 @@ pub fn check(jacobian: &DMatrix<f64>, pinned: &[bool], names: &[String]) -> Resu
     for (k, &i) in free.iter().enumerate() {
         scaled.set_column(k, &(jacobian.column(i) / norms[k]));
     }
-    let eig = SymmetricEigen::new(scaled.tr_mul(&scaled));
+    let scaled_t = scaled.transpose();
+    let normal = &scaled_t * &scaled;
+    // Fast path: a Cholesky factor and a few inverse-iteration steps bound the smallest
+    // eigenvalue; only a (nearly) singular matrix pays for the eigen-decomposition that
+    // names the parameters involved. The trace (the dimension, as columns have unit norm)
+    // stands in for the largest eigenvalue, to within that factor.
+    let n = normal.nrows();
+    if let Some(ch) = normal.clone().cholesky() {
+        let mut v = DVector::from_element(n, 1.0 / (n as f64).sqrt());
+        let mut growth = 0.0;
+        for _ in 0..8 {
+            let w = ch.solve(&v);
+            growth = w.norm();
+            v = w / growth;
+        }
+        if 1.0 / growth > RANK_TOLERANCE * n as f64 {
+            return Ok(());
+        }
+    }
+    let eig = SymmetricEigen::new(normal);
     let max = eig.eigenvalues.iter().cloned().fold(0.0, f64::max);
     let (k, &min) =
         eig.eigenvalues.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).expect("free parameters");

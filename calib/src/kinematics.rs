@@ -171,9 +171,16 @@ impl Chain {
         ChainFrames { frames, angles, end_effector }
     }
 
-    /// End-effector position in the world frame (eq. 1).
+    /// End-effector position in the world frame (eq. 1). The estimators' hot path: composes
+    /// the links without keeping the intermediate frames.
     pub fn end_effector(&self, q: &[f64]) -> Vector3<f64> {
-        self.frames(q).end_effector
+        assert_eq!(q.len(), self.joints.len(), "one motor reading per joint");
+        let a = self
+            .joints
+            .iter()
+            .zip(q)
+            .fold(self.base, |a, (joint, &qi)| a.compose(&Pose::link(joint.angle(qi), joint)));
+        a.transform(&self.tool)
     }
 
     /// End-effector position and its Jacobian (3 × `dim`) w.r.t. a tangent step, written

@@ -75,6 +75,9 @@ pub struct Options {
     pub max_iterations: usize,
     /// Stop when an accepted step lowers the cost by less than this fraction.
     pub cost_tolerance: f64,
+    /// Stop when an accepted step lowers the cost by less than this fraction of the
+    /// residual variance per degree of freedom (statistically meaningless progress).
+    pub significance: f64,
     /// Stop when the scaled gradient's max-norm falls below this.
     pub gradient_tolerance: f64,
     /// Stop when the cost per residual falls below this (exact data).
@@ -89,6 +92,7 @@ impl Default for Options {
         Options {
             max_iterations: 200,
             cost_tolerance: 1e-12,
+            significance: 1e-6,
             gradient_tolerance: 1e-14,
             absolute_tolerance: 1e-28,
             initial_damping: 1e-4,
@@ -100,7 +104,7 @@ impl Default for Options {
 /// Why the solver stopped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Termination {
-    /// Relative cost decrease below `cost_tolerance`.
+    /// Cost decrease below `cost_tolerance` (relative) or `significance` (of σ̂²).
     CostConverged,
     /// Gradient below `gradient_tolerance`.
     GradientConverged,
@@ -267,7 +271,11 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
                 need_jacobian = true;
                 let old = cost;
                 cost = new_cost;
-                if actual <= opts.cost_tolerance * old {
+                // Converged when the decrease is negligible relative to the cost, or to the
+                // residual variance: a step that lowers the cost by a millionth of σ̂² moves
+                // the parameters by about a thousandth of their standard error.
+                let variance = 2.0 * old / (m.saturating_sub(nf)).max(1) as f64;
+                if actual <= opts.cost_tolerance * old || actual <= opts.significance * variance {
                     termination = Termination::CostConverged;
                 }
             } else {
@@ -300,21 +308,25 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
     report
 }
 
-/// Weighted normal equations over the free columns: `(JᵀWJ, JᵀWr)`.
+/// Weighted normal equations over the free columns: `(JᵀWJ, JᵀWr)`. Gathers the weighted
+/// free columns as rows of `Jᵀ` and multiplies through the blocked GEMM kernel (several
+/// times faster than `tr_mul`'s column dot products at these sizes).
 fn normal_equations(
     j: &DMatrix<f64>,
     r: &DVector<f64>,
     sqrt_w: &DVector<f64>,
     free: &[usize],
 ) -> (DMatrix<f64>, DVector<f64>) {
-    let m = j.nrows();
-    let nf = free.len();
+    let (m, nf) = (j.nrows(), free.len());
     let mut jf = DMatrix::zeros(m, nf);
-    for (k, &i) in free.iter().enumerate() {
-        jf.set_column(k, &j.column(i).component_mul(sqrt_w));
+    let (src, w) = (j.as_slice(), sqrt_w.as_slice());
+    for (dst, &col) in jf.as_mut_slice().chunks_exact_mut(m).zip(free) {
+        for ((d, &v), &wc) in dst.iter_mut().zip(&src[col * m..(col + 1) * m]).zip(w) {
+            *d = v * wc;
+        }
     }
-    let rw = r.component_mul(sqrt_w);
-    (jf.tr_mul(&jf), jf.tr_mul(&rw))
+    let jt = jf.transpose();
+    (&jt * &jf, &jt * r.component_mul(sqrt_w))
 }
 
 /// Fills the covariance and residual variance from the final Jacobian.
