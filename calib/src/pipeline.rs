@@ -171,7 +171,10 @@ pub fn calibrate(
     let (readings, pixel_data) = pixel_observations(samples);
     if opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty() {
         let prior = opts.camera_prior.map(|p| p.rows(&model));
-        let (m, stage, report) = refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, prior)?;
+        let stage =
+            if prior.is_some() { "full-model refinement (camera prior)" } else { "full-model refinement" };
+        let (m, stage, report) =
+            refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, prior, stage)?;
         model = m;
         stages.push(stage);
         covariance = report.full_covariance(model.dim());
@@ -221,10 +224,19 @@ pub fn adapt(
         stages.push(stage);
         cov = report.full_covariance(cdim).map(|c| embed(&c, model.dim()));
     } else if !pixel_data.is_empty() && !model.cameras.is_empty() {
-        let (m, stage, _) = refine_pixels(&model, &readings, &pixel_data, &only_tool, opts.loss_2d, None)?;
+        let (m, stage, _) =
+            refine_pixels(&model, &readings, &pixel_data, &only_tool, opts.loss_2d, None, "tool")?;
         model = m;
         stages.push(stage);
-        let (m, stage, report) = refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, prior)?;
+        let (m, stage, report) = refine_pixels(
+            &model,
+            &readings,
+            &pixel_data,
+            &pinned,
+            opts.loss_2d,
+            prior,
+            "all parameters (with prior)",
+        )?;
         model = m;
         stages.push(stage);
         cov = report.full_covariance(model.dim());
@@ -273,23 +285,17 @@ pub fn refine_pixels(
     pinned: &[bool],
     loss: Loss,
     prior: Option<DMatrix<f64>>,
+    stage: &'static str,
 ) -> Result<(Model, StageReport, Report), CalibError> {
     let names = model.parameter_names();
     let problem = ImageProblem { model: model.clone(), readings, data };
     match prior {
         None => {
-            let (p, st, rep) = run_stage(problem, pinned, &names, loss, "full-model refinement", 2)?;
+            let (p, st, rep) = run_stage(problem, pinned, &names, loss, stage, 2)?;
             Ok((p.model, st, rep))
         }
         Some(s) => {
-            let (p, st, rep) = run_stage(
-                WithPrior::new(problem, s),
-                pinned,
-                &names,
-                loss,
-                "full-model refinement (with prior)",
-                2,
-            )?;
+            let (p, st, rep) = run_stage(WithPrior::new(problem, s), pinned, &names, loss, stage, 2)?;
             Ok((p.inner.model, st, rep))
         }
     }

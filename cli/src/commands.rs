@@ -147,6 +147,67 @@ pub fn predict(a: PredictArgs) -> Result<()> {
 }
 
 #[derive(Args)]
+pub struct EvaluateArgs {
+    /// Model JSON.
+    #[arg(long)]
+    model: PathBuf,
+    /// Held-out samples with measurements (x,y,z and/or pixels).
+    #[arg(long)]
+    samples: PathBuf,
+}
+
+/// Mean, SD and max of a list, or `None` when empty.
+fn summary(v: &[f64]) -> Option<(f64, f64, f64)> {
+    if v.is_empty() {
+        return None;
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+    Some((mean, sd, v.iter().cloned().fold(0.0, f64::max)))
+}
+
+pub fn evaluate(a: EvaluateArgs) -> Result<()> {
+    let model = files::model(&a.model)?.calibration.model;
+    let file = files::samples(&a.samples)?;
+    if file.joints != model.chain.joint_count() {
+        bail!(
+            "{}: {} joint columns, the model has {} joints",
+            a.samples.display(),
+            file.joints,
+            model.chain.joint_count()
+        );
+    }
+    let mut mm = Vec::new();
+    let mut px = vec![Vec::new(); model.cameras.len()];
+    for s in &file.samples {
+        if let Some(x) = s.point {
+            mm.push((model.predict_point(&s.q) - x).norm());
+        }
+        for (c, (pred, seen)) in model.predict_pixels(&s.q).iter().zip(&s.pixels).enumerate() {
+            if let (Some(p), Some(o)) = (pred, seen) {
+                px[c].push((p - o).norm());
+            }
+        }
+    }
+    let line = |name: &str, unit: &str, v: &[f64]| match summary(v) {
+        Some((m, sd, max)) => {
+            println!("{name:<10} {m:>9.3} {unit} mean  (SD {sd:.3}, max {max:.3}, {} samples)", v.len())
+        }
+        None => println!("{name:<10} no measurements"),
+    };
+    line("3D", "mm", &mm);
+    for (c, v) in px.iter().enumerate() {
+        line(&format!("camera {}", c + 1), "px", v);
+    }
+    let all: Vec<f64> = px.concat();
+    if !model.cameras.is_empty() {
+        line("2D (all)", "px", &all);
+    }
+    Ok(())
+}
+
+#[derive(Args)]
 pub struct AdaptArgs {
     /// Model JSON to start from.
     #[arg(long)]

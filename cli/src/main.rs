@@ -23,6 +23,8 @@ enum Command {
     Calibrate(commands::CalibrateArgs),
     /// Predict end-effector position and pixels for the joint readings of a samples file.
     Predict(commands::PredictArgs),
+    /// Prediction errors of a model on held-out samples (3D where x,y,z are given; pixels).
+    Evaluate(commands::EvaluateArgs),
     /// Retrain an initialised model on new samples (tool use).
     Adapt(commands::AdaptArgs),
     /// Write sample and camera files from the simulated robot.
@@ -34,6 +36,7 @@ fn main() {
     let result = match cli.command {
         Command::Calibrate(a) => commands::calibrate(a),
         Command::Predict(a) => commands::predict(a),
+        Command::Evaluate(a) => commands::evaluate(a),
         Command::Adapt(a) => commands::adapt(a),
         Command::Simulate(a) => commands::simulate(a),
     };

@@ -111,7 +111,9 @@ fn oracle_full(truth: &Robot, cams: &[Camera], data: &[calib::samples::Sample], 
     let user = calib::model::resolve_pins(&model.parameter_names(), pins).expect("known pins");
     let pinned: Vec<bool> = gauge.iter().zip(&user).map(|(g, u)| *g || *u).collect();
     let (readings, obs) = pipeline::pixel_observations(data);
-    pipeline::refine_pixels(&model, &readings, &obs, &pinned, opts.loss_2d, None).expect("identifiable").0
+    pipeline::refine_pixels(&model, &readings, &obs, &pinned, opts.loss_2d, None, "oracle")
+        .expect("identifiable")
+        .0
 }
 
 /// Fig. 3/4: Vicon-like tracker, CPA with `per_joint` poses per joint plus `random` random
@@ -205,7 +207,9 @@ fn oracle_full_prior(
     let pinned = start.gauge_pins(opts.cpa.parallel_tolerance);
     let s = opts.camera_prior.expect("prior").rows(&start);
     let (readings, obs) = pipeline::pixel_observations(data);
-    pipeline::refine_pixels(&start, &readings, &obs, &pinned, opts.loss_2d, Some(s)).expect("identifiable").0
+    pipeline::refine_pixels(&start, &readings, &obs, &pinned, opts.loss_2d, Some(s), "oracle")
+        .expect("identifiable")
+        .0
 }
 
 /// With intrinsics pinned, the best reachable model keeps the imperfect intrinsics; its

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The simulated demo: a robot learns its arm and sharpens its stereo calibration from
+# watching its own end-effector, then grips a tool and re-learns. Runs the offline pipeline
+# (`ecoself`) on the simulated Nico arm and prints the errors beside the paper's.
+#   bash scripts/demo.sh [SEED]
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+seed="${1:-1}"
+say() { printf '\n\033[1m%s\033[0m\n' "$*"; }
+
+say "Building ecoself (release)…"
+cargo build --release -q -p ecoself-cli -p sim --bin ecoself --bin paper-results
+bin=target/release/ecoself
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+
+say "1. The robot moves: CPA arcs (one joint at a time) and random poses, seen by both cameras"
+"$bin" simulate --seed "$seed" --out-dir "$work" --tool-mm 100 --tool-samples 20
+
+say "2. Learning the body model from scratch (CPA → offset/gear → 3D LM → full-model LM)"
+"$bin" calibrate --samples "$work/train.csv" --cameras "$work/cameras.json" --out "$work/model.json" | head -3
+
+say "3. Predicting 100 unseen poses (pixels in both cameras; paper: 2.93 px)"
+"$bin" evaluate --model "$work/model.json" --samples "$work/test.csv" | tail -1
+
+say "4. A 100 mm screwdriver is gripped: the old model no longer fits"
+"$bin" evaluate --model "$work/model.json" --samples "$work/tool-test.csv" | tail -1
+
+say "5. Re-learning from 20 samples with the tool (paper: 52 samples, 4.69 px)"
+"$bin" adapt --model "$work/model.json" --samples "$work/tool-train.csv" --out "$work/model-tool.json" | head -2
+"$bin" evaluate --model "$work/model-tool.json" --samples "$work/tool-test.csv" | tail -1
+
+say "6. Every experiment of the paper, 5 seeds each, beside the paper and the oracle"
+target/release/paper-results --seeds 5 --out "$work/docs"
+grep -E '^\| (kinematic|full|shoulder|elbow|52 )' "$work/docs/results.md"
+say "Done. The full tables (20 seeds) are in docs/results.md."
