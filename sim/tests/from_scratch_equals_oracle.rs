@@ -1,0 +1,74 @@
+//! With realistic noise, calibrating from nothing must reach what the same solver reaches
+//! from the true parameters (the oracle): no local minimum, no premature stop, on the
+//! paper's arm through stereo and on random robots with a tracker.
+
+use calib::pipeline::{calibrate, Options};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sim::experiments::{self, Errors, Scale};
+use sim::robots::{random_robot, AxisRelation};
+use sim::sampling::{Noise, Rig, Visibility};
+
+fn agree(name: &str, ours: &Errors, oracle: &Errors) {
+    let (a, b) = (ours.mm().mean, oracle.mm().mean);
+    assert!(a <= 1.05 * b + 0.01, "{name}: from scratch {a:.4} mm vs oracle {b:.4} mm");
+    if !ours.px.is_empty() {
+        let (a, b) = (ours.px().mean, oracle.px().mean);
+        assert!(a <= 1.05 * b + 0.01, "{name}: from scratch {a:.4} px vs oracle {b:.4} px");
+    }
+}
+
+#[test]
+fn stereo_experiment_matches_the_oracle() {
+    let run = experiments::stereo(Scale { seeds: 8 });
+    agree("kinematic", &run.kinematic.ours, &run.kinematic.oracle);
+    agree("full model", &run.full.ours, &run.full.oracle);
+    agree("full model, camera prior", &run.full_with_prior.ours, &run.full_with_prior.oracle);
+    agree("intrinsics pinned", &run.intrinsics_pinned.ours, &run.intrinsics_pinned.oracle);
+    // And it beats the paper's figures: 2.93 px (full model) and 2.92 mm (kinematic).
+    assert!(run.full.ours.px().mean < 2.93, "2D {}", run.full.ours.px().mean);
+    assert!(run.full_with_prior.ours.mm().mean < 2.92, "3D {}", run.full_with_prior.ours.mm().mean);
+}
+
+#[test]
+fn random_robots_with_tracker_match_the_oracle() {
+    use AxisRelation::*;
+    let layouts: [&[AxisRelation]; 5] = [
+        &[General, Intersecting],
+        &[Parallel, Intersecting, General],
+        &[NearlyParallel, General, Intersecting, Parallel],
+        &[Intersecting, General, NearlyParallel, General, Intersecting],
+        &[General, Parallel, Intersecting, General, NearlyParallel, Intersecting],
+    ];
+    for (k, layout) in layouts.iter().enumerate() {
+        for seed in 0..3u64 {
+            let mut rng = ChaCha8Rng::seed_from_u64(500 + 10 * k as u64 + seed);
+            let robot = random_robot(&mut rng, layout);
+            let n = robot.chain.joint_count();
+            let rig = Rig {
+                robot: robot.clone(),
+                cameras: vec![],
+                noise: Noise::realistic(),
+                visibility: Visibility::Tracker,
+            };
+            let mut train = rig.cpa(&mut rng, 10, true);
+            train.extend(rig.random(&mut rng, 100));
+            let test = rig.random(&mut rng, 100);
+            let cal = calibrate(&train.samples, n, None, &Options::default())
+                .unwrap_or_else(|e| panic!("{n} joints: {e}"));
+            let opts = Options::default();
+            let pins = robot.chain.gauge_pins(opts.cpa.parallel_tolerance);
+            let data: Vec<_> = train
+                .samples
+                .iter()
+                .map(|s| calib::refine::PointObservation { q: s.q.clone(), point: s.point.unwrap() })
+                .collect();
+            let (oracle, _, _) =
+                calib::pipeline::refine_points(&robot.chain, &data, &pins, opts.loss_3d, "oracle").unwrap();
+            let (mut ours, mut best) = (Errors::default(), Errors::default());
+            ours.add(&cal.model, &test);
+            best.add(&calib::model::Model { chain: oracle, cameras: vec![] }, &test);
+            agree(&format!("{n} joints {layout:?} seed {seed}"), &ours, &best);
+        }
+    }
+}
