@@ -2,6 +2,7 @@
 pub mod camera;
 pub mod circle;
 pub mod cpa;
+pub mod drift;
 pub mod formats;
 pub mod identify;
 pub mod kinematics;
@@ -11,3 +12,4 @@ pub mod pipeline;
 pub mod refine;
 pub mod samples;
 pub mod triangulate;
+pub mod uncertainty;

@@ -183,7 +183,7 @@ impl<P: Problem> Problem for WithPrior<P> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::camera::{Camera, Intrinsics};
     use crate::kinematics::{so3_exp, Joint, Pose};
