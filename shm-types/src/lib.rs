@@ -1,1 +1,41 @@
-//! shm-types (see `docs/architecture.md`).
+//! Shared-memory payloads between `ecoselfd` and the processes around it (camera pipelines,
+//! controllers, tools).
+//!
+//! Every type here is `#[repr(C)]`, fixed-size and free of pointers, so iceoryx2 can hand it
+//! across processes without copying, and so the C header `include/ecoself_shm.h` (checked
+//! field by field against these definitions in `tests/c_header.rs`) and iceoryx2's Python
+//! `ctypes` bindings describe the same bytes. All padding is explicit (`reserved*` fields,
+//! always zero) so the layout does not depend on a compiler's padding rules.
+//!
+//! Conventions, fixed for every payload:
+//! - units are millimetres, radians, pixels and nanoseconds;
+//! - every timestamp the daemon compares is CLOCK_MONOTONIC nanoseconds (CAN receive times
+//!   are converted to it at the driver edge); the only CLOCK_REALTIME field is
+//!   [`ModelSnapshot::created_realtime_ns`], which is for humans;
+//! - "unknown" floating-point values (an absent pixel sigma, the standard deviation of a
+//!   pinned parameter) are NaN;
+//! - each payload starts with `format_version` = [`FORMAT_VERSION`]; a reader refuses a
+//!   payload with another version rather than misreading it.
+//!
+//! The layout is documented in `docs/io.md`.
+
+mod detections;
+mod model;
+mod prediction;
+mod services;
+mod status;
+
+pub use detections::{CameraDetections, Marker};
+pub use model::{model_flags, BaseTransform, CameraParams, FitStats, JointParams, ModelSnapshot};
+pub use prediction::{PixelPrediction, PredictionReply, PredictionRequest, PredictionStatus};
+pub use services::service_names;
+pub use status::{DaemonState, DaemonStatus, InputCounters};
+
+/// Layout version carried in every payload; bump it on any layout change.
+pub const FORMAT_VERSION: u32 = 1;
+/// Most revolute joints a kinematic chain may have.
+pub const MAX_JOINTS: usize = 16;
+/// Most cameras a model may have.
+pub const MAX_CAMERAS: usize = 4;
+/// Most markers one camera frame may report.
+pub const MAX_MARKERS: usize = 64;

@@ -1,0 +1,134 @@
+//! Daemon status: what `ecoselfd` is doing and what it has rejected.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::{FitStats, FORMAT_VERSION};
+
+/// The daemon's state machine (see `docs/architecture.md`).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DaemonState {
+    /// No model and no samples yet.
+    Uninitialised = 0,
+    /// Gathering samples for a first calibration.
+    Collecting = 1,
+    /// A model was fitted and published.
+    Calibrated = 2,
+    /// Checking new samples against the active model.
+    Monitoring = 3,
+    /// Residuals have drifted away from the active model.
+    Drift = 4,
+    /// Re-estimating after drift.
+    Adapting = 5,
+    /// A re-estimated model has just been promoted to active.
+    Promoted = 6,
+}
+
+impl DaemonState {
+    /// Decodes a raw state code; `None` for codes this library does not know.
+    pub fn from_code(code: u32) -> Option<Self> {
+        [
+            Self::Uninitialised,
+            Self::Collecting,
+            Self::Calibrated,
+            Self::Monitoring,
+            Self::Drift,
+            Self::Adapting,
+            Self::Promoted,
+        ]
+        .into_iter()
+        .find(|s| *s as u32 == code)
+    }
+}
+
+/// Counters of the daemon's input streams: what was accepted and, by reason, what was
+/// rejected. The drivers keep one of these each and the status carries their sum.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("ecoself::InputCounters")]
+pub struct InputCounters {
+    /// CAN frames decoded into joint readings.
+    pub can_decoded: u64,
+    /// CAN frames with a known id but the wrong length, or a non-data frame (RTR).
+    pub can_malformed: u64,
+    /// CAN frames whose id no joint mapping claims.
+    pub can_unknown_id: u64,
+    /// CAN error frames received (bus-off included).
+    pub can_error_frames: u64,
+    /// Bus-off conditions reported by error frames.
+    pub can_bus_off: u64,
+    /// Times the CAN socket was lost (interface down, removed, I/O error) and reopened.
+    pub can_reconnects: u64,
+    /// Camera frames accepted.
+    pub det_accepted: u64,
+    /// Camera frames with a wrong format version or too many markers.
+    pub det_malformed: u64,
+    /// Camera frames with a NaN or infinite pixel or sigma.
+    pub det_non_finite: u64,
+    /// Camera frames with a pixel outside the camera's image.
+    pub det_out_of_image: u64,
+    /// Camera frames from a camera the model does not have.
+    pub det_unknown_camera: u64,
+    /// Camera frames whose capture time is not after the camera's previous frame.
+    pub det_time_backwards: u64,
+    /// Camera frames whose capture time lies too far in the future.
+    pub det_time_future: u64,
+}
+
+impl InputCounters {
+    /// Field-wise sum, for aggregating several drivers.
+    pub fn add(&mut self, o: &Self) {
+        self.can_decoded += o.can_decoded;
+        self.can_malformed += o.can_malformed;
+        self.can_unknown_id += o.can_unknown_id;
+        self.can_error_frames += o.can_error_frames;
+        self.can_bus_off += o.can_bus_off;
+        self.can_reconnects += o.can_reconnects;
+        self.det_accepted += o.det_accepted;
+        self.det_malformed += o.det_malformed;
+        self.det_non_finite += o.det_non_finite;
+        self.det_out_of_image += o.det_out_of_image;
+        self.det_unknown_camera += o.det_unknown_camera;
+        self.det_time_backwards += o.det_time_backwards;
+        self.det_time_future += o.det_time_future;
+    }
+}
+
+/// Periodic status of the daemon.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("ecoself::DaemonStatus")]
+pub struct DaemonStatus {
+    /// [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// A [`DaemonState`] code.
+    pub state: u32,
+    /// Time of this status, CLOCK_MONOTONIC ns.
+    pub time_ns: u64,
+    /// Version of the model currently published (0 when none).
+    pub active_model_version: u64,
+    /// Samples (joint readings aligned with detections) formed since start.
+    pub samples_total: u64,
+    /// Samples currently held in the buffer.
+    pub samples_buffered: u64,
+    /// Input counters.
+    pub inputs: InputCounters,
+    /// Residuals of recent samples against the active model.
+    pub last_residuals: FitStats,
+}
+
+impl DaemonStatus {
+    /// A status in `state` with no counts.
+    pub fn new(state: DaemonState, time_ns: u64) -> Self {
+        Self {
+            format_version: FORMAT_VERSION,
+            state: state as u32,
+            time_ns,
+            active_model_version: 0,
+            samples_total: 0,
+            samples_buffered: 0,
+            inputs: InputCounters::default(),
+            last_residuals: FitStats::UNKNOWN,
+        }
+    }
+}

@@ -1,0 +1,303 @@
+//! Compiles `include/ecoself_shm.h` with the system C compiler and checks that every struct
+//! has the same size, alignment and field offsets as its Rust twin, that the constants and
+//! service names agree, and that each struct is labelled with its iceoryx2 type name.
+
+use std::fmt::Write as _;
+use std::mem::{align_of, offset_of, size_of};
+use std::path::PathBuf;
+use std::process::Command;
+
+use iceoryx2::prelude::ZeroCopySend;
+use shm_types::*;
+
+/// One checked struct: C name, iceoryx2 type name, and `(line, expected)` pairs, where `line`
+/// is the C expression printed and `expected` the Rust value.
+struct Layout {
+    c_name: &'static str,
+    type_name: &'static str,
+    checks: Vec<(String, usize)>,
+}
+
+macro_rules! layout {
+    ($rust:ty, $c:literal, [$($field:ident),* $(,)?]) => {{
+        let mut checks = vec![
+            (format!("sizeof({})", $c), size_of::<$rust>()),
+            (format!("_Alignof({})", $c), align_of::<$rust>()),
+        ];
+        $(checks.push((format!("offsetof({}, {})", $c, stringify!($field)), offset_of!($rust, $field)));)*
+        // SAFETY: type_name only returns the derive's string literal.
+        Layout { c_name: $c, type_name: unsafe { <$rust as ZeroCopySend>::type_name() }, checks }
+    }};
+}
+
+fn layouts() -> Vec<Layout> {
+    vec![
+        layout!(Marker, "ecoself_marker", [u, v, sigma_px, id, reserved]),
+        layout!(
+            CameraDetections,
+            "ecoself_camera_detections",
+            [
+                format_version,
+                camera_id,
+                frame_seq,
+                capture_time_ns,
+                n_markers,
+                reserved,
+                markers
+            ]
+        ),
+        layout!(
+            JointParams,
+            "ecoself_joint_params",
+            [d_mm, r_mm, alpha_rad, offset_rad, gear]
+        ),
+        layout!(
+            BaseTransform,
+            "ecoself_base_transform",
+            [rotation, translation_mm]
+        ),
+        layout!(
+            CameraParams,
+            "ecoself_camera_params",
+            [
+                width,
+                height,
+                fx,
+                fy,
+                skew,
+                cx,
+                cy,
+                k1,
+                k2,
+                rotation,
+                translation_mm,
+                intrinsics_sigma
+            ]
+        ),
+        layout!(
+            FitStats,
+            "ecoself_fit_stats",
+            [rms_3d_mm, rms_px, camera_rms_px]
+        ),
+        layout!(
+            ModelSnapshot,
+            "ecoself_model_snapshot",
+            [
+                format_version,
+                flags,
+                model_version,
+                parent_version,
+                created_realtime_ns,
+                samples_fitted,
+                samples_first_ns,
+                samples_last_ns,
+                n_joints,
+                n_cameras,
+                joints,
+                joints_sigma,
+                base,
+                base_sigma,
+                tool_mm,
+                tool_sigma_mm,
+                cameras,
+                fit
+            ]
+        ),
+        layout!(
+            PredictionRequest,
+            "ecoself_prediction_request",
+            [format_version, n_joints, request_id, q]
+        ),
+        layout!(
+            PixelPrediction,
+            "ecoself_pixel_prediction",
+            [u, v, sigma_u, sigma_v, visible, reserved]
+        ),
+        layout!(
+            PredictionReply,
+            "ecoself_prediction_reply",
+            [
+                format_version,
+                status,
+                request_id,
+                model_version,
+                n_cameras,
+                reserved,
+                xyz_mm,
+                xyz_cov_mm2,
+                cameras
+            ]
+        ),
+        layout!(
+            InputCounters,
+            "ecoself_input_counters",
+            [
+                can_decoded,
+                can_malformed,
+                can_unknown_id,
+                can_error_frames,
+                can_bus_off,
+                can_reconnects,
+                det_accepted,
+                det_malformed,
+                det_non_finite,
+                det_out_of_image,
+                det_unknown_camera,
+                det_time_backwards,
+                det_time_future
+            ]
+        ),
+        layout!(
+            DaemonStatus,
+            "ecoself_daemon_status",
+            [
+                format_version,
+                state,
+                time_ns,
+                active_model_version,
+                samples_total,
+                samples_buffered,
+                inputs,
+                last_residuals
+            ]
+        ),
+    ]
+}
+
+/// `(C macro, Rust value)` pairs.
+type IntConstants = Vec<(&'static str, u64)>;
+type StrConstants = Vec<(&'static str, &'static str)>;
+
+/// Integer and string constants the header must define as Rust does.
+fn constants() -> (IntConstants, StrConstants) {
+    let ints = vec![
+        ("ECOSELF_FORMAT_VERSION", u64::from(FORMAT_VERSION)),
+        ("ECOSELF_MAX_JOINTS", MAX_JOINTS as u64),
+        ("ECOSELF_MAX_CAMERAS", MAX_CAMERAS as u64),
+        ("ECOSELF_MAX_MARKERS", MAX_MARKERS as u64),
+        ("ECOSELF_MODEL_FLAG_FITTED", u64::from(model_flags::FITTED)),
+        (
+            "ECOSELF_MODEL_FLAG_CAMERAS_REFINED",
+            u64::from(model_flags::CAMERAS_REFINED),
+        ),
+        (
+            "ECOSELF_MODEL_FLAG_DRIFT_SUSPECTED",
+            u64::from(model_flags::DRIFT_SUSPECTED),
+        ),
+        ("ECOSELF_PREDICTION_OK", PredictionStatus::Ok as u64),
+        (
+            "ECOSELF_PREDICTION_NO_MODEL",
+            PredictionStatus::NoModel as u64,
+        ),
+        (
+            "ECOSELF_PREDICTION_WRONG_JOINT_COUNT",
+            PredictionStatus::WrongJointCount as u64,
+        ),
+        (
+            "ECOSELF_PREDICTION_NON_FINITE_INPUT",
+            PredictionStatus::NonFiniteInput as u64,
+        ),
+        (
+            "ECOSELF_PREDICTION_WRONG_FORMAT_VERSION",
+            PredictionStatus::WrongFormatVersion as u64,
+        ),
+        (
+            "ECOSELF_STATE_UNINITIALISED",
+            DaemonState::Uninitialised as u64,
+        ),
+        ("ECOSELF_STATE_COLLECTING", DaemonState::Collecting as u64),
+        ("ECOSELF_STATE_CALIBRATED", DaemonState::Calibrated as u64),
+        ("ECOSELF_STATE_MONITORING", DaemonState::Monitoring as u64),
+        ("ECOSELF_STATE_DRIFT", DaemonState::Drift as u64),
+        ("ECOSELF_STATE_ADAPTING", DaemonState::Adapting as u64),
+        ("ECOSELF_STATE_PROMOTED", DaemonState::Promoted as u64),
+    ];
+    let strings = vec![
+        ("ECOSELF_SERVICE_DETECTIONS", service_names::DETECTIONS),
+        ("ECOSELF_SERVICE_MODEL", service_names::MODEL),
+        (
+            "ECOSELF_SERVICE_MODEL_CHANGED",
+            service_names::MODEL_CHANGED,
+        ),
+        ("ECOSELF_SERVICE_PREDICT", service_names::PREDICT),
+        ("ECOSELF_SERVICE_STATUS", service_names::STATUS),
+    ];
+    (ints, strings)
+}
+
+fn header_path() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("include/ecoself_shm.h")
+}
+
+#[test]
+fn c_header_matches_rust_layout() {
+    let layouts = layouts();
+    let (ints, strings) = constants();
+
+    let mut src = String::from(
+        "#include <stdio.h>\n#include <stddef.h>\n#include \"ecoself_shm.h\"\nint main(void) {\n",
+    );
+    let mut expected = String::new();
+    for l in &layouts {
+        for (expr, value) in &l.checks {
+            writeln!(
+                src,
+                "  printf(\"%s %zu\\n\", \"{expr}\", (size_t)({expr}));"
+            )
+            .unwrap();
+            writeln!(expected, "{expr} {value}").unwrap();
+        }
+    }
+    for (name, value) in &ints {
+        writeln!(
+            src,
+            "  printf(\"%s %llu\\n\", \"{name}\", (unsigned long long)({name}));"
+        )
+        .unwrap();
+        writeln!(expected, "{name} {value}").unwrap();
+    }
+    for (name, value) in &strings {
+        writeln!(src, "  printf(\"%s %s\\n\", \"{name}\", {name});").unwrap();
+        writeln!(expected, "{name} {value}").unwrap();
+    }
+    src.push_str("  return 0;\n}\n");
+
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("c_header");
+    std::fs::create_dir_all(&dir).unwrap();
+    let c_file = dir.join("layout.c");
+    let exe = dir.join("layout");
+    std::fs::write(&c_file, &src).unwrap();
+    let include = header_path().parent().unwrap().to_path_buf();
+    let cc = Command::new("cc")
+        .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-I"])
+        .arg(&include)
+        .arg(&c_file)
+        .arg("-o")
+        .arg(&exe)
+        .output()
+        .expect("running cc (install a C compiler)");
+    assert!(
+        cc.status.success(),
+        "cc failed on the header:\n{}",
+        String::from_utf8_lossy(&cc.stderr)
+    );
+    let run = Command::new(&exe).output().unwrap();
+    assert!(run.status.success());
+    let actual = String::from_utf8(run.stdout).unwrap();
+    for (a, e) in actual.lines().zip(expected.lines()) {
+        assert_eq!(a, e, "C (left) and Rust (right) disagree");
+    }
+    assert_eq!(actual.lines().count(), expected.lines().count());
+}
+
+#[test]
+fn c_header_labels_each_struct_with_its_iceoryx2_type_name() {
+    let header = std::fs::read_to_string(header_path()).unwrap();
+    for l in layouts() {
+        let label = format!(
+            "/* type name \"{}\" */\ntypedef struct {} {{",
+            l.type_name, l.c_name
+        );
+        assert!(header.contains(&label), "header lacks `{label}`");
+    }
+}
