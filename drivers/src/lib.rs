@@ -1,1 +1,7 @@
-//! drivers (see `docs/architecture.md`).
+//! ecoselfd's I/O: SocketCAN joint encoders in, iceoryx2 camera detections in, the model,
+//! predictions and status out.
+//!
+//! Every timestamp leaving this crate is CLOCK_MONOTONIC nanoseconds ([`clock`]).
+
+pub mod can;
+pub mod clock;

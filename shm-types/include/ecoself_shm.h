@@ -177,7 +177,7 @@ typedef struct ecoself_input_counters {
     uint64_t can_unknown_id;
     uint64_t can_error_frames;
     uint64_t can_bus_off;
-    uint64_t can_reconnects;
+    uint64_t can_interruptions;
     uint64_t det_accepted;
     uint64_t det_malformed;
     uint64_t det_non_finite;

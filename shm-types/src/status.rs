@@ -57,8 +57,8 @@ pub struct InputCounters {
     pub can_error_frames: u64,
     /// Bus-off conditions reported by error frames.
     pub can_bus_off: u64,
-    /// Times the CAN socket was lost (interface down, removed, I/O error) and reopened.
-    pub can_reconnects: u64,
+    /// Times CAN input was interrupted: interface down or removed, or a socket error.
+    pub can_interruptions: u64,
     /// Camera frames accepted.
     pub det_accepted: u64,
     /// Camera frames with a wrong format version or too many markers.
@@ -83,7 +83,7 @@ impl InputCounters {
         self.can_unknown_id += o.can_unknown_id;
         self.can_error_frames += o.can_error_frames;
         self.can_bus_off += o.can_bus_off;
-        self.can_reconnects += o.can_reconnects;
+        self.can_interruptions += o.can_interruptions;
         self.det_accepted += o.det_accepted;
         self.det_malformed += o.det_malformed;
         self.det_non_finite += o.det_non_finite;

@@ -137,7 +137,7 @@ fn layouts() -> Vec<Layout> {
                 can_unknown_id,
                 can_error_frames,
                 can_bus_off,
-                can_reconnects,
+                can_interruptions,
                 det_accepted,
                 det_malformed,
                 det_non_finite,

@@ -1,0 +1,9 @@
+//! SocketCAN joint-encoder input: configuration, frame decoding and the socket driver.
+
+pub mod config;
+pub mod decode;
+pub mod socket;
+
+pub use config::{ByteOrder, CanConfig, ConfigError, Encoding, FieldMapping, JointSource};
+pub use decode::{FrameDecoder, JointReading, RawFrame, Rejection};
+pub use socket::CanEncoderDriver;

@@ -1,0 +1,266 @@
+//! The SocketCAN encoder driver: a raw CAN (or CAN FD) socket with kernel receive
+//! timestamps, kernel filters and error frames, that survives interface down/up and removal.
+//!
+//! - Timestamps: `SO_TIMESTAMPNS` (CLOCK_REALTIME, taken when the kernel queued the frame)
+//!   converted to CLOCK_MONOTONIC with [`RealtimeToMonotonic`].
+//! - Interface down (`ENETDOWN`): the socket stays bound to the interface and the kernel
+//!   resumes delivery when it comes back up, so the socket is kept; only frames sent while
+//!   it was down are lost.
+//! - Interface removed or any other socket error: the socket is dropped and reopened with
+//!   exponential back-off between `reconnect_min_ms` and `reconnect_max_ms`.
+//! - Bus-off arrives as an error frame and is counted; recovery is the controller's
+//!   (configure `restart-ms` on the interface).
+
+use std::io::{self, ErrorKind};
+use std::os::fd::{AsRawFd, RawFd};
+use std::time::{Duration, Instant, UNIX_EPOCH};
+
+use shm_types::InputCounters;
+use socketcan::{
+    id::ERR_MASK_ALL, CanFdSocket, CanFilter, CanSocket, EmbeddedFrame, Frame, Socket,
+    SocketOptions,
+};
+
+use super::config::{CanConfig, ConfigError};
+use super::decode::{FrameDecoder, JointReading, RawFrame, Rejection};
+use crate::clock::{monotonic_ns, RealtimeToMonotonic};
+
+/// Classic or FD socket, chosen by `CanConfig::fd`.
+enum CanSock {
+    Classic(CanSocket),
+    Fd(CanFdSocket),
+}
+
+impl CanSock {
+    fn open(config: &CanConfig, filters: &[(u32, u32)]) -> io::Result<Self> {
+        let filters: Vec<CanFilter> = filters
+            .iter()
+            .map(|&(id, mask)| CanFilter::new(id, mask))
+            .collect();
+        let filters = config.kernel_filter.then_some(filters.as_slice());
+        if config.fd {
+            let s = CanFdSocket::open(&config.interface)?;
+            configure(&s, filters)?;
+            Ok(CanSock::Fd(s))
+        } else {
+            let s = CanSocket::open(&config.interface)?;
+            configure(&s, filters)?;
+            Ok(CanSock::Classic(s))
+        }
+    }
+
+    /// One frame as (id word, payload copy) with its CLOCK_REALTIME receive time in ns.
+    fn read(&self) -> io::Result<(u32, [u8; 64], usize, Option<u64>)> {
+        let (id_word, data, ts) = match self {
+            CanSock::Classic(s) => {
+                let (f, ts) = s.read_frame_with_timestamps()?;
+                (f.id_word(), copy(f.data()), ts)
+            }
+            CanSock::Fd(s) => {
+                let (f, ts) = s.read_frame_with_timestamps()?;
+                (f.id_word(), copy(f.data()), ts)
+            }
+        };
+        let realtime = ts
+            .socket
+            .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+            .map(|d| d.as_nanos() as u64);
+        Ok((id_word, data.0, data.1, realtime))
+    }
+
+    fn raw_fd(&self) -> RawFd {
+        match self {
+            CanSock::Classic(s) => s.as_raw_fd(),
+            CanSock::Fd(s) => s.as_raw_fd(),
+        }
+    }
+}
+
+/// Non-blocking, SO_TIMESTAMPNS, all error classes, and the kernel filters when given.
+fn configure<S: Socket + SocketOptions>(s: &S, filters: Option<&[CanFilter]>) -> io::Result<()> {
+    s.set_recv_timestamp(true)?;
+    s.set_error_mask(ERR_MASK_ALL)?;
+    if let Some(f) = filters {
+        s.set_filters(f)?;
+    }
+    s.set_nonblocking(true)
+}
+
+fn copy(src: &[u8]) -> ([u8; 64], usize) {
+    let mut d = [0; 64];
+    let n = src.len().min(64);
+    d[..n].copy_from_slice(&src[..n]);
+    (d, n)
+}
+
+/// Waits until `fd` is readable (or has an error pending) or `timeout` passes.
+fn wait_readable(fd: RawFd, timeout: Duration) -> io::Result<bool> {
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+    // SAFETY: one valid pollfd for the duration of the call.
+    let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
+    match rc {
+        0 => Ok(false),
+        n if n > 0 => Ok(true),
+        _ => {
+            let e = io::Error::last_os_error();
+            if e.kind() == ErrorKind::Interrupted {
+                Ok(false)
+            } else {
+                Err(e)
+            }
+        }
+    }
+}
+
+/// Joint readings from a SocketCAN interface.
+pub struct CanEncoderDriver {
+    config: CanConfig,
+    decoder: FrameDecoder,
+    socket: Option<CanSock>,
+    clock: RealtimeToMonotonic,
+    counters: InputCounters,
+    backoff: Duration,
+    next_attempt: Instant,
+    last_rejection: Option<Rejection>,
+}
+
+impl CanEncoderDriver {
+    /// Validates `config`; the socket is opened by the first [`Self::poll`] (and reopened
+    /// by later ones after a failure), so a missing interface at start-up is not fatal.
+    pub fn new(config: CanConfig) -> Result<Self, ConfigError> {
+        let decoder = FrameDecoder::from_config(&config)?;
+        Ok(Self {
+            backoff: Duration::from_millis(config.reconnect_min_ms),
+            config,
+            decoder,
+            socket: None,
+            clock: RealtimeToMonotonic::new(),
+            counters: InputCounters::default(),
+            next_attempt: Instant::now(),
+            last_rejection: None,
+        })
+    }
+
+    /// The socket is open.
+    pub fn is_connected(&self) -> bool {
+        self.socket.is_some()
+    }
+
+    /// Counters of decoded and rejected frames and of interruptions.
+    pub fn counters(&self) -> InputCounters {
+        self.counters
+    }
+
+    /// The most recent rejection, for diagnostics.
+    pub fn last_rejection(&self) -> Option<Rejection> {
+        self.last_rejection
+    }
+
+    /// File descriptor to wait on (e.g. in an iceoryx2 WaitSet), while connected.
+    pub fn raw_fd(&self) -> Option<RawFd> {
+        self.socket.as_ref().map(CanSock::raw_fd)
+    }
+
+    /// Waits up to `timeout` for frames, decodes every frame queued and appends the
+    /// readings to `out`; returns the number of frames processed (decoded or rejected).
+    pub fn poll(&mut self, timeout: Duration, out: &mut Vec<JointReading>) -> usize {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let now = Instant::now();
+            if self.socket.is_none() && now >= self.next_attempt {
+                self.try_open();
+            }
+            let Some(fd) = self.raw_fd() else {
+                let wake = deadline.min(self.next_attempt);
+                if wake > now {
+                    std::thread::sleep(wake - now);
+                }
+                if Instant::now() >= deadline {
+                    return 0;
+                }
+                continue;
+            };
+            match wait_readable(fd, deadline.saturating_duration_since(now)) {
+                Ok(true) => {
+                    let n = self.drain(out);
+                    if n > 0 || Instant::now() >= deadline {
+                        return n;
+                    }
+                }
+                Ok(false) => return 0,
+                Err(e) => self.lost(e),
+            }
+        }
+    }
+
+    /// Reads every queued frame.
+    fn drain(&mut self, out: &mut Vec<JointReading>) -> usize {
+        let mut n = 0;
+        while let Some(sock) = &self.socket {
+            match sock.read() {
+                Ok((id_word, data, len, realtime)) => {
+                    let time_ns = match realtime {
+                        Some(rt) => self.clock.to_monotonic(rt),
+                        None => monotonic_ns(),
+                    };
+                    let frame = RawFrame::new(id_word, &data[..len], time_ns);
+                    match self.decoder.decode(&frame, out) {
+                        Ok(()) => self.counters.can_decoded += 1,
+                        Err(r) => {
+                            tracing::debug!(interface = %self.config.interface, "CAN frame skipped: {r}");
+                            r.count(&mut self.counters);
+                            self.last_rejection = Some(r);
+                        }
+                    }
+                    n += 1;
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    self.lost(e);
+                    break;
+                }
+            }
+        }
+        n
+    }
+
+    /// Handles a socket error: keep the socket through an interface down, reopen otherwise.
+    fn lost(&mut self, e: io::Error) {
+        self.counters.can_interruptions += 1;
+        if e.raw_os_error() == Some(libc::ENETDOWN) {
+            tracing::warn!(interface = %self.config.interface, "CAN interface down; waiting for it to come up");
+            return;
+        }
+        tracing::warn!(interface = %self.config.interface, "CAN socket lost ({e}); reconnecting");
+        self.socket = None;
+        self.backoff = Duration::from_millis(self.config.reconnect_min_ms);
+        self.next_attempt = Instant::now() + self.backoff;
+    }
+
+    fn try_open(&mut self) {
+        match CanSock::open(&self.config, &self.decoder.kernel_filters()) {
+            Ok(s) => {
+                tracing::info!(interface = %self.config.interface, "CAN socket open");
+                self.socket = Some(s);
+                self.clock = RealtimeToMonotonic::new();
+                self.backoff = Duration::from_millis(self.config.reconnect_min_ms);
+            }
+            Err(e) => {
+                tracing::warn!(
+                    interface = %self.config.interface,
+                    "cannot open CAN socket ({e}); retrying in {:?}",
+                    self.backoff
+                );
+                self.next_attempt = Instant::now() + self.backoff;
+                self.backoff =
+                    (self.backoff * 2).min(Duration::from_millis(self.config.reconnect_max_ms));
+            }
+        }
+    }
+}
