@@ -17,10 +17,7 @@ pub fn realtime_ns() -> u64 {
 }
 
 fn clock_ns(clock: libc::clockid_t) -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: `ts` is a valid, writable timespec; both clocks exist on every Linux.
     let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
     assert_eq!(rc, 0, "clock_gettime({clock}) failed");
@@ -43,10 +40,7 @@ impl RealtimeToMonotonic {
     /// Measures the current offset.
     pub fn new() -> Self {
         let (offset_ns, measured_at_ns) = Self::measure();
-        Self {
-            offset_ns,
-            measured_at_ns,
-        }
+        Self { offset_ns, measured_at_ns }
     }
 
     /// The offset as the midpoint of the tightest of a few monotonic–realtime–monotonic

@@ -23,16 +23,8 @@ fn arb_mapping() -> impl Strategy<Value = FieldMapping> {
                 byte_offset,
                 width,
                 signed,
-                byte_order: if big {
-                    ByteOrder::Big
-                } else {
-                    ByteOrder::Little
-                },
-                encoding: if f32_ {
-                    Encoding::F32
-                } else {
-                    Encoding::Integer
-                },
+                byte_order: if big { ByteOrder::Big } else { ByteOrder::Little },
+                encoding: if f32_ { Encoding::F32 } else { Encoding::Integer },
                 scale: 0.001,
                 offset_rad: 0.25,
                 unwrap_period: unwrap,

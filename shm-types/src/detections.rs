@@ -24,13 +24,7 @@ pub struct Marker {
 impl Marker {
     /// A marker at `(u, v)` with an unknown pixel sigma.
     pub fn new(id: u32, u: f64, v: f64) -> Self {
-        Self {
-            u,
-            v,
-            sigma_px: f64::NAN,
-            id,
-            reserved: 0,
-        }
+        Self { u, v, sigma_px: f64::NAN, id, reserved: 0 }
     }
 }
 

@@ -43,13 +43,8 @@ pub struct JointParams {
 
 impl JointParams {
     /// All five values NaN: the "unknown" standard deviation.
-    pub const UNKNOWN: Self = Self {
-        d_mm: f64::NAN,
-        r_mm: f64::NAN,
-        alpha_rad: f64::NAN,
-        offset_rad: f64::NAN,
-        gear: f64::NAN,
-    };
+    pub const UNKNOWN: Self =
+        Self { d_mm: f64::NAN, r_mm: f64::NAN, alpha_rad: f64::NAN, offset_rad: f64::NAN, gear: f64::NAN };
 }
 
 /// A rigid transform `X' = R·X + t`, `R` row-major.
@@ -65,10 +60,8 @@ pub struct BaseTransform {
 
 impl BaseTransform {
     /// The identity transform.
-    pub const IDENTITY: Self = Self {
-        rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        translation_mm: [0.0; 3],
-    };
+    pub const IDENTITY: Self =
+        Self { rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], translation_mm: [0.0; 3] };
 }
 
 /// Intrinsics, distortion and extrinsics of one camera.
@@ -137,11 +130,8 @@ pub struct FitStats {
 
 impl FitStats {
     /// No statistics yet.
-    pub const UNKNOWN: Self = Self {
-        rms_3d_mm: f64::NAN,
-        rms_px: f64::NAN,
-        camera_rms_px: [f64::NAN; MAX_CAMERAS],
-    };
+    pub const UNKNOWN: Self =
+        Self { rms_3d_mm: f64::NAN, rms_px: f64::NAN, camera_rms_px: [f64::NAN; MAX_CAMERAS] };
 }
 
 /// The model `ecoselfd` publishes: one immutable, versioned snapshot.
@@ -202,13 +192,8 @@ impl ModelSnapshot {
             samples_last_ns: 0,
             n_joints: 0,
             n_cameras: 0,
-            joints: [JointParams {
-                d_mm: 0.0,
-                r_mm: 0.0,
-                alpha_rad: 0.0,
-                offset_rad: 0.0,
-                gear: 1.0,
-            }; MAX_JOINTS],
+            joints: [JointParams { d_mm: 0.0, r_mm: 0.0, alpha_rad: 0.0, offset_rad: 0.0, gear: 1.0 };
+                MAX_JOINTS],
             joints_sigma: [JointParams::UNKNOWN; MAX_JOINTS],
             base: BaseTransform::IDENTITY,
             base_sigma: [f64::NAN; 6],

@@ -26,12 +26,7 @@ impl PredictionRequest {
         let n = q.len().min(MAX_JOINTS);
         let mut qs = [0.0; MAX_JOINTS];
         qs[..n].copy_from_slice(&q[..n]);
-        Self {
-            format_version: FORMAT_VERSION,
-            n_joints: n as u32,
-            request_id,
-            q: qs,
-        }
+        Self { format_version: FORMAT_VERSION, n_joints: n as u32, request_id, q: qs }
     }
 }
 
@@ -54,15 +49,9 @@ pub enum PredictionStatus {
 impl PredictionStatus {
     /// Decodes a raw status code; `None` for codes this library does not know.
     pub fn from_code(code: u32) -> Option<Self> {
-        [
-            Self::Ok,
-            Self::NoModel,
-            Self::WrongJointCount,
-            Self::NonFiniteInput,
-            Self::WrongFormatVersion,
-        ]
-        .into_iter()
-        .find(|s| *s as u32 == code)
+        [Self::Ok, Self::NoModel, Self::WrongJointCount, Self::NonFiniteInput, Self::WrongFormatVersion]
+            .into_iter()
+            .find(|s| *s as u32 == code)
     }
 }
 

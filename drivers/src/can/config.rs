@@ -188,23 +188,14 @@ pub struct ConfigError {
 }
 
 fn err(field: impl Into<String>, reason: impl Into<String>) -> ConfigError {
-    ConfigError {
-        field: field.into(),
-        reason: reason.into(),
-    }
+    ConfigError { field: field.into(), reason: reason.into() }
 }
 
 impl JointSource {
     /// The field mapping this source stands for (presets expand to their protocol's layout).
     pub fn mapping(&self) -> FieldMapping {
         match *self {
-            JointSource::Cia402 {
-                node_id,
-                tpdo,
-                byte_offset,
-                counts_per_rev,
-                offset_rad,
-            } => FieldMapping {
+            JointSource::Cia402 { node_id, tpdo, byte_offset, counts_per_rev, offset_rad } => FieldMapping {
                 id: 0x180 + 0x100 * (tpdo.saturating_sub(1)) + node_id,
                 extended: false,
                 byte_offset,
@@ -216,10 +207,7 @@ impl JointSource {
                 offset_rad,
                 unwrap_period: None,
             },
-            JointSource::Odrive {
-                node_id,
-                offset_rad,
-            } => FieldMapping {
+            JointSource::Odrive { node_id, offset_rad } => FieldMapping {
                 id: (node_id << 5) | 0x009,
                 extended: false,
                 byte_offset: 0,
@@ -238,23 +226,12 @@ impl JointSource {
     /// Checks the preset's own parameters; `at` is the entry's path.
     fn validate_preset(&self, at: &str) -> Result<(), ConfigError> {
         match *self {
-            JointSource::Cia402 {
-                node_id,
-                tpdo,
-                counts_per_rev,
-                ..
-            } => {
+            JointSource::Cia402 { node_id, tpdo, counts_per_rev, .. } => {
                 if !(1..=127).contains(&node_id) {
-                    return Err(err(
-                        format!("{at}.node_id"),
-                        format!("must be 1..=127, got {node_id}"),
-                    ));
+                    return Err(err(format!("{at}.node_id"), format!("must be 1..=127, got {node_id}")));
                 }
                 if !(1..=4).contains(&tpdo) {
-                    return Err(err(
-                        format!("{at}.tpdo"),
-                        format!("must be 1..=4, got {tpdo}"),
-                    ));
+                    return Err(err(format!("{at}.tpdo"), format!("must be 1..=4, got {tpdo}")));
                 }
                 if !(counts_per_rev.is_finite() && counts_per_rev > 0.0) {
                     return Err(err(
@@ -265,10 +242,7 @@ impl JointSource {
             }
             JointSource::Odrive { node_id, .. } => {
                 if node_id > 63 {
-                    return Err(err(
-                        format!("{at}.node_id"),
-                        format!("must be 0..=63, got {node_id}"),
-                    ));
+                    return Err(err(format!("{at}.node_id"), format!("must be 0..=63, got {node_id}")));
                 }
             }
             JointSource::Custom(_) => {}
@@ -280,11 +254,7 @@ impl JointSource {
 impl FieldMapping {
     /// Checks the mapping; `at` is its path, `max_len` the payload size of the socket.
     fn validate(&self, at: &str, max_len: usize) -> Result<(), ConfigError> {
-        let id_max = if self.extended {
-            EXTENDED_ID_MAX
-        } else {
-            STANDARD_ID_MAX
-        };
+        let id_max = if self.extended { EXTENDED_ID_MAX } else { STANDARD_ID_MAX };
         if self.id > id_max {
             return Err(err(
                 format!("{at}.id"),
@@ -303,10 +273,7 @@ impl FieldMapping {
                 ));
             }
             Encoding::F32 if self.width != 4 => {
-                return Err(err(
-                    format!("{at}.width"),
-                    format!("f32 is 4 bytes, got {}", self.width),
-                ));
+                return Err(err(format!("{at}.width"), format!("f32 is 4 bytes, got {}", self.width)));
             }
             _ => {}
         }
@@ -327,17 +294,11 @@ impl FieldMapping {
             ));
         }
         if !self.offset_rad.is_finite() {
-            return Err(err(
-                format!("{at}.offset_rad"),
-                format!("must be finite, got {}", self.offset_rad),
-            ));
+            return Err(err(format!("{at}.offset_rad"), format!("must be finite, got {}", self.offset_rad)));
         }
         if let Some(p) = self.unwrap_period {
             if !(p.is_finite() && p > 0.0) {
-                return Err(err(
-                    format!("{at}.unwrap_period"),
-                    format!("must be finite and > 0, got {p}"),
-                ));
+                return Err(err(format!("{at}.unwrap_period"), format!("must be finite and > 0, got {p}")));
             }
         }
         Ok(())
@@ -363,11 +324,7 @@ impl CanConfig {
         if self.interface.is_empty() || self.interface.len() >= libc::IFNAMSIZ {
             return Err(err(
                 "interface",
-                format!(
-                    "must be 1..{} characters, got {:?}",
-                    libc::IFNAMSIZ - 1,
-                    self.interface
-                ),
+                format!("must be 1..{} characters, got {:?}", libc::IFNAMSIZ - 1, self.interface),
             ));
         }
         if self.reconnect_min_ms == 0 || self.reconnect_min_ms > self.reconnect_max_ms {
@@ -382,10 +339,7 @@ impl CanConfig {
         if self.joints.is_empty() || self.joints.len() > MAX_JOINTS {
             return Err(err(
                 "joints",
-                format!(
-                    "must list 1..={MAX_JOINTS} joints, got {}",
-                    self.joints.len()
-                ),
+                format!("must list 1..={MAX_JOINTS} joints, got {}", self.joints.len()),
             ));
         }
         let max_len = if self.fd { FD_MAX_LEN } else { CLASSIC_MAX_LEN };
@@ -400,10 +354,7 @@ impl CanConfig {
                     && o.byte_range().start < m.byte_range().end
                     && m.byte_range().start < o.byte_range().end
             }) {
-                return Err(err(
-                    at,
-                    format!("reads the same bytes of id {:#x} as joints[{j}]", m.id),
-                ));
+                return Err(err(at, format!("reads the same bytes of id {:#x} as joints[{j}]", m.id)));
             }
             mappings.push(m);
         }
@@ -448,10 +399,7 @@ mod tests {
         let m = parse(PRESETS).unwrap().validate().unwrap();
         assert_eq!(m[0].id_word(), 0x185);
         assert_eq!(m[1].id_word(), 0x285);
-        assert_eq!(
-            (m[0].width, m[0].signed, m[0].encoding),
-            (4, true, Encoding::Integer)
-        );
+        assert_eq!((m[0].width, m[0].signed, m[0].encoding), (4, true, Encoding::Integer));
         assert!((m[0].scale - TAU / 4096.0).abs() < 1e-15);
         assert_eq!(m[2].id_word(), 3 << 5 | 0x9);
         assert_eq!((m[2].encoding, m[2].scale), (Encoding::F32, TAU));
@@ -461,10 +409,8 @@ mod tests {
     #[test]
     fn unknown_fields_are_refused_at_every_level() {
         assert!(parse("interface = \"can0\"\nbitrate = 1\njoints = []").is_err());
-        let e = parse(
-            "interface = \"can0\"\n[[joints]]\nprotocol = \"odrive\"\nnode_id = 1\nnodeid = 2",
-        )
-        .unwrap_err();
+        let e = parse("interface = \"can0\"\n[[joints]]\nprotocol = \"odrive\"\nnode_id = 1\nnodeid = 2")
+            .unwrap_err();
         assert!(e.to_string().contains("nodeid"), "{e}");
         let e = parse(
             "interface = \"can0\"\n[[joints]]\nprotocol = \"custom\"\nid = 1\nwidth = 2\nscale = 1.0\nsigned_ = true",
@@ -504,42 +450,22 @@ mod tests {
     #[test]
     fn validation_names_the_offending_field() {
         assert_eq!(field_of(&custom(|m| m.width = 9)), "joints[0].width");
-        assert_eq!(
-            field_of(&custom(|m| m.encoding = Encoding::F32)),
-            "joints[0].width"
-        );
-        assert_eq!(
-            field_of(&custom(|m| m.byte_offset = 7)),
-            "joints[0].byte_offset"
-        );
+        assert_eq!(field_of(&custom(|m| m.encoding = Encoding::F32)), "joints[0].width");
+        assert_eq!(field_of(&custom(|m| m.byte_offset = 7)), "joints[0].byte_offset");
         assert_eq!(field_of(&custom(|m| m.id = 0x800)), "joints[0].id");
         assert_eq!(field_of(&custom(|m| m.scale = 0.0)), "joints[0].scale");
-        assert_eq!(
-            field_of(&custom(|m| m.offset_rad = f64::NAN)),
-            "joints[0].offset_rad"
-        );
-        assert_eq!(
-            field_of(&custom(|m| m.unwrap_period = Some(-1.0))),
-            "joints[0].unwrap_period"
-        );
+        assert_eq!(field_of(&custom(|m| m.offset_rad = f64::NAN)), "joints[0].offset_rad");
+        assert_eq!(field_of(&custom(|m| m.unwrap_period = Some(-1.0))), "joints[0].unwrap_period");
         let mut c = custom(|m| {
             m.id = 0x1FFF_FFFF;
             m.extended = true
         });
         assert!(c.validate().is_ok());
         c.fd = true;
-        c.joints.push(JointSource::Odrive {
-            node_id: 64,
-            offset_rad: 0.0,
-        });
+        c.joints.push(JointSource::Odrive { node_id: 64, offset_rad: 0.0 });
         assert_eq!(field_of(&c), "joints[1].node_id");
-        c.joints[1] = JointSource::Cia402 {
-            node_id: 1,
-            tpdo: 5,
-            byte_offset: 0,
-            counts_per_rev: 1.0,
-            offset_rad: 0.0,
-        };
+        c.joints[1] =
+            JointSource::Cia402 { node_id: 1, tpdo: 5, byte_offset: 0, counts_per_rev: 1.0, offset_rad: 0.0 };
         assert_eq!(field_of(&c), "joints[1].tpdo");
         let mut c = custom(|_| {});
         c.interface = "a_very_long_ifname".into();
@@ -560,20 +486,12 @@ mod tests {
     #[test]
     fn overlapping_fields_of_one_frame_are_refused() {
         let mut c = custom(|_| {});
-        let JointSource::Custom(m) = c.joints[0].clone() else {
-            unreachable!()
-        };
-        c.joints.push(JointSource::Custom(FieldMapping {
-            byte_offset: 1,
-            ..m.clone()
-        }));
+        let JointSource::Custom(m) = c.joints[0].clone() else { unreachable!() };
+        c.joints.push(JointSource::Custom(FieldMapping { byte_offset: 1, ..m.clone() }));
         let e = c.validate().unwrap_err();
         assert_eq!(e.field, "joints[1]");
         assert!(e.reason.contains("joints[0]"), "{e}");
-        c.joints[1] = JointSource::Custom(FieldMapping {
-            byte_offset: 2,
-            ..m
-        });
+        c.joints[1] = JointSource::Custom(FieldMapping { byte_offset: 2, ..m });
         assert!(c.validate().is_ok());
     }
 }

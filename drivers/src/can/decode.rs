@@ -29,12 +29,7 @@ impl RawFrame {
         let len = payload.len().min(FD_MAX_LEN);
         let mut data = [0; FD_MAX_LEN];
         data[..len].copy_from_slice(&payload[..len]);
-        Self {
-            id_word,
-            len: len as u8,
-            data,
-            time_ns,
-        }
+        Self { id_word, len: len as u8, data, time_ns }
     }
 
     /// The valid payload bytes.
@@ -107,9 +102,9 @@ impl Rejection {
                 c.can_error_frames += 1;
                 c.can_bus_off += u64::from(*bus_off);
             }
-            Rejection::Remote { .. }
-            | Rejection::WrongLength { .. }
-            | Rejection::NonFinite { .. } => c.can_malformed += 1,
+            Rejection::Remote { .. } | Rejection::WrongLength { .. } | Rejection::NonFinite { .. } => {
+                c.can_malformed += 1
+            }
             Rejection::UnknownId { .. } => c.can_unknown_id += 1,
         }
     }
@@ -157,11 +152,7 @@ impl FrameDecoder {
             by_id.entry(m.id_word()).or_default().push(joint);
         }
         let unwrap = vec![None; mappings.len()];
-        Self {
-            mappings,
-            by_id,
-            unwrap,
-        }
+        Self { mappings, by_id, unwrap }
     }
 
     /// Number of joints decoded.
@@ -188,39 +179,27 @@ impl FrameDecoder {
 
     /// Decodes `frame`, appending one reading per joint it carries to `out`; on rejection
     /// nothing is appended and no state changes.
-    pub fn decode(
-        &mut self,
-        frame: &RawFrame,
-        out: &mut Vec<JointReading>,
-    ) -> Result<(), Rejection> {
+    pub fn decode(&mut self, frame: &RawFrame, out: &mut Vec<JointReading>) -> Result<(), Rejection> {
         if frame.id_word & libc::CAN_ERR_FLAG != 0 {
             let class = frame.id_word & libc::CAN_ERR_MASK;
-            return Err(Rejection::ErrorFrame {
-                class,
-                bus_off: class & libc::CAN_ERR_BUSOFF != 0,
-            });
+            return Err(Rejection::ErrorFrame { class, bus_off: class & libc::CAN_ERR_BUSOFF != 0 });
         }
         let id = bare_id(frame.id_word);
         if frame.id_word & libc::CAN_RTR_FLAG != 0 {
             return Err(Rejection::Remote { id });
         }
-        let joints = self
-            .by_id
-            .get(&id_key(frame.id_word))
-            .ok_or(Rejection::UnknownId { id })?;
+        let joints = self.by_id.get(&id_key(frame.id_word)).ok_or(Rejection::UnknownId { id })?;
         let payload = frame.payload();
         let mut values = [0.0f64; shm_types::MAX_JOINTS];
         for (k, &joint) in joints.iter().enumerate() {
             let m = &self.mappings[joint];
             let needed = m.byte_offset + m.width;
-            let field = payload
-                .get(m.byte_offset..needed)
-                .ok_or(Rejection::WrongLength {
-                    id,
-                    len: payload.len(),
-                    joint,
-                    needed,
-                })?;
+            let field = payload.get(m.byte_offset..needed).ok_or(Rejection::WrongLength {
+                id,
+                len: payload.len(),
+                joint,
+                needed,
+            })?;
             let raw = read_field(m, field);
             if !raw.is_finite() {
                 return Err(Rejection::NonFinite { id, joint });
@@ -232,10 +211,7 @@ impl FrameDecoder {
             let raw = values[k];
             let continuous = match m.unwrap_period {
                 Some(period) => {
-                    let state = self.unwrap[joint].get_or_insert(Unwrap {
-                        last_raw: raw,
-                        turns: 0.0,
-                    });
+                    let state = self.unwrap[joint].get_or_insert(Unwrap { last_raw: raw, turns: 0.0 });
                     let step = raw - state.last_raw;
                     if step > period / 2.0 {
                         state.turns -= 1.0;
@@ -296,18 +272,11 @@ mod tests {
 
     fn decode(d: &mut FrameDecoder, id: u32, data: &[u8]) -> Result<Vec<JointReading>, Rejection> {
         let mut out = Vec::new();
-        d.decode(&RawFrame::new(id, data, 42), &mut out)
-            .map(|()| out)
+        d.decode(&RawFrame::new(id, data, 42), &mut out).map(|()| out)
     }
 
     fn cia402(node_id: u32) -> JointSource {
-        JointSource::Cia402 {
-            node_id,
-            tpdo: 1,
-            byte_offset: 0,
-            counts_per_rev: 4096.0,
-            offset_rad: 0.0,
-        }
+        JointSource::Cia402 { node_id, tpdo: 1, byte_offset: 0, counts_per_rev: 4096.0, offset_rad: 0.0 }
     }
 
     #[test]
@@ -321,19 +290,13 @@ mod tests {
 
     #[test]
     fn odrive_estimate_is_f32_turns_and_nan_is_rejected() {
-        let mut d = decoder(vec![JointSource::Odrive {
-            node_id: 7,
-            offset_rad: 0.5,
-        }]);
+        let mut d = decoder(vec![JointSource::Odrive { node_id: 7, offset_rad: 0.5 }]);
         let id = 7 << 5 | 9;
         let mut data = 0.25f32.to_le_bytes().to_vec();
         data.extend_from_slice(&3.0f32.to_le_bytes()); // velocity estimate, ignored
         let r = decode(&mut d, id, &data).unwrap();
         assert!((r[0].q_rad - (std::f64::consts::FRAC_PI_2 + 0.5)).abs() < 1e-6);
-        assert_eq!(
-            decode(&mut d, id, &f32::NAN.to_le_bytes()),
-            Err(Rejection::NonFinite { id, joint: 0 })
-        );
+        assert_eq!(decode(&mut d, id, &f32::NAN.to_le_bytes()), Err(Rejection::NonFinite { id, joint: 0 }));
     }
 
     #[test]
@@ -383,12 +346,7 @@ mod tests {
         assert!((r[0].q_rad - 0.016).abs() < 1e-12 && (r[1].q_rad + 0.016).abs() < 1e-12);
         assert_eq!(
             decode(&mut d, 0x300, &[1, 2, 3]),
-            Err(Rejection::WrongLength {
-                id: 0x300,
-                len: 3,
-                joint: 1,
-                needed: 4
-            })
+            Err(Rejection::WrongLength { id: 0x300, len: 3, joint: 1, needed: 4 })
         );
     }
 
@@ -397,21 +355,9 @@ mod tests {
         let mut d = decoder(vec![cia402(1)]);
         let busoff = libc::CAN_ERR_FLAG | libc::CAN_ERR_BUSOFF;
         let r = decode(&mut d, busoff, &[0; 8]).unwrap_err();
-        assert_eq!(
-            r,
-            Rejection::ErrorFrame {
-                class: libc::CAN_ERR_BUSOFF,
-                bus_off: true
-            }
-        );
-        assert_eq!(
-            decode(&mut d, 0x181 | libc::CAN_RTR_FLAG, &[]),
-            Err(Rejection::Remote { id: 0x181 })
-        );
-        assert_eq!(
-            decode(&mut d, 0x182, &[0; 4]),
-            Err(Rejection::UnknownId { id: 0x182 })
-        );
+        assert_eq!(r, Rejection::ErrorFrame { class: libc::CAN_ERR_BUSOFF, bus_off: true });
+        assert_eq!(decode(&mut d, 0x181 | libc::CAN_RTR_FLAG, &[]), Err(Rejection::Remote { id: 0x181 }));
+        assert_eq!(decode(&mut d, 0x182, &[0; 4]), Err(Rejection::UnknownId { id: 0x182 }));
         // The same number as a 29-bit id is a different frame.
         assert_eq!(
             decode(&mut d, 0x181 | libc::CAN_EFF_FLAG, &[0; 4]),
@@ -421,15 +367,7 @@ mod tests {
         r.count(&mut c);
         Rejection::UnknownId { id: 1 }.count(&mut c);
         Rejection::Remote { id: 1 }.count(&mut c);
-        assert_eq!(
-            (
-                c.can_error_frames,
-                c.can_bus_off,
-                c.can_unknown_id,
-                c.can_malformed
-            ),
-            (1, 1, 1, 1)
-        );
+        assert_eq!((c.can_error_frames, c.can_bus_off, c.can_unknown_id, c.can_malformed), (1, 1, 1, 1));
     }
 
     #[test]
@@ -453,10 +391,7 @@ mod tests {
             d.kernel_filters(),
             [
                 (0x181, libc::CAN_EFF_FLAG | libc::CAN_SFF_MASK),
-                (
-                    0x181 | libc::CAN_EFF_FLAG,
-                    libc::CAN_EFF_FLAG | libc::CAN_EFF_MASK
-                )
+                (0x181 | libc::CAN_EFF_FLAG, libc::CAN_EFF_FLAG | libc::CAN_EFF_MASK)
             ]
         );
     }

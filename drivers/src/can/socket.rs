@@ -17,8 +17,7 @@ use std::time::{Duration, Instant, UNIX_EPOCH};
 
 use shm_types::InputCounters;
 use socketcan::{
-    id::ERR_MASK_ALL, CanFdSocket, CanFilter, CanSocket, EmbeddedFrame, Frame, Socket,
-    SocketOptions,
+    id::ERR_MASK_ALL, CanFdSocket, CanFilter, CanSocket, EmbeddedFrame, Frame, Socket, SocketOptions,
 };
 
 use super::config::{CanConfig, ConfigError};
@@ -33,10 +32,7 @@ enum CanSock {
 
 impl CanSock {
     fn open(config: &CanConfig, filters: &[(u32, u32)]) -> io::Result<Self> {
-        let filters: Vec<CanFilter> = filters
-            .iter()
-            .map(|&(id, mask)| CanFilter::new(id, mask))
-            .collect();
+        let filters: Vec<CanFilter> = filters.iter().map(|&(id, mask)| CanFilter::new(id, mask)).collect();
         let filters = config.kernel_filter.then_some(filters.as_slice());
         if config.fd {
             let s = CanFdSocket::open(&config.interface)?;
@@ -61,10 +57,7 @@ impl CanSock {
                 (f.id_word(), copy(f.data()), ts)
             }
         };
-        let realtime = ts
-            .socket
-            .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
-            .map(|d| d.as_nanos() as u64);
+        let realtime = ts.socket.and_then(|t| t.duration_since(UNIX_EPOCH).ok()).map(|d| d.as_nanos() as u64);
         Ok((id_word, data.0, data.1, realtime))
     }
 
@@ -95,11 +88,7 @@ fn copy(src: &[u8]) -> ([u8; 64], usize) {
 
 /// Waits until `fd` is readable (or has an error pending) or `timeout` passes.
 fn wait_readable(fd: RawFd, timeout: Duration) -> io::Result<bool> {
-    let mut pfd = libc::pollfd {
-        fd,
-        events: libc::POLLIN,
-        revents: 0,
-    };
+    let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
     let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
     // SAFETY: one valid pollfd for the duration of the call.
     let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
@@ -258,8 +247,7 @@ impl CanEncoderDriver {
                     self.backoff
                 );
                 self.next_attempt = Instant::now() + self.backoff;
-                self.backoff =
-                    (self.backoff * 2).min(Duration::from_millis(self.config.reconnect_max_ms));
+                self.backoff = (self.backoff * 2).min(Duration::from_millis(self.config.reconnect_max_ms));
             }
         }
     }
