@@ -5,3 +5,8 @@
 
 pub mod can;
 pub mod clock;
+pub mod ipc;
+pub mod source;
+
+#[cfg(feature = "mock")]
+pub mod mock;

@@ -31,6 +31,46 @@ pub use prediction::{PixelPrediction, PredictionReply, PredictionRequest, Predic
 pub use services::service_names;
 pub use status::{DaemonState, DaemonStatus, InputCounters};
 
+/// A payload type of this crate: `#[repr(C)]`, `Copy`, and without implicit padding (every
+/// byte belongs to a field; `tests/c_header.rs` checks that the field sizes add up to the
+/// struct size), so its bytes are always initialised and can be compared or hashed directly.
+pub trait Payload: iceoryx2::prelude::ZeroCopySend + Copy + sealed::Sealed {
+    /// The payload's bytes as they travel through shared memory.
+    fn as_bytes(&self) -> &[u8] {
+        // SAFETY: `Self` is repr(C) without padding (checked by tests/c_header.rs), so all
+        // `size_of::<Self>()` bytes are initialised, and the slice borrows `self`.
+        unsafe {
+            core::slice::from_raw_parts((self as *const Self).cast::<u8>(), core::mem::size_of::<Self>())
+        }
+    }
+}
+
+mod sealed {
+    pub trait Sealed {}
+}
+
+macro_rules! payloads {
+    ($($t:ty),*) => {$(
+        impl sealed::Sealed for $t {}
+        impl Payload for $t {}
+    )*};
+}
+
+payloads!(
+    Marker,
+    CameraDetections,
+    JointParams,
+    BaseTransform,
+    CameraParams,
+    FitStats,
+    ModelSnapshot,
+    PredictionRequest,
+    PixelPrediction,
+    PredictionReply,
+    InputCounters,
+    DaemonStatus
+);
+
 /// Layout version carried in every payload; bump it on any layout change.
 pub const FORMAT_VERSION: u32 = 1;
 /// Most revolute joints a kinematic chain may have.

@@ -18,6 +18,11 @@ struct Layout {
     checks: Vec<(String, usize)>,
 }
 
+/// Size of the field `f` selects.
+fn field_size<S, F>(_f: fn(&S) -> &F) -> usize {
+    size_of::<F>()
+}
+
 macro_rules! layout {
     ($rust:ty, $c:literal, [$($field:ident),* $(,)?]) => {{
         let mut checks = vec![
@@ -25,6 +30,8 @@ macro_rules! layout {
             (format!("_Alignof({})", $c), align_of::<$rust>()),
         ];
         $(checks.push((format!("offsetof({}, {})", $c, stringify!($field)), offset_of!($rust, $field)));)*
+        let field_bytes = 0 $(+ field_size(|s: &$rust| &s.$field))*;
+        assert_eq!(field_bytes, size_of::<$rust>(), "{} has implicit padding", $c);
         // SAFETY: type_name only returns the derive's string literal.
         Layout { c_name: $c, type_name: unsafe { <$rust as ZeroCopySend>::type_name() }, checks }
     }};
@@ -36,49 +43,16 @@ fn layouts() -> Vec<Layout> {
         layout!(
             CameraDetections,
             "ecoself_camera_detections",
-            [
-                format_version,
-                camera_id,
-                frame_seq,
-                capture_time_ns,
-                n_markers,
-                reserved,
-                markers
-            ]
+            [format_version, camera_id, frame_seq, capture_time_ns, n_markers, reserved, markers]
         ),
-        layout!(
-            JointParams,
-            "ecoself_joint_params",
-            [d_mm, r_mm, alpha_rad, offset_rad, gear]
-        ),
-        layout!(
-            BaseTransform,
-            "ecoself_base_transform",
-            [rotation, translation_mm]
-        ),
+        layout!(JointParams, "ecoself_joint_params", [d_mm, r_mm, alpha_rad, offset_rad, gear]),
+        layout!(BaseTransform, "ecoself_base_transform", [rotation, translation_mm]),
         layout!(
             CameraParams,
             "ecoself_camera_params",
-            [
-                width,
-                height,
-                fx,
-                fy,
-                skew,
-                cx,
-                cy,
-                k1,
-                k2,
-                rotation,
-                translation_mm,
-                intrinsics_sigma
-            ]
+            [width, height, fx, fy, skew, cx, cy, k1, k2, rotation, translation_mm, intrinsics_sigma]
         ),
-        layout!(
-            FitStats,
-            "ecoself_fit_stats",
-            [rms_3d_mm, rms_px, camera_rms_px]
-        ),
+        layout!(FitStats, "ecoself_fit_stats", [rms_3d_mm, rms_px, camera_rms_px]),
         layout!(
             ModelSnapshot,
             "ecoself_model_snapshot",
@@ -103,16 +77,8 @@ fn layouts() -> Vec<Layout> {
                 fit
             ]
         ),
-        layout!(
-            PredictionRequest,
-            "ecoself_prediction_request",
-            [format_version, n_joints, request_id, q]
-        ),
-        layout!(
-            PixelPrediction,
-            "ecoself_pixel_prediction",
-            [u, v, sigma_u, sigma_v, visible, reserved]
-        ),
+        layout!(PredictionRequest, "ecoself_prediction_request", [format_version, n_joints, request_id, q]),
+        layout!(PixelPrediction, "ecoself_pixel_prediction", [u, v, sigma_u, sigma_v, visible, reserved]),
         layout!(
             PredictionReply,
             "ecoself_prediction_reply",
@@ -176,35 +142,14 @@ fn constants() -> (IntConstants, StrConstants) {
         ("ECOSELF_MAX_CAMERAS", MAX_CAMERAS as u64),
         ("ECOSELF_MAX_MARKERS", MAX_MARKERS as u64),
         ("ECOSELF_MODEL_FLAG_FITTED", u64::from(model_flags::FITTED)),
-        (
-            "ECOSELF_MODEL_FLAG_CAMERAS_REFINED",
-            u64::from(model_flags::CAMERAS_REFINED),
-        ),
-        (
-            "ECOSELF_MODEL_FLAG_DRIFT_SUSPECTED",
-            u64::from(model_flags::DRIFT_SUSPECTED),
-        ),
+        ("ECOSELF_MODEL_FLAG_CAMERAS_REFINED", u64::from(model_flags::CAMERAS_REFINED)),
+        ("ECOSELF_MODEL_FLAG_DRIFT_SUSPECTED", u64::from(model_flags::DRIFT_SUSPECTED)),
         ("ECOSELF_PREDICTION_OK", PredictionStatus::Ok as u64),
-        (
-            "ECOSELF_PREDICTION_NO_MODEL",
-            PredictionStatus::NoModel as u64,
-        ),
-        (
-            "ECOSELF_PREDICTION_WRONG_JOINT_COUNT",
-            PredictionStatus::WrongJointCount as u64,
-        ),
-        (
-            "ECOSELF_PREDICTION_NON_FINITE_INPUT",
-            PredictionStatus::NonFiniteInput as u64,
-        ),
-        (
-            "ECOSELF_PREDICTION_WRONG_FORMAT_VERSION",
-            PredictionStatus::WrongFormatVersion as u64,
-        ),
-        (
-            "ECOSELF_STATE_UNINITIALISED",
-            DaemonState::Uninitialised as u64,
-        ),
+        ("ECOSELF_PREDICTION_NO_MODEL", PredictionStatus::NoModel as u64),
+        ("ECOSELF_PREDICTION_WRONG_JOINT_COUNT", PredictionStatus::WrongJointCount as u64),
+        ("ECOSELF_PREDICTION_NON_FINITE_INPUT", PredictionStatus::NonFiniteInput as u64),
+        ("ECOSELF_PREDICTION_WRONG_FORMAT_VERSION", PredictionStatus::WrongFormatVersion as u64),
+        ("ECOSELF_STATE_UNINITIALISED", DaemonState::Uninitialised as u64),
         ("ECOSELF_STATE_COLLECTING", DaemonState::Collecting as u64),
         ("ECOSELF_STATE_CALIBRATED", DaemonState::Calibrated as u64),
         ("ECOSELF_STATE_MONITORING", DaemonState::Monitoring as u64),
@@ -215,10 +160,7 @@ fn constants() -> (IntConstants, StrConstants) {
     let strings = vec![
         ("ECOSELF_SERVICE_DETECTIONS", service_names::DETECTIONS),
         ("ECOSELF_SERVICE_MODEL", service_names::MODEL),
-        (
-            "ECOSELF_SERVICE_MODEL_CHANGED",
-            service_names::MODEL_CHANGED,
-        ),
+        ("ECOSELF_SERVICE_MODEL_CHANGED", service_names::MODEL_CHANGED),
         ("ECOSELF_SERVICE_PREDICT", service_names::PREDICT),
         ("ECOSELF_SERVICE_STATUS", service_names::STATUS),
     ];
@@ -240,20 +182,12 @@ fn c_header_matches_rust_layout() {
     let mut expected = String::new();
     for l in &layouts {
         for (expr, value) in &l.checks {
-            writeln!(
-                src,
-                "  printf(\"%s %zu\\n\", \"{expr}\", (size_t)({expr}));"
-            )
-            .unwrap();
+            writeln!(src, "  printf(\"%s %zu\\n\", \"{expr}\", (size_t)({expr}));").unwrap();
             writeln!(expected, "{expr} {value}").unwrap();
         }
     }
     for (name, value) in &ints {
-        writeln!(
-            src,
-            "  printf(\"%s %llu\\n\", \"{name}\", (unsigned long long)({name}));"
-        )
-        .unwrap();
+        writeln!(src, "  printf(\"%s %llu\\n\", \"{name}\", (unsigned long long)({name}));").unwrap();
         writeln!(expected, "{name} {value}").unwrap();
     }
     for (name, value) in &strings {
@@ -276,11 +210,7 @@ fn c_header_matches_rust_layout() {
         .arg(&exe)
         .output()
         .expect("running cc (install a C compiler)");
-    assert!(
-        cc.status.success(),
-        "cc failed on the header:\n{}",
-        String::from_utf8_lossy(&cc.stderr)
-    );
+    assert!(cc.status.success(), "cc failed on the header:\n{}", String::from_utf8_lossy(&cc.stderr));
     let run = Command::new(&exe).output().unwrap();
     assert!(run.status.success());
     let actual = String::from_utf8(run.stdout).unwrap();
@@ -294,10 +224,7 @@ fn c_header_matches_rust_layout() {
 fn c_header_labels_each_struct_with_its_iceoryx2_type_name() {
     let header = std::fs::read_to_string(header_path()).unwrap();
     for l in layouts() {
-        let label = format!(
-            "/* type name \"{}\" */\ntypedef struct {} {{",
-            l.type_name, l.c_name
-        );
+        let label = format!("/* type name \"{}\" */\ntypedef struct {} {{", l.type_name, l.c_name);
         assert!(header.contains(&label), "header lacks `{label}`");
     }
 }

@@ -1,0 +1,20 @@
+//! iceoryx2 input and output: detections in, model / status / predictions out.
+//!
+//! Every service is opened through one function in [`services`], so creators and openers
+//! always agree on its settings. Publishers of "latest value" services (model, status) keep
+//! a history of one, so a controller that starts later receives the current value at once;
+//! that delivery happens when the publisher runs `update_connections()`, which the owner
+//! does on every loop tick ([`LatestPublisher::tick`]).
+
+mod config;
+mod detections;
+mod latest;
+mod predict;
+mod services;
+
+pub use config::{IpcConfig, IpcError, IpcNode};
+pub use detections::{
+    DetectionPublisher, DetectionRejection, DetectionSubscriber, DetectionValidator, ImageSize,
+};
+pub use latest::{LatestPublisher, LatestSubscriber, ModelPublisher, ModelWatcher};
+pub use predict::{PredictionClient, PredictionServer, Predictor};

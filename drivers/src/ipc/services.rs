@@ -1,0 +1,71 @@
+//! The one definition of each service's settings.
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+use shm_types::{service_names, CameraDetections, PredictionReply, PredictionRequest};
+
+use super::config::{ipc_err, IpcError, IpcNode};
+
+fn name(n: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(n).map_err(ipc_err(format!("service name {n:?}")))
+}
+
+/// A publish-subscribe service whose subscribers receive the last value when they connect.
+pub(crate) fn latest<T>(
+    node: &IpcNode,
+    service: &str,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, T, ()>, IpcError>
+where
+    T: ZeroCopySend + std::fmt::Debug + 'static,
+{
+    node.node
+        .service_builder(&name(service)?)
+        .publish_subscribe::<T>()
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .max_publishers(1)
+        .max_subscribers(16)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(ipc_err(format!("open service {service}")))
+}
+
+/// Camera detections: several camera publishers, one subscriber (the daemon); a slow reader
+/// loses the oldest frames, never blocks a camera.
+pub(crate) fn detections(
+    node: &IpcNode,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, CameraDetections, ()>, IpcError> {
+    node.node
+        .service_builder(&name(service_names::DETECTIONS)?)
+        .publish_subscribe::<CameraDetections>()
+        .subscriber_max_buffer_size(64)
+        .max_publishers(shm_types::MAX_CAMERAS)
+        .max_subscribers(4)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(ipc_err(format!("open service {}", service_names::DETECTIONS)))
+}
+
+/// The "model changed" event.
+pub(crate) fn model_changed(node: &IpcNode) -> Result<event::PortFactory<ipc::Service>, IpcError> {
+    node.node
+        .service_builder(&name(service_names::MODEL_CHANGED)?)
+        .event()
+        .max_listeners(16)
+        .open_or_create()
+        .map_err(ipc_err(format!("open service {}", service_names::MODEL_CHANGED)))
+}
+
+/// Prediction queries.
+pub(crate) fn predict(
+    node: &IpcNode,
+) -> Result<request_response::PortFactory<ipc::Service, PredictionRequest, (), PredictionReply, ()>, IpcError>
+{
+    node.node
+        .service_builder(&name(service_names::PREDICT)?)
+        .request_response::<PredictionRequest, PredictionReply>()
+        .max_clients(16)
+        .max_servers(1)
+        .open_or_create()
+        .map_err(ipc_err(format!("open service {}", service_names::PREDICT)))
+}
