@@ -86,24 +86,43 @@ fn copy(src: &[u8]) -> ([u8; 64], usize) {
     (d, n)
 }
 
-/// Waits until `fd` is readable (or has an error pending) or `timeout` passes.
+/// Waits until `fd` is readable or `timeout` passes (`Ok(false)`). A pending socket error
+/// (POLLERR, e.g. `ENETDOWN` when the interface goes down) is read and thereby cleared with
+/// `SO_ERROR` and returned as `Err`: a non-blocking `recv` would never report it, and poll
+/// would keep waking on it.
 fn wait_readable(fd: RawFd, timeout: Duration) -> io::Result<bool> {
     let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
     let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
     // SAFETY: one valid pollfd for the duration of the call.
     let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
-    match rc {
-        0 => Ok(false),
-        n if n > 0 => Ok(true),
-        _ => {
-            let e = io::Error::last_os_error();
-            if e.kind() == ErrorKind::Interrupted {
-                Ok(false)
-            } else {
-                Err(e)
-            }
+    if rc < 0 {
+        let e = io::Error::last_os_error();
+        return if e.kind() == ErrorKind::Interrupted { Ok(false) } else { Err(e) };
+    }
+    if pfd.revents & (libc::POLLERR | libc::POLLHUP | libc::POLLNVAL) != 0 {
+        let mut err: libc::c_int = 0;
+        let mut len = std::mem::size_of::<libc::c_int>() as libc::socklen_t;
+        // SAFETY: `err`/`len` are valid for writing an int-sized option.
+        let rc = unsafe {
+            libc::getsockopt(
+                fd,
+                libc::SOL_SOCKET,
+                libc::SO_ERROR,
+                (&mut err as *mut libc::c_int).cast(),
+                &mut len,
+            )
+        };
+        if rc < 0 {
+            return Err(io::Error::last_os_error());
+        }
+        if err != 0 {
+            return Err(io::Error::from_raw_os_error(err));
+        }
+        if pfd.revents & libc::POLLNVAL != 0 {
+            return Err(io::Error::from_raw_os_error(libc::EBADF));
         }
     }
+    Ok(rc > 0 && pfd.revents & libc::POLLIN != 0)
 }
 
 /// Joint readings from a SocketCAN interface.

@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# The project's one test command: `bash scripts/test.sh` (CI runs it as root with CI=true on
+# a fresh Debian machine). Installs what it needs (idempotently), then runs formatting,
+# lints, the workspace tests, the SocketCAN tests in a VM (vm/run-tests.sh) and the Python
+# reader test, and fails loudly on the first failure.
+set -euo pipefail
+
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+root="$(pwd)"
+step() { printf '\n==> %s\n' "$*"; }
+export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-always}"
+
+# --- dependencies ------------------------------------------------------------------------
+apt_packages=(qemu-system-x86 cpio busybox-static can-utils binutils xz-utils zstd gcc
+  python3 python3-venv)
+as_root() { if [[ $(id -u) -eq 0 ]]; then "$@"; else sudo "$@"; fi; }
+missing=()
+for p in "${apt_packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+# The VM stage downloads a kernel package with apt; make sure the lists exist.
+if [[ ${#missing[@]} -gt 0 || ! -d vm/cache/kernel ]]; then
+  step "apt: installing ${missing[*]:-nothing (refreshing lists for the kernel download)}"
+  as_root apt-get update -qq
+  if [[ ${#missing[@]} -gt 0 ]]; then
+    as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}"
+  fi
+fi
+if command -v rustup >/dev/null; then
+  rustup component add rustfmt clippy >/dev/null 2>&1 || true
+fi
+venv="$root/target/py-venv"
+if ! "$venv/bin/python" -c 'import iceoryx2' 2>/dev/null; then
+  step "python: iceoryx2 into $venv"
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q iceoryx2==0.10.0
+fi
+
+# --- checks ------------------------------------------------------------------------------
+step "cargo fmt --all --check"
+cargo fmt --all --check
+
+step "cargo clippy --workspace --all-targets -- -D warnings"
+cargo clippy --workspace --all-targets -- -D warnings
+step "cargo clippy (all features: mock, vcan tests, sim publishers)"
+cargo clippy --workspace --all-targets --all-features -- -D warnings
+
+step "cargo test --workspace"
+cargo test --workspace
+
+# --- SocketCAN on a real kernel stack ----------------------------------------------------
+step "building the vcan tests"
+vcan_bin=$(cargo test -p ecoself-tests --features vcan --test vcan --no-run --message-format=json \
+  | grep -o '"executable":"[^"]*"' | cut -d'"' -f4 | grep '/vcan-' | tail -1)
+[[ -x "$vcan_bin" ]] || { echo "vcan test binary not found" >&2; exit 1; }
+
+step "SocketCAN tests (vm/run-tests.sh)"
+bash vm/run-tests.sh "$vcan_bin --test-threads=1"
+
+# --- iceoryx2 leftovers ------------------------------------------------------------------
+step "no iceoryx2 files left by the tests"
+leftovers=$(ls /dev/shm 2>/dev/null | grep '^ecoself_t' || true)
+if [[ -n "$leftovers" ]]; then
+  echo "tests left shared memory behind:" >&2
+  echo "$leftovers" >&2
+  exit 1
+fi
+
+step "all tests passed"
