@@ -54,8 +54,10 @@ vcan_bin=$(cargo test -p ecoself-tests --features vcan --test vcan --no-run --me
   | grep -o '"executable":"[^"]*"' | cut -d'"' -f4 | grep '/vcan-' | tail -1)
 [[ -x "$vcan_bin" ]] || { echo "vcan test binary not found" >&2; exit 1; }
 
+cargo build -p sim --features publish --bin ecoself-sim-can
+
 step "SocketCAN tests (vm/run-tests.sh)"
-bash vm/run-tests.sh "$vcan_bin --test-threads=1"
+bash vm/run-tests.sh --with target/debug/ecoself-sim-can "$vcan_bin --test-threads=1"
 
 # --- iceoryx2 leftovers ------------------------------------------------------------------
 step "no iceoryx2 files left by the tests"

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Runs test programs against a real kernel SocketCAN stack.
 #
-#   vm/run-tests.sh [--timeout SECONDS] 'PROGRAM [ARGS...]' ...
+#   vm/run-tests.sh [--timeout SECONDS] [--with HELPER]... 'PROGRAM [ARGS...]' ...
 #
-# Each argument is one command line; its first word is a host executable. When the host
+# Each argument is one command line; its first word is a host executable. Each --with HELPER
+# executable is put on the programs' PATH (e.g. a publisher a test spawns). When the host
 # kernel can create vcan interfaces, the commands run directly on the host. Otherwise (these
 # machines' kernel has no CAN) they run inside a throw-away VM: Debian's 6.1 kernel under
 # qemu (TCG; KVM is not usable here) with a busybox initramfs that loads can, can-raw,
@@ -20,13 +21,17 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cache="${ECOSELF_VM_CACHE:-$here/cache}"
 timeout_s=900
+helpers=()
 
-if [[ "${1:-}" == "--timeout" ]]; then
-  timeout_s="$2"
-  shift 2
-fi
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --timeout) timeout_s="$2"; shift 2 ;;
+    --with) helpers+=("$(realpath "$2")"); shift 2 ;;
+    *) break ;;
+  esac
+done
 if [[ $# -eq 0 ]]; then
-  echo "usage: $0 [--timeout SECONDS] 'PROGRAM [ARGS...]' ..." >&2
+  echo "usage: $0 [--timeout SECONDS] [--with HELPER]... 'PROGRAM [ARGS...]' ..." >&2
   exit 2
 fi
 
@@ -39,7 +44,11 @@ host_has_vcan() {
 }
 
 run_on_host() {
-  local failed=0 cmd
+  local failed=0 cmd h
+  for h in "${helpers[@]}"; do
+    PATH="$(dirname "$h"):$PATH"
+  done
+  export PATH
   for cmd in "$@"; do
     log "host: $cmd"
     if ! bash -c "$cmd" </dev/null; then
@@ -106,6 +115,10 @@ run_in_vm() {
   cp "$cache"/kernel/modules/*.ko "$root/modules/"
   add_program "$root" "$(command -v cansend)" /bin/cansend
   add_program "$root" "$(command -v candump)" /bin/candump
+  local h
+  for h in "${helpers[@]}"; do
+    add_program "$root" "$h" "/bin/$(basename "$h")"
+  done
 
   local list="$root/tests.list" cmd prog rest i=0
   : >"$list"

@@ -1,7 +1,8 @@
 //! Property tests of the CAN frame decoder over arbitrary frames and mappings.
 
 use drivers::can::{
-    ByteOrder, CanConfig, Encoding, FieldMapping, FrameDecoder, JointSource, RawFrame, Rejection,
+    ByteOrder, CanConfig, Encoding, FieldMapping, FrameDecoder, FrameEncoder, JointSource, RawFrame,
+    Rejection,
 };
 use proptest::prelude::*;
 
@@ -43,7 +44,8 @@ fn config(mappings: &[FieldMapping]) -> CanConfig {
     }
 }
 
-/// The bytes of `raw` laid out as `m` describes.
+/// The bytes of `raw` laid out as `m` describes: written here independently of the crate's
+/// `FrameEncoder`, so the decoder is checked against a second implementation of the layout.
 fn encode(m: &FieldMapping, raw: u64) -> Vec<u8> {
     let mut data = vec![0xA5u8; m.byte_offset + m.width];
     for (i, &byte) in raw.to_le_bytes()[..m.width].iter().enumerate() {
@@ -75,19 +77,29 @@ proptest! {
         // Half the time aim at a configured id so the data path is exercised, not just lookup.
         let id_word = if steer_to_known_id { mappings[0].id_word() } else { id_word };
         let mut out = Vec::new();
+        // Which mappings the frame addresses: same frame format and identifier. Like the
+        // kernel's filters, bits above the 11-bit identifier of a standard frame are ignored.
+        let addresses = |m: &FieldMapping| {
+            let extended = id_word & libc::CAN_EFF_FLAG != 0;
+            let id = if extended { id_word & libc::CAN_EFF_MASK } else { id_word & libc::CAN_SFF_MASK };
+            m.extended == extended && m.id == id && id_word & (libc::CAN_RTR_FLAG | libc::CAN_ERR_FLAG) == 0
+        };
         match decoder.decode(&RawFrame::new(id_word, &payload, 7), &mut out) {
             Ok(()) => {
-                let carried = mappings.iter().filter(|m| m.id_word() == id_word).count();
+                let carried = mappings.iter().filter(|m| addresses(m)).count();
                 prop_assert!(carried > 0);
                 prop_assert_eq!(out.len(), carried);
                 for r in &out {
                     prop_assert!(r.q_rad.is_finite());
                     prop_assert_eq!(r.time_ns, 7);
-                    prop_assert_eq!(mappings[r.joint].id_word(), id_word);
+                    prop_assert!(addresses(&mappings[r.joint]));
                 }
             }
             Err(reason) => {
                 prop_assert!(out.is_empty());
+                if let Rejection::UnknownId { .. } = reason {
+                    prop_assert!(!mappings.iter().any(addresses));
+                }
                 prop_assert!(!reason.to_string().is_empty());
                 if let Rejection::WrongLength { needed, len, .. } = reason {
                     prop_assert!(needed > len);
@@ -114,5 +126,48 @@ proptest! {
         let mut out = Vec::new();
         decoder.decode(&RawFrame::new(m.id_word(), &encode(&m, written), 0), &mut out).unwrap();
         prop_assert_eq!(out[0].q_rad, expected * m.scale + m.offset_rad);
+    }
+}
+
+proptest! {
+    /// Readings encoded for a configuration decode back to themselves (within the field's
+    /// resolution), for presets and custom layouts alike.
+    #[test]
+    fn encoded_readings_decode_back(
+        mappings in prop::collection::vec(arb_mapping(), 1..5),
+        q in prop::collection::vec(-3.0f64..3.0, 5),
+    ) {
+        let mut joints: Vec<JointSource> = vec![
+            JointSource::Cia402 { node_id: 9, tpdo: 2, byte_offset: 4, counts_per_rev: 65536.0, offset_rad: 0.1 },
+            JointSource::Odrive { node_id: 20, offset_rad: -0.3 },
+        ];
+        joints.extend(mappings.into_iter().map(JointSource::Custom));
+        let config = CanConfig { joints, ..config(&[]) };
+        let Ok(encoder) = FrameEncoder::from_config(&config) else { return Ok(()) };
+        let mut decoder = FrameDecoder::from_config(&config).unwrap();
+        let n = config.joints.len();
+        let q: Vec<f64> = (0..n).map(|j| q[j % q.len()]).collect();
+        let mut out = Vec::new();
+        for f in encoder.encode(&q) {
+            decoder.decode(&RawFrame::new(f.id_word, &f.data, 0), &mut out).unwrap();
+        }
+        prop_assert_eq!(out.len(), n);
+        for r in out {
+            let m = config.joints[r.joint].mapping();
+            let expected = q[r.joint];
+            let raw = (expected - m.offset_rad) / m.scale;
+            let tol = match m.encoding {
+                Encoding::F32 => m.scale * raw.abs() * f64::from(f32::EPSILON),
+                Encoding::Integer => m.scale * 0.5,
+            } + 1e-12;
+            // Single-turn fields come back modulo their period (checked in the unit tests);
+            // integers outside the field's range wrap by design.
+            let limit = 2f64.powi(8 * m.width as i32 - i32::from(m.signed)) - 1.0;
+            let fits = m.encoding == Encoding::F32
+                || if m.signed { raw.abs() < limit } else { (0.0..limit).contains(&raw) };
+            if m.unwrap_period.is_none() && fits {
+                prop_assert!((r.q_rad - expected).abs() <= tol, "joint {} {:?}: {} vs {}", r.joint, m, r.q_rad, expected);
+            }
+        }
     }
 }

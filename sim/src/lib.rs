@@ -1,1 +1,4 @@
 //! sim (see `docs/architecture.md`).
+
+#[cfg(feature = "publish")]
+pub mod publish;

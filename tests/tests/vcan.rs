@@ -253,3 +253,59 @@ fn can_fd_frames_carry_fields_beyond_eight_bytes() {
     assert!(close(r[0].q_rad, 1.5), "{r:?}");
     assert_eq!(d.counters().can_malformed, 1);
 }
+
+/// The synthetic encoder publisher (a separate socket, as its own process would be) in both
+/// preset protocols: the driver decodes exactly the scenario's readings at each tick.
+#[test]
+fn synthetic_encoder_frames_decode_to_the_scenario_in_both_protocols() {
+    use sim::publish::{CanPublisher, Protocol, Scenario, Schedule, SineScenario};
+    const TICKS: u64 = 20;
+    let bus = Vcan::new("vcans");
+    for (protocol, tolerance) in [(Protocol::Cia402, TAU / 65536.0), (Protocol::Odrive, 1e-5)] {
+        let config = protocol.config(&bus.0, 4);
+        let mut d = connected(config.clone());
+        let schedule = Schedule::new(200.0, Some(TICKS));
+        let (start, period) = (schedule.start_ns(), schedule.period_ns());
+        let sender = std::thread::spawn(move || {
+            let scenario = SineScenario::new(5, 4, 0);
+            CanPublisher::new(&config).unwrap().play(&scenario, schedule).unwrap()
+        });
+        let sent = sender.join().unwrap();
+        assert_eq!(sent, 4 * TICKS);
+        let readings = poll_frames(&mut d, sent as usize);
+        let scenario = SineScenario::new(5, 4, 0);
+        let mut q = [0.0; 4];
+        for joint in 0..4 {
+            let mine: Vec<&JointReading> = readings.iter().filter(|r| r.joint == joint).collect();
+            assert_eq!(mine.len(), TICKS as usize);
+            for (k, r) in mine.iter().enumerate() {
+                let due = start + k as u64 * period;
+                scenario.joints_at(due, &mut q);
+                assert!(
+                    (r.q_rad - q[joint]).abs() <= tolerance,
+                    "{protocol:?} joint {joint} tick {k}: {} vs {}",
+                    r.q_rad,
+                    q[joint]
+                );
+                assert!(r.time_ns >= due, "received before it was due");
+            }
+        }
+    }
+}
+
+/// The `ecoself-sim-can` program (put on PATH by vm/run-tests.sh --with) as a separate
+/// process on the bus.
+#[test]
+fn the_sim_can_program_is_a_peer_the_driver_decodes() {
+    let bus = Vcan::new("vcanb");
+    let mut d = connected(sim::publish::Protocol::Odrive.config(&bus.0, 3));
+    let args =
+        ["--interface", &bus.0, "--protocol", "odrive", "--joints", "3", "--ticks", "10", "--seed", "9"];
+    assert!(run("ecoself-sim-can", &args), "ecoself-sim-can failed (is it on PATH?)");
+    let r = poll_frames(&mut d, 30);
+    assert_eq!(r.len(), 30);
+    assert_eq!(d.counters().can_decoded, 30);
+    for joint in 0..3 {
+        assert_eq!(r.iter().filter(|r| r.joint == joint).count(), 10);
+    }
+}

@@ -2,8 +2,10 @@
 
 pub mod config;
 pub mod decode;
+pub mod encode;
 pub mod socket;
 
 pub use config::{ByteOrder, CanConfig, ConfigError, Encoding, FieldMapping, JointSource};
 pub use decode::{FrameDecoder, JointReading, RawFrame, Rejection};
+pub use encode::{EncodedFrame, FrameEncoder};
 pub use socket::CanEncoderDriver;
