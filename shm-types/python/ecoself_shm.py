@@ -1,0 +1,192 @@
+"""ctypes mirror of ecoself's shared-memory payloads (shm-types/src, include/ecoself_shm.h).
+
+Each class's type_name() is the Rust #[type_name(..)], so iceoryx2's Python package opens
+the daemon's services with these types. Units: mm, rad, px, ns; timestamps CLOCK_MONOTONIC
+except ModelSnapshot.created_realtime_ns. Unknown floats are NaN.
+"""
+
+import ctypes
+
+FORMAT_VERSION = 1
+MAX_JOINTS = 16
+MAX_CAMERAS = 4
+MAX_MARKERS = 64
+
+SERVICE_DETECTIONS = "ecoself/detections"
+SERVICE_MODEL = "ecoself/model"
+SERVICE_MODEL_CHANGED = "ecoself/model/changed"
+SERVICE_PREDICT = "ecoself/predict"
+SERVICE_STATUS = "ecoself/status"
+
+f64 = ctypes.c_double
+u32 = ctypes.c_uint32
+u64 = ctypes.c_uint64
+
+
+class _Payload(ctypes.Structure):
+    """Base: type_name() from the class attribute _type_name_."""
+
+    _type_name_ = ""
+
+    @classmethod
+    def type_name(cls) -> str:
+        return cls._type_name_
+
+
+class Marker(_Payload):
+    _type_name_ = "ecoself::Marker"
+    _fields_ = [("u", f64), ("v", f64), ("sigma_px", f64), ("id", u32), ("reserved", u32)]
+
+
+class CameraDetections(_Payload):
+    _type_name_ = "ecoself::CameraDetections"
+    _fields_ = [
+        ("format_version", u32),
+        ("camera_id", u32),
+        ("frame_seq", u64),
+        ("capture_time_ns", u64),
+        ("n_markers", u32),
+        ("reserved", u32),
+        ("markers", Marker * MAX_MARKERS),
+    ]
+
+
+class JointParams(_Payload):
+    _type_name_ = "ecoself::JointParams"
+    _fields_ = [("d_mm", f64), ("r_mm", f64), ("alpha_rad", f64), ("offset_rad", f64), ("gear", f64)]
+
+
+class BaseTransform(_Payload):
+    _type_name_ = "ecoself::BaseTransform"
+    _fields_ = [("rotation", f64 * 9), ("translation_mm", f64 * 3)]
+
+
+class CameraParams(_Payload):
+    _type_name_ = "ecoself::CameraParams"
+    _fields_ = [
+        ("width", u32),
+        ("height", u32),
+        ("fx", f64),
+        ("fy", f64),
+        ("skew", f64),
+        ("cx", f64),
+        ("cy", f64),
+        ("k1", f64),
+        ("k2", f64),
+        ("rotation", f64 * 9),
+        ("translation_mm", f64 * 3),
+        ("intrinsics_sigma", f64 * 7),
+    ]
+
+
+class FitStats(_Payload):
+    _type_name_ = "ecoself::FitStats"
+    _fields_ = [("rms_3d_mm", f64), ("rms_px", f64), ("camera_rms_px", f64 * MAX_CAMERAS)]
+
+
+class ModelSnapshot(_Payload):
+    _type_name_ = "ecoself::ModelSnapshot"
+    _fields_ = [
+        ("format_version", u32),
+        ("flags", u32),
+        ("model_version", u64),
+        ("parent_version", u64),
+        ("created_realtime_ns", u64),
+        ("samples_fitted", u64),
+        ("samples_first_ns", u64),
+        ("samples_last_ns", u64),
+        ("n_joints", u32),
+        ("n_cameras", u32),
+        ("joints", JointParams * MAX_JOINTS),
+        ("joints_sigma", JointParams * MAX_JOINTS),
+        ("base", BaseTransform),
+        ("base_sigma", f64 * 6),
+        ("tool_mm", f64 * 3),
+        ("tool_sigma_mm", f64 * 3),
+        ("cameras", CameraParams * MAX_CAMERAS),
+        ("fit", FitStats),
+    ]
+
+
+class PredictionRequest(_Payload):
+    _type_name_ = "ecoself::PredictionRequest"
+    _fields_ = [("format_version", u32), ("n_joints", u32), ("request_id", u64), ("q", f64 * MAX_JOINTS)]
+
+
+class PixelPrediction(_Payload):
+    _type_name_ = "ecoself::PixelPrediction"
+    _fields_ = [
+        ("u", f64),
+        ("v", f64),
+        ("sigma_u", f64),
+        ("sigma_v", f64),
+        ("visible", u32),
+        ("reserved", u32),
+    ]
+
+
+class PredictionReply(_Payload):
+    _type_name_ = "ecoself::PredictionReply"
+    _fields_ = [
+        ("format_version", u32),
+        ("status", u32),
+        ("request_id", u64),
+        ("model_version", u64),
+        ("n_cameras", u32),
+        ("reserved", u32),
+        ("xyz_mm", f64 * 3),
+        ("xyz_cov_mm2", f64 * 9),
+        ("cameras", PixelPrediction * MAX_CAMERAS),
+    ]
+
+
+class InputCounters(_Payload):
+    _type_name_ = "ecoself::InputCounters"
+    _fields_ = [
+        (name, u64)
+        for name in (
+            "can_decoded",
+            "can_malformed",
+            "can_unknown_id",
+            "can_error_frames",
+            "can_bus_off",
+            "can_interruptions",
+            "det_accepted",
+            "det_malformed",
+            "det_non_finite",
+            "det_out_of_image",
+            "det_unknown_camera",
+            "det_time_backwards",
+            "det_time_future",
+        )
+    ]
+
+
+class DaemonStatus(_Payload):
+    _type_name_ = "ecoself::DaemonStatus"
+    _fields_ = [
+        ("format_version", u32),
+        ("state", u32),
+        ("time_ns", u64),
+        ("active_model_version", u64),
+        ("samples_total", u64),
+        ("samples_buffered", u64),
+        ("inputs", InputCounters),
+        ("last_residuals", FitStats),
+    ]
+
+
+PAYLOADS = [
+    Marker,
+    CameraDetections,
+    JointParams,
+    BaseTransform,
+    CameraParams,
+    FitStats,
+    ModelSnapshot,
+    PredictionRequest,
+    PixelPrediction,
+    PredictionReply,
+    InputCounters,
+    DaemonStatus,
+]

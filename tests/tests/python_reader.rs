@@ -1,0 +1,121 @@
+//! A Python controller using iceoryx2's own Python package (shm-types/python/read_model.py)
+//! joins after the daemon published its model, receives it at once, and reads every field
+//! the same as Rust wrote it; its ctypes mirror has the Rust sizes for every payload.
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use drivers::ipc::{IpcNode, ModelPublisher};
+use drivers::mock::{discard_isolated, isolated_ipc};
+use serde_json::Value;
+use shm_types::*;
+
+macro_rules! sizes {
+    ($($t:ty => $name:literal),* $(,)?) => { vec![$(($name, std::mem::size_of::<$t>())),*] };
+}
+
+/// `(iceoryx2 type name, size)` of every payload, as Rust lays them out.
+fn rust_payloads() -> Vec<(&'static str, usize)> {
+    sizes!(
+        Marker => "ecoself::Marker",
+        CameraDetections => "ecoself::CameraDetections",
+        JointParams => "ecoself::JointParams",
+        BaseTransform => "ecoself::BaseTransform",
+        CameraParams => "ecoself::CameraParams",
+        FitStats => "ecoself::FitStats",
+        ModelSnapshot => "ecoself::ModelSnapshot",
+        PredictionRequest => "ecoself::PredictionRequest",
+        PixelPrediction => "ecoself::PixelPrediction",
+        PredictionReply => "ecoself::PredictionReply",
+        InputCounters => "ecoself::InputCounters",
+        DaemonStatus => "ecoself::DaemonStatus",
+    )
+}
+
+fn workspace() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+/// The Python with iceoryx2 installed: $ECOSELF_PYTHON, or the venv scripts/test.sh makes.
+fn python() -> PathBuf {
+    let p = std::env::var_os("ECOSELF_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| workspace().join("target/py-venv/bin/python"));
+    assert!(
+        p.exists(),
+        "{} not found: run scripts/test.sh (it creates target/py-venv with `pip install iceoryx2`) \
+         or set ECOSELF_PYTHON to a Python that has iceoryx2 0.10",
+        p.display()
+    );
+    p
+}
+
+#[test]
+fn a_python_controller_reads_the_published_model() {
+    let config = isolated_ipc("py");
+    let mut model = ModelSnapshot::empty(17);
+    model.parent_version = 16;
+    model.flags = model_flags::FITTED | model_flags::CAMERAS_REFINED;
+    model.samples_fitted = 1234;
+    model.n_joints = 2;
+    model.n_cameras = 2;
+    model.joints[1] = JointParams { d_mm: 12.5, r_mm: -300.25, alpha_rad: 1.5, offset_rad: 0.01, gear: 2.0 };
+    model.joints_sigma[1].d_mm = 0.125;
+    model.cameras[1] = CameraParams::pinhole(1280, 720, 910.5);
+    model.cameras[1].k1 = -0.125;
+    model.tool_mm = [1.0, 0.0, 88.5];
+    model.fit.camera_rms_px = [0.25, 0.5, f64::NAN, f64::NAN];
+    {
+        let node = IpcNode::new(&config, "daemon").unwrap();
+        let publisher = ModelPublisher::new(&node).unwrap();
+        publisher.publish(&model).unwrap();
+
+        let mut child = Command::new(python())
+            .arg(workspace().join("shm-types/python/read_model.py"))
+            .args([
+                "--root",
+                config.root_path.to_str().unwrap(),
+                "--prefix",
+                &config.prefix,
+                "--timeout",
+                "20",
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("starting python");
+        // Tick like the daemon loop does, so the late subscriber is connected and gets history.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while child.try_wait().unwrap().is_none() {
+            assert!(Instant::now() < deadline, "python reader hung");
+            publisher.tick().unwrap();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "read_model.py failed: {}", String::from_utf8_lossy(&out.stderr));
+        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+
+        assert_eq!(v["model_version"], 17);
+        assert_eq!(v["parent_version"], 16);
+        assert_eq!(v["flags"], 3);
+        assert_eq!(v["samples_fitted"], 1234);
+        assert_eq!(v["joints"].as_array().unwrap().len(), 2);
+        assert_eq!(v["joints"][1]["r_mm"], -300.25);
+        assert_eq!(v["joints"][1]["gear"], 2.0);
+        assert_eq!(v["joints_sigma"][1]["d_mm"], 0.125);
+        assert_eq!(v["joints_sigma"][1]["r_mm"], Value::Null, "NaN = unknown");
+        assert_eq!(v["cameras"][1]["width"], 1280);
+        assert_eq!(v["cameras"][1]["fx"], 910.5);
+        assert_eq!(v["cameras"][1]["cx"], 640.0);
+        assert_eq!(v["cameras"][1]["k1"], -0.125);
+        assert_eq!(v["tool_mm"], serde_json::json!([1.0, 0.0, 88.5]));
+        assert_eq!(v["fit"]["camera_rms_px"], serde_json::json!([0.25, 0.5, null, null]));
+        assert_eq!(v["base"]["rotation"][4], 1.0);
+        for (name, size) in rust_payloads() {
+            assert_eq!(v["sizes"][name], size, "ctypes size of {name}");
+        }
+    }
+    let left = discard_isolated(&config);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
