@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The project's one test command: `bash scripts/test.sh` (CI runs it as root with CI=true on
 # a fresh Debian machine). Installs what it needs (idempotently), then runs formatting,
-# lints, the workspace tests, the SocketCAN tests in a VM (vm/run-tests.sh) and the Python
-# reader test, and fails loudly on the first failure.
+# lints, the workspace tests (including the Python reader test), the SocketCAN tests in a VM
+# (vm/run-tests.sh) and a short fuzzing run, and fails loudly on the first failure.
 set -euo pipefail
 
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -11,7 +11,7 @@ step() { printf '\n==> %s\n' "$*"; }
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-always}"
 
 # --- dependencies ------------------------------------------------------------------------
-apt_packages=(qemu-system-x86 cpio busybox-static can-utils binutils xz-utils zstd gcc
+apt_packages=(qemu-system-x86 cpio busybox-static can-utils binutils xz-utils zstd gcc g++
   python3 python3-venv)
 as_root() { if [[ $(id -u) -eq 0 ]]; then "$@"; else sudo "$@"; fi; }
 missing=()
@@ -46,6 +46,7 @@ step "cargo clippy (all features: mock, vcan tests, sim publishers)"
 cargo clippy --workspace --all-targets --all-features -- -D warnings
 
 step "cargo test --workspace"
+export ECOSELF_PYTHON="$venv/bin/python"
 cargo test --workspace
 
 # --- SocketCAN on a real kernel stack ----------------------------------------------------
@@ -58,6 +59,10 @@ cargo build -p sim --features publish --bin ecoself-sim-can
 
 step "SocketCAN tests (vm/run-tests.sh)"
 bash vm/run-tests.sh --with target/debug/ecoself-sim-can "$vcan_bin --test-threads=1"
+
+# --- fuzzing -----------------------------------------------------------------------------
+step "fuzz the CAN decoder and config (drivers/fuzz/run.sh)"
+bash drivers/fuzz/run.sh "${ECOSELF_FUZZ_SECONDS:-15}"
 
 # --- iceoryx2 leftovers ------------------------------------------------------------------
 step "no iceoryx2 files left by the tests"
