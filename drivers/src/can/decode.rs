@@ -53,7 +53,7 @@ pub struct JointReading {
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum Rejection {
     /// An error frame (`CAN_ERR_FLAG`); `class` holds the `CAN_ERR_*` class bits.
-    #[error("error frame, class {class:#x}{}", if *bus_off { " (bus-off)" } else { "" })]
+    #[error("error frame: {}", error_class_names(*class))]
     ErrorFrame {
         /// `CAN_ERR_*` class bits of the id.
         class: u32,
@@ -108,6 +108,30 @@ impl Rejection {
             Rejection::UnknownId { .. } => c.can_unknown_id += 1,
         }
     }
+}
+
+/// The `CAN_ERR_*` classes of an error frame's id, by name (linux/can/error.h).
+const ERROR_CLASSES: [(u32, &str); 9] = [
+    (libc::CAN_ERR_TX_TIMEOUT, "tx-timeout"),
+    (libc::CAN_ERR_LOSTARB, "lost-arbitration"),
+    (libc::CAN_ERR_CRTL, "controller-problem"),
+    (libc::CAN_ERR_PROT, "protocol-violation"),
+    (libc::CAN_ERR_TRX, "transceiver"),
+    (libc::CAN_ERR_ACK, "no-ack"),
+    (libc::CAN_ERR_BUSOFF, "bus-off"),
+    (libc::CAN_ERR_BUSERROR, "bus-error"),
+    (libc::CAN_ERR_RESTARTED, "restarted"),
+];
+
+/// `class` as `name|name…` (`class 0x…` for bits without a name).
+pub fn error_class_names(class: u32) -> String {
+    let mut names: Vec<String> =
+        ERROR_CLASSES.iter().filter(|(bit, _)| class & bit != 0).map(|(_, n)| n.to_string()).collect();
+    let unnamed = class & !ERROR_CLASSES.iter().fold(0, |acc, (bit, _)| acc | bit);
+    if unnamed != 0 || names.is_empty() {
+        names.push(format!("class {unnamed:#x}"));
+    }
+    names.join("|")
 }
 
 /// Per-joint multi-turn state for mappings with `unwrap_period`.
@@ -362,6 +386,11 @@ mod tests {
         assert_eq!(
             decode(&mut d, 0x181 | libc::CAN_EFF_FLAG, &[0; 4]),
             Err(Rejection::UnknownId { id: 0x181 })
+        );
+        assert_eq!(r.to_string(), "error frame: bus-off");
+        assert_eq!(
+            error_class_names(libc::CAN_ERR_CRTL | libc::CAN_ERR_ACK | 0x8000),
+            "controller-problem|no-ack|class 0x8000"
         );
         let mut c = InputCounters::default();
         r.count(&mut c);
