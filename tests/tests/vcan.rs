@@ -204,6 +204,7 @@ fn interface_down_and_up_loses_only_the_frames_sent_while_down() {
 fn a_removed_interface_is_reconnected_with_back_off() {
     let bus = Vcan::new("vcanr");
     let mut d = connected(config(&bus.0, vec![odrive(1)]));
+    let first_socket = d.generation();
     ip(&format!("link del {}", bus.0));
     let deadline = Instant::now() + Duration::from_secs(5);
     while d.is_connected() {
@@ -219,6 +220,7 @@ fn a_removed_interface_is_reconnected_with_back_off() {
         assert!(Instant::now() < deadline, "did not reconnect");
         d.poll(Duration::from_millis(20), &mut Vec::new());
     }
+    assert!(d.generation() > first_socket, "a new socket (WaitSet users re-attach)");
     bus.send("029#0000003F00000000"); // node 1 (0x29): 0.5 turns
     let r = poll_frames(&mut d, 1);
     assert!(close(r[0].q_rad, PI), "{r:?}");
@@ -308,4 +310,40 @@ fn the_sim_can_program_is_a_peer_the_driver_decodes() {
     for joint in 0..3 {
         assert_eq!(r.iter().filter(|r| r.joint == joint).count(), 10);
     }
+}
+
+/// The daemon loop waits on an iceoryx2 WaitSet; the CAN socket attaches to it and wakes it
+/// when a frame arrives.
+#[test]
+fn the_can_socket_wakes_an_iceoryx2_waitset() {
+    use iceoryx2::prelude::*;
+    let bus = Vcan::new("vcanw");
+    let mut d = connected(config(&bus.0, vec![odrive(2)]));
+    let waitset = WaitSetBuilder::new().create::<ipc::Service>().unwrap();
+    let waitable = d.waitable().expect("connected");
+    let guard = waitset.attach_notification(&waitable).unwrap();
+    let generation = d.generation();
+    let name = bus.0.clone();
+    let sender = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(200));
+        assert!(run("cansend", &[&name, "049#0000803F00000000"])); // node 2: 1 turn
+    });
+    let started = Instant::now();
+    let mut woke = false;
+    waitset
+        .wait_and_process_once_with_timeout(
+            |id| {
+                woke |= id.has_event_from(&guard);
+                CallbackProgression::Continue
+            },
+            Duration::from_secs(5),
+        )
+        .unwrap();
+    sender.join().unwrap();
+    assert!(woke, "the WaitSet woke for the CAN socket");
+    assert!(started.elapsed() >= Duration::from_millis(150), "it waited for the frame");
+    let mut out = Vec::new();
+    assert_eq!(d.poll(Duration::ZERO, &mut out), 1);
+    assert!(close(out[0].q_rad, TAU), "{out:?}");
+    assert_eq!(d.generation(), generation, "same socket");
 }

@@ -15,6 +15,7 @@ use std::io::{self, ErrorKind};
 use std::os::fd::{AsRawFd, RawFd};
 use std::time::{Duration, Instant, UNIX_EPOCH};
 
+use iceoryx2::prelude::{FileDescriptor, FileDescriptorBased, SynchronousMultiplexing};
 use shm_types::InputCounters;
 use socketcan::{
     id::ERR_MASK_ALL, CanFdSocket, CanFilter, CanSocket, EmbeddedFrame, Frame, Socket, SocketOptions,
@@ -125,6 +126,22 @@ fn wait_readable(fd: RawFd, timeout: Duration) -> io::Result<bool> {
     Ok(rc > 0 && pfd.revents & libc::POLLIN != 0)
 }
 
+/// The driver's current socket as an iceoryx2 WaitSet attachment (it does not own the
+/// descriptor). The socket is replaced when the driver reconnects, so an attachment is only
+/// valid while [`CanEncoderDriver::generation`] is unchanged; re-attach when it changes.
+#[derive(Debug)]
+pub struct CanWaitable {
+    fd: FileDescriptor,
+}
+
+impl FileDescriptorBased for CanWaitable {
+    fn file_descriptor(&self) -> &FileDescriptor {
+        &self.fd
+    }
+}
+
+impl SynchronousMultiplexing for CanWaitable {}
+
 /// Joint readings from a SocketCAN interface.
 pub struct CanEncoderDriver {
     config: CanConfig,
@@ -135,6 +152,7 @@ pub struct CanEncoderDriver {
     backoff: Duration,
     next_attempt: Instant,
     last_rejection: Option<Rejection>,
+    generation: u64,
 }
 
 impl CanEncoderDriver {
@@ -151,6 +169,7 @@ impl CanEncoderDriver {
             counters: InputCounters::default(),
             next_attempt: Instant::now(),
             last_rejection: None,
+            generation: 0,
         })
     }
 
@@ -172,6 +191,18 @@ impl CanEncoderDriver {
     /// File descriptor to wait on (e.g. in an iceoryx2 WaitSet), while connected.
     pub fn raw_fd(&self) -> Option<RawFd> {
         self.socket.as_ref().map(CanSock::raw_fd)
+    }
+
+    /// Number of times the socket was opened; changes exactly when [`Self::waitable`]'s
+    /// descriptor does.
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    /// The socket, for an iceoryx2 WaitSet (`attach_notification`), while connected. When it
+    /// wakes, call [`Self::poll`] with a zero timeout.
+    pub fn waitable(&self) -> Option<CanWaitable> {
+        self.raw_fd().and_then(FileDescriptor::non_owning_new).map(|fd| CanWaitable { fd })
     }
 
     /// Waits up to `timeout` for frames, decodes every frame queued and appends the
@@ -256,6 +287,7 @@ impl CanEncoderDriver {
             Ok(s) => {
                 tracing::info!(interface = %self.config.interface, "CAN socket open");
                 self.socket = Some(s);
+                self.generation += 1;
                 self.clock = RealtimeToMonotonic::new();
                 self.backoff = Duration::from_millis(self.config.reconnect_min_ms);
             }

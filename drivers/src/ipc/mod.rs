@@ -1,6 +1,6 @@
 //! iceoryx2 input and output: detections in, model / status / predictions out.
 //!
-//! Every service is opened through one function in [`services`], so creators and openers
+//! Every service is opened through one function in `services.rs`, so creators and openers
 //! always agree on its settings. Publishers of "latest value" services (model, status) keep
 //! a history of one, so a controller that starts later receives the current value at once;
 //! that delivery happens when the publisher runs `update_connections()`, which the owner
