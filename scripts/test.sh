@@ -37,8 +37,9 @@ if ! "$venv/bin/python" -c 'import iceoryx2' 2>/dev/null; then
 fi
 
 # --- checks ------------------------------------------------------------------------------
-step "cargo fmt --all --check"
+step "cargo fmt --all --check (and the fuzz workspace)"
 cargo fmt --all --check
+cargo fmt --manifest-path drivers/fuzz/Cargo.toml --check
 
 step "cargo clippy --workspace --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings

@@ -228,3 +228,68 @@ fn c_header_labels_each_struct_with_its_iceoryx2_type_name() {
         assert!(header.contains(&label), "header lacks `{label}`");
     }
 }
+
+/// Compiles and runs `main_body` (C, with `ecoself_shm.h` included and `buf` holding the
+/// bytes of `input`), returning its stdout.
+fn run_c(name: &str, input: &[u8], main_body: &str) -> String {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("c_header");
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join(format!("{name}.bin"));
+    std::fs::write(&data, input).unwrap();
+    let src = format!(
+        "#include <stdio.h>\n#include <string.h>\n#include \"ecoself_shm.h\"\n\
+         int main(int argc, char **argv) {{\n  static unsigned char buf[1 << 16];\n\
+         FILE *f = fopen(argv[1], \"rb\");\n  if (!f) return 2;\n  size_t n = fread(buf, 1, sizeof buf, f);\n\
+         fclose(f);\n  (void)argc;\n  (void)n;\n{main_body}\n  return 0;\n}}\n"
+    );
+    let c_file = dir.join(format!("{name}.c"));
+    let exe = dir.join(name);
+    std::fs::write(&c_file, src).unwrap();
+    let cc = Command::new("cc")
+        .args(["-std=c11", "-Wall", "-Wextra", "-Werror", "-I"])
+        .arg(header_path().parent().unwrap())
+        .arg(&c_file)
+        .arg("-o")
+        .arg(&exe)
+        .output()
+        .expect("running cc");
+    assert!(cc.status.success(), "cc: {}", String::from_utf8_lossy(&cc.stderr));
+    let run = Command::new(&exe).arg(&data).output().unwrap();
+    assert!(run.status.success());
+    String::from_utf8(run.stdout).unwrap()
+}
+
+#[test]
+fn c_reads_the_values_rust_writes() {
+    let mut m = ModelSnapshot::empty(0x0102_0304_0506_0708);
+    m.n_joints = 3;
+    m.joints[2].alpha_rad = -1.25e-3;
+    m.joints_sigma[2].gear = 0.0625;
+    m.cameras[3].height = 2160;
+    m.cameras[3].k2 = 3.5e-7;
+    m.cameras[3].rotation[5] = -0.5;
+    m.fit.camera_rms_px[3] = 0.75;
+    let out = run_c(
+        "read_model",
+        m.as_bytes(),
+        "  ecoself_model_snapshot m;\n  memcpy(&m, buf, sizeof m);\n\
+         printf(\"%llu %u %.17g %.17g %u %.17g %.17g %.17g %d\\n\", (unsigned long long)m.model_version,\n\
+         m.n_joints, m.joints[2].alpha_rad, m.joints_sigma[2].gear, m.cameras[3].height, m.cameras[3].k2,\n\
+         m.cameras[3].rotation[5], m.fit.camera_rms_px[3], m.tool_sigma_mm[1] != m.tool_sigma_mm[1]);",
+    );
+    assert_eq!(out.trim(), "72623859790382856 3 -0.00125 0.0625 2160 3.4999999999999998e-07 -0.5 0.75 1");
+
+    let mut d = CameraDetections::new(2, 99, 123_456_789_012);
+    d.push(Marker { u: 10.5, v: -0.25, sigma_px: 0.3, id: 41, reserved: 0 });
+    d.push(Marker::new(42, 639.5, 479.5));
+    let out = run_c(
+        "read_detections",
+        d.as_bytes(),
+        "  ecoself_camera_detections d;\n  memcpy(&d, buf, sizeof d);\n\
+         printf(\"%u %llu %llu %u\", d.camera_id, (unsigned long long)d.frame_seq,\n\
+         (unsigned long long)d.capture_time_ns, d.n_markers);\n\
+         for (unsigned i = 0; i < d.n_markers; i++) printf(\" %u:%.17g,%.17g,%.17g\", d.markers[i].id,\n\
+         d.markers[i].u, d.markers[i].v, d.markers[i].sigma_px);\n  printf(\"\\n\");",
+    );
+    assert_eq!(out.trim(), "2 99 123456789012 2 41:10.5,-0.25,0.29999999999999999 42:639.5,479.5,nan");
+}
