@@ -46,20 +46,21 @@ impl CanSock {
         }
     }
 
-    /// One frame as (id word, payload copy) with its CLOCK_REALTIME receive time in ns.
-    fn read(&self) -> io::Result<(u32, [u8; 64], usize, Option<u64>)> {
-        let (id_word, data, ts) = match self {
+    /// One frame (its `time_ns` still 0) and its CLOCK_REALTIME receive time in ns, when the
+    /// kernel attached one.
+    fn read(&self) -> io::Result<(RawFrame, Option<u64>)> {
+        let (frame, ts) = match self {
             CanSock::Classic(s) => {
                 let (f, ts) = s.read_frame_with_timestamps()?;
-                (f.id_word(), copy(f.data()), ts)
+                (RawFrame::new(f.id_word(), f.data(), 0), ts)
             }
             CanSock::Fd(s) => {
                 let (f, ts) = s.read_frame_with_timestamps()?;
-                (f.id_word(), copy(f.data()), ts)
+                (RawFrame::new(f.id_word(), f.data(), 0), ts)
             }
         };
         let realtime = ts.socket.and_then(|t| t.duration_since(UNIX_EPOCH).ok()).map(|d| d.as_nanos() as u64);
-        Ok((id_word, data.0, data.1, realtime))
+        Ok((frame, realtime))
     }
 
     fn raw_fd(&self) -> RawFd {
@@ -78,13 +79,6 @@ fn configure<S: Socket + SocketOptions>(s: &S, filters: Option<&[CanFilter]>) ->
         s.set_filters(f)?;
     }
     s.set_nonblocking(true)
-}
-
-fn copy(src: &[u8]) -> ([u8; 64], usize) {
-    let mut d = [0; 64];
-    let n = src.len().min(64);
-    d[..n].copy_from_slice(&src[..n]);
-    (d, n)
 }
 
 /// Waits until `fd` is readable or `timeout` passes (`Ok(false)`). A pending socket error
@@ -242,12 +236,13 @@ impl CanEncoderDriver {
         let mut n = 0;
         while let Some(sock) = &self.socket {
             match sock.read() {
-                Ok((id_word, data, len, realtime)) => {
-                    let time_ns = match realtime {
+                Ok((mut frame, realtime)) => {
+                    // The kernel stamps every frame once SO_TIMESTAMPNS is on; the read time
+                    // is only a fallback should a stamp ever be missing.
+                    frame.time_ns = match realtime {
                         Some(rt) => self.clock.to_monotonic(rt),
                         None => monotonic_ns(),
                     };
-                    let frame = RawFrame::new(id_word, &data[..len], time_ns);
                     match self.decoder.decode(&frame, out) {
                         Ok(()) => self.counters.can_decoded += 1,
                         Err(r) => {
