@@ -165,6 +165,9 @@ fn malformed_unknown_and_error_frames_are_counted_and_skipped() {
         (c.can_decoded, c.can_malformed, c.can_unknown_id, c.can_error_frames, c.can_bus_off),
         (1, 2, 1, 2, 1)
     );
+    // The last rejection was the controller-problem error frame, decoded by class.
+    let last = unfiltered.last_rejection().expect("a rejection").to_string();
+    assert_eq!(last, "error frame: controller-problem");
     // With kernel filters the unknown id never reaches the process; the rest still does.
     let r = poll_frames(&mut filtered, 5);
     assert_eq!(r.len(), 1);
