@@ -6,3 +6,6 @@ pub mod cameras;
 pub mod experiments;
 pub mod robots;
 pub mod sampling;
+
+#[cfg(feature = "publish")]
+pub mod publish;
