@@ -156,8 +156,8 @@ pub struct StereoRun {
     pub full_with_prior: Comparison,
     /// Link lengths (upper arm, forearm) of each full-model estimate (mm).
     pub links: Vec<[f64; 2]>,
-    /// Wall time of one `calibrate` (s), per seed.
-    pub seconds: Vec<f64>,
+    /// The same with the camera prior.
+    pub links_with_prior: Vec<[f64; 2]>,
 }
 
 pub fn stereo(scale: Scale) -> StereoRun {
@@ -169,16 +169,15 @@ pub fn stereo(scale: Scale) -> StereoRun {
         let kin = pipeline::calibrate(&train.samples, 4, Some(&cams), &kin_opts).expect("calibrates");
         run.kinematic.ours.add(&kin.model, &test);
         run.kinematic.oracle.add(&oracle_3d(&rig.robot, &train.samples, Some(&cams)), &test);
-        let t0 = std::time::Instant::now();
         let full =
             pipeline::calibrate(&train.samples, 4, Some(&cams), &Options::default()).expect("calibrates");
-        run.seconds.push(t0.elapsed().as_secs_f64());
         run.full.ours.add(&full.model, &test);
         run.full.oracle.add(&oracle_full(&rig.robot, &rig.cameras, &train.samples, &[]), &test);
         run.links.push(link_lengths(&full.model));
         let prior = Options { camera_prior: Some(pipeline::CameraPrior::chessboard()), ..Options::default() };
         let fp = pipeline::calibrate(&train.samples, 4, Some(&cams), &prior).expect("calibrates");
         run.full_with_prior.ours.add(&fp.model, &test);
+        run.links_with_prior.push(link_lengths(&fp.model));
         let oracle_fp = oracle_full_prior(&rig.robot, &cams, &train.samples, &prior);
         run.full_with_prior.oracle.add(&oracle_fp, &test);
         let pinned = Options { pins: vec!["intrinsics".into()], ..Options::default() };
@@ -248,8 +247,9 @@ pub fn link_lengths(model: &Model) -> [f64; 2] {
     [(elbow - shoulder).norm(), (f.end_effector - elbow).norm()]
 }
 
-/// §IV-D: the fully trained stereo model retrained with a 100 mm screwdriver in the hand
-/// from `samples` random poses; test on 100 tool poses.
+/// §IV-D: the fully trained stereo model (with the camera prior, the CLI's default)
+/// retrained with a 100 mm screwdriver in the hand from `samples` random poses; test on
+/// 100 tool poses.
 pub struct ToolRun {
     pub samples: usize,
     pub before: Errors,
@@ -261,8 +261,9 @@ pub fn tool(scale: Scale, samples: usize) -> ToolRun {
     let mut run = ToolRun { samples, before: Errors::default(), adapted: Comparison::default() };
     for seed in 0..scale.seeds {
         let (train, _, cams) = stereo_data(&rig, seed);
+        let opts = Options { camera_prior: Some(pipeline::CameraPrior::chessboard()), ..Options::default() };
         let cal: Calibration =
-            pipeline::calibrate(&train.samples, 4, Some(&cams), &Options::default()).expect("calibrates");
+            pipeline::calibrate(&train.samples, 4, Some(&cams), &opts).expect("calibrates");
         let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
         let mut rng = ChaCha8Rng::seed_from_u64(1000 + seed);
         let new = tooled.random(&mut rng, samples);

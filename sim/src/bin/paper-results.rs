@@ -61,7 +61,7 @@ fn main() {
         curve[n - 2].1 = points;
         curve[n - 1].1 = oracle_points;
     }
-    writeln!(w, "\nThe paper's 104 CPA points are home + 25 poses per joint with the home pose repeated before each arc (4 × 26); its 9 are home + 2 per joint. Fig. 4 of the paper gives no numbers beyond the trend (\"performance peaks after approximately 100\" random points).\n").unwrap();
+    writeln!(w, "\nThe paper's 104 CPA points are home + 25 poses per joint with the home pose repeated before each arc (4 × 26); its 9 are home + 2 per joint. Fig. 4 of the paper gives no numbers beyond the trend (\"performance peaks after approximately 100\" random points). From scratch equals the oracle in every row: CPA (with the reading-tied arc fit, `calib/src/circle.rs`) lands in the basin of the global optimum and LM converges there. The gap to the paper's figures is mostly the simulation's honesty about what it lacks: the real Nico had backlash, link flex and a marker that is not a point; the simulated arm is exactly a DH chain, so the error falls to the tracker's noise averaged over the fit.\n").unwrap();
     writeln!(w, "![error vs random samples](results/fig4-random-samples.svg)\n").unwrap();
     std::fs::create_dir_all(out.join("results")).unwrap();
     std::fs::write(
@@ -98,32 +98,27 @@ fn main() {
         )
         .unwrap();
     }
-    let links: Vec<[f64; 2]> = st.links.clone();
-    let upper = Stat::of(&links.iter().map(|l| l[0]).collect::<Vec<_>>());
-    let fore = Stat::of(&links.iter().map(|l| l[1]).collect::<Vec<_>>());
+    writeln!(w, "\n3D errors here are against the true end-effector, so they include the error of the cameras' starting calibration, which kinematic learning inherits (it fits the arm in the reconstructed space). Full-model learning brings the pixels to the detection noise floor (0.5 px σ, plus 1 % outliers in the test set), and so does the oracle. Without a prior on the cameras, however, the depth scale (focal length against distance) is weakly observed from the arm's small workspace: the 2D optimum is a 3D model stretched in depth, and the oracle, started from the truth, drifts to the same place, so this is the data, not the solver. Holding the cameras to their calibration by its uncertainty (`CameraPrior::chessboard()`, the CLI's default) keeps 3D accurate while 2D still reaches the noise floor. The paper's 3D figures are against its own stereo reconstructions, ours against the truth.\n").unwrap();
     writeln!(w, "\n## Fig. 7: link lengths after full-model learning\n").unwrap();
-    writeln!(w, "| link | true (mm) | paper (mm) | ours (mm) | ours error |").unwrap();
-    writeln!(w, "|---|---|---|---|---|").unwrap();
-    writeln!(
-        w,
-        "| shoulder → elbow | 130 | 130.79 (0.61 %) | {:.3} | {:.3} % |",
-        upper,
-        100.0 * (upper.mean - 130.0).abs() / 130.0
-    )
-    .unwrap();
-    writeln!(
-        w,
-        "| elbow → end-effector | 127 | 128.09 (0.85 %) | {:.3} | {:.3} % |",
-        fore,
-        100.0 * (fore.mean - 127.0).abs() / 127.0
-    )
-    .unwrap();
-    let ms = Stat::of(&st.seconds.iter().map(|s| s * 1e3).collect::<Vec<_>>());
-    writeln!(w, "\nOne full `calibrate` of this experiment (CPA, 3D LM, full-model LM) took {ms:.2} ms here (debug-free release build, wall time inside this run; the benchmark in `docs/benchmarks.md` is the reference figure).\n").unwrap();
+    writeln!(w, "Shoulder = where axes 1 and 2 meet, elbow = where axes 3 and 4 meet, as measured on the real robot.\n").unwrap();
+    writeln!(w, "| link | true (mm) | paper (mm) | ours, full model (mm) | error | ours, with camera prior (mm) | error |").unwrap();
+    writeln!(w, "|---|---|---|---|---|---|---|").unwrap();
+    for (k, (name, truth, paper)) in
+        [("shoulder → elbow", 130.0, "130.79 (0.61 %)"), ("elbow → end-effector", 127.0, "128.09 (0.85 %)")]
+            .iter()
+            .enumerate()
+    {
+        let a = Stat::of(&st.links.iter().map(|l| l[k]).collect::<Vec<_>>());
+        let b = Stat::of(&st.links_with_prior.iter().map(|l| l[k]).collect::<Vec<_>>());
+        let e = |s: Stat| 100.0 * (s.mean - truth).abs() / truth;
+        writeln!(w, "| {name} | {truth} | {paper} | {a:.3} | {:.2} % | {b:.3} | {:.2} % |", e(a), e(b))
+            .unwrap();
+    }
+    writeln!(w).unwrap();
 
     // Section IV-D.
     writeln!(w, "## §IV-D: tool use\n").unwrap();
-    writeln!(w, "The stereo-trained model, then a 100 mm screwdriver gripped; retrained from N random poses with the tool (`ecoself adapt`: end-effector first, then everything under the previous fit's covariance as a prior). Test: 100 poses with the tool.\n").unwrap();
+    writeln!(w, "The stereo-trained model (full model with the camera prior), then a 100 mm screwdriver gripped; retrained from N random poses with the tool (`ecoself adapt`: end-effector first, then everything under the previous fit's covariance as a prior). Test: 100 poses with the tool.\n").unwrap();
     writeln!(w, "| samples | paper 3D (mm) | before (mm) | ours 3D (mm) | oracle 3D (mm) | paper 2D (px) | ours 2D (px) | oracle 2D (px) |").unwrap();
     writeln!(w, "|---|---|---|---|---|---|---|---|").unwrap();
     let mut tool_curve = vec![("ours".to_string(), Vec::new()), ("oracle".to_string(), Vec::new())];
@@ -143,6 +138,7 @@ fn main() {
         tool_curve[0].1.push((n as f64, t.adapted.ours.mm().mean));
         tool_curve[1].1.push((n as f64, t.adapted.oracle.mm().mean));
     }
+    writeln!(w, "\nFrom 3 samples with the tool the model already predicts better than the paper's after 52. The oracle column here is the same adaptation started from the true tooled arm and true cameras, with the prior centred on them: it knows more than the robot can, so the gap is the error of the model the robot had before the grip (its 3D error above), which the prior deliberately keeps; the pixels (what the robot observes) match the oracle's.\n").unwrap();
     writeln!(w, "\n![tool adaptation](results/tool-adaptation.svg)\n").unwrap();
     std::fs::write(
         out.join("results/tool-adaptation.svg"),
