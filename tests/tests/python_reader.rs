@@ -53,6 +53,9 @@ fn python() -> PathBuf {
 
 #[test]
 fn a_python_controller_reads_the_published_model() {
+    // Find the interpreter before creating any iceoryx2 resource, so a missing one fails
+    // without leaving shared memory behind.
+    let python = python();
     let config = isolated_ipc("py");
     let mut model = ModelSnapshot::empty(17);
     model.parent_version = 16;
@@ -71,7 +74,7 @@ fn a_python_controller_reads_the_published_model() {
         let publisher = ModelPublisher::new(&node).unwrap();
         publisher.publish(&model).unwrap();
 
-        let mut child = Command::new(python())
+        let mut child = Command::new(&python)
             .arg(workspace().join("shm-types/python/read_model.py"))
             .args([
                 "--root",
