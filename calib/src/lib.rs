@@ -10,4 +10,5 @@ pub mod model;
 pub mod pipeline;
 pub mod refine;
 pub mod samples;
+pub mod stereo;
 pub mod triangulate;

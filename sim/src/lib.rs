@@ -2,6 +2,7 @@
 //! against, and the data the demo and the documentation's experiments run on. Everything is
 //! deterministic from the caller's seeded RNG.
 
+pub mod board;
 pub mod cameras;
 pub mod robots;
 pub mod sampling;

@@ -1,0 +1,140 @@
+//! Zhang's closed-form calibration from planar-target homographies (Zhang 2000, §3.1 and
+//! §3.3): the image of the absolute conic `B = K⁻ᵀK⁻¹` from the two constraints each view
+//! gives, the intrinsics (with skew) from `B`, each view's board pose from `K⁻¹H`, and the
+//! radial terms k1, k2 by linear least squares on the observed versus ideal pixels. These
+//! are only starting values for the bundle adjustment.
+
+use super::{ImageSize, StereoError};
+use crate::camera::Intrinsics;
+use nalgebra::{DMatrix, DVector, Matrix3, Point2, Vector3, Vector6};
+
+/// Smallest accepted ratio of the second-smallest to the largest singular value of Zhang's
+/// `V` matrix (built from pixel-normalised homographies). Boards that are all parallel to
+/// one another give a `V` of rank 2 (ratio at round-off level with exact data, at noise
+/// level otherwise); three well-spread orientations give ratios of 10⁻² and more.
+pub(crate) const MIN_ORIENTATION_RATIO: f64 = 1e-4;
+
+/// `v_ij` of Zhang's eq. (8): `h_iᵀ B h_j = v_ijᵀ b` with `b = [B11, B12, B22, B13, B23, B33]`.
+fn v(h: &Matrix3<f64>, i: usize, j: usize) -> Vector6<f64> {
+    let (hi, hj) = (h.column(i), h.column(j));
+    Vector6::new(
+        hi[0] * hj[0],
+        hi[0] * hj[1] + hi[1] * hj[0],
+        hi[1] * hj[1],
+        hi[2] * hj[0] + hi[0] * hj[2],
+        hi[2] * hj[1] + hi[1] * hj[2],
+        hi[2] * hj[2],
+    )
+}
+
+/// Pixel normalisation `N` (centre of the image to the origin, half the mean side to 1), so
+/// that `V` is well conditioned. `N·K` is still upper triangular, so `K` is recovered as
+/// `N⁻¹·(N·K)`.
+fn pixel_normalisation(size: ImageSize) -> Matrix3<f64> {
+    let (w, h) = (f64::from(size.width), f64::from(size.height));
+    let s = 4.0 / (w + h);
+    Matrix3::new(s, 0.0, -s * w / 2.0, 0.0, s, -s * h / 2.0, 0.0, 0.0, 1.0)
+}
+
+/// Intrinsics (k1 = k2 = 0) from at least three homographies of one camera. `camera` only
+/// names the camera in errors.
+pub(crate) fn intrinsics(
+    homographies: &[Matrix3<f64>],
+    size: ImageSize,
+    camera: usize,
+) -> Result<Intrinsics, StereoError> {
+    if homographies.len() < 3 {
+        return Err(StereoError::TooFewViews { camera, usable: homographies.len() });
+    }
+    let n = pixel_normalisation(size);
+    let mut vm = DMatrix::zeros(2 * homographies.len(), 6);
+    for (k, h) in homographies.iter().enumerate() {
+        let h = n * h;
+        let h = h / h.norm();
+        vm.row_mut(2 * k).copy_from(&v(&h, 0, 1).transpose());
+        vm.row_mut(2 * k + 1).copy_from(&(v(&h, 0, 0) - v(&h, 1, 1)).transpose());
+    }
+    let svd = vm.svd(false, true);
+    let v_t = svd.v_t.expect("V_t requested");
+    let mut order: Vec<usize> = (0..6).collect();
+    order.sort_by(|&i, &j| svd.singular_values[i].total_cmp(&svd.singular_values[j]));
+    let ratio = svd.singular_values[order[1]] / svd.singular_values[order[5]];
+    if ratio < MIN_ORIENTATION_RATIO {
+        return Err(StereoError::ParallelBoards { camera, ratio });
+    }
+    let b = v_t.row(order[0]);
+    let mut bm = Matrix3::new(b[0], b[1], b[3], b[1], b[2], b[4], b[3], b[4], b[5]);
+    if bm[(0, 0)] < 0.0 {
+        bm = -bm;
+    }
+    // B ∝ K⁻ᵀK⁻¹ with K⁻ᵀ lower triangular: its Cholesky factor L is K⁻ᵀ up to scale.
+    let l = bm.cholesky().ok_or(StereoError::NotPositiveDefinite { camera })?.l();
+    let kn = l.transpose().try_inverse().ok_or(StereoError::NotPositiveDefinite { camera })?;
+    let k = n.try_inverse().expect("pixel normalisation is invertible") * kn;
+    let k = k / k[(2, 2)];
+    Ok(Intrinsics {
+        fx: k[(0, 0)],
+        fy: k[(1, 1)],
+        skew: k[(0, 1)],
+        cx: k[(0, 2)],
+        cy: k[(1, 2)],
+        k1: 0.0,
+        k2: 0.0,
+    })
+}
+
+/// Board pose `(R, t)` (board → camera, `x_cam = R·P + t`) from a homography and `K`:
+/// `K⁻¹H ∝ [r1 r2 t]`, sign chosen so the board is in front, rotation made orthonormal by
+/// SVD (the nearest rotation in Frobenius norm).
+pub(crate) fn pose(k: &Matrix3<f64>, h: &Matrix3<f64>) -> (Matrix3<f64>, Vector3<f64>) {
+    let m = k.try_inverse().expect("calibration matrix with positive focal lengths") * h;
+    let mut lambda = 2.0 / (m.column(0).norm() + m.column(1).norm());
+    if m[(2, 2)] * lambda < 0.0 {
+        lambda = -lambda;
+    }
+    let r1: Vector3<f64> = m.column(0) * lambda;
+    let r2: Vector3<f64> = m.column(1) * lambda;
+    let t: Vector3<f64> = m.column(2) * lambda;
+    let q = Matrix3::from_columns(&[r1, r2, r1.cross(&r2)]);
+    (nearest_rotation(&q), t)
+}
+
+/// The rotation closest to `m` in Frobenius norm (`U·diag(1,1,det)·Vᵀ`).
+pub(crate) fn nearest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = m.svd(true, true);
+    let (u, v_t) = (svd.u.expect("U requested"), svd.v_t.expect("V_t requested"));
+    let d = (u * v_t).determinant().signum();
+    u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * v_t
+}
+
+/// One observed board corner for the distortion fit: its position in the camera frame
+/// (from a closed-form pose) and its observed pixel.
+pub(crate) struct PosedCorner {
+    pub camera_point: Vector3<f64>,
+    pub pixel: Point2<f64>,
+}
+
+/// Radial terms `(k1, k2)` by linear least squares (Zhang §3.3): with ideal pixel
+/// `(u, v)` and normalised radius `r`, the observed pixel is
+/// `u + (u − cx)(k1 r² + k2 r⁴)`, `v + (v − cy)(k1 r² + k2 r⁴)` (skew folded into `u − cx`).
+/// `(0, 0)` when the system is degenerate (all corners near the centre).
+pub(crate) fn radial_distortion(k: &Intrinsics, corners: &[PosedCorner]) -> (f64, f64) {
+    let mut a = DMatrix::zeros(2 * corners.len(), 2);
+    let mut rhs = DVector::zeros(2 * corners.len());
+    let undistorted = Intrinsics { k1: 0.0, k2: 0.0, ..*k };
+    for (n, c) in corners.iter().enumerate() {
+        let xc = c.camera_point;
+        let (x, y) = (xc.x / xc.z, xc.y / xc.z);
+        let r2 = x * x + y * y;
+        let ideal = undistorted.distort_to_pixel(nalgebra::Vector2::new(x, y));
+        let (du, dv) = (ideal.x - k.cx, ideal.y - k.cy);
+        a.row_mut(2 * n).copy_from_slice(&[du * r2, du * r2 * r2]);
+        a.row_mut(2 * n + 1).copy_from_slice(&[dv * r2, dv * r2 * r2]);
+        rhs[2 * n] = c.pixel.x - ideal.x;
+        rhs[2 * n + 1] = c.pixel.y - ideal.y;
+    }
+    match a.svd(true, true).solve(&rhs, 1e-12) {
+        Ok(kk) if kk.iter().all(|v| v.is_finite()) => (kk[0], kk[1]),
+        _ => (0.0, 0.0),
+    }
+}
