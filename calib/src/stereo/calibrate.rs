@@ -108,21 +108,22 @@ pub fn calibrate(
     let mut closed_form = Vec::with_capacity(n_cam);
     let mut zhang_poses: Vec<BTreeMap<usize, Pose>> = Vec::with_capacity(n_cam);
     for (camera, views) in grouped.iter().enumerate() {
-        let homs: Vec<(usize, Matrix3<f64>)> = views
+        let homs: Vec<(usize, Matrix3<f64>, f64)> = views
             .iter()
             .filter(|(_, cs)| cs.len() >= MIN_CORNERS_PER_VIEW)
             .filter_map(|(&v, cs)| {
                 let plane: Vec<Vector2<f64>> = cs.iter().map(|c| board.point(c.i, c.j).xy()).collect();
                 let image: Vec<Vector2<f64>> = cs.iter().map(|c| c.pixel.coords).collect();
-                homography(&plane, &image).map(|h| (v, h))
+                homography(&plane, &image).map(|h| (v, h, zhang::depth_variation(&h, &plane)))
             })
             .collect();
-        let hs: Vec<Matrix3<f64>> = homs.iter().map(|(_, h)| *h).collect();
-        let mut k = zhang::intrinsics(&hs, sizes[camera], camera)?;
+        let hs: Vec<Matrix3<f64>> = homs.iter().map(|(_, h, _)| *h).collect();
+        let variations: Vec<f64> = homs.iter().map(|(_, _, d)| *d).collect();
+        let mut k = zhang::intrinsics(&hs, &variations, sizes[camera], camera)?;
         let kmat = k.k_matrix();
         let poses: BTreeMap<usize, Pose> = homs
             .iter()
-            .map(|(v, h)| {
+            .map(|(v, h, _)| {
                 let (rotation, translation) = zhang::pose(&kmat, h);
                 (*v, Pose { rotation, translation })
             })

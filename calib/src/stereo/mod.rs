@@ -84,7 +84,9 @@ pub enum StereoError {
     CameraWithoutDetections { camera: usize },
     #[error("camera {}: only {usable} views with at least 4 non-collinear corners; Zhang's method with skew needs at least 3 views at different orientations", .camera + 1)]
     TooFewViews { camera: usize, usable: usize },
-    #[error("camera {}: the board views are (nearly) parallel to each other (singular value ratio {ratio:.1e}), which leaves the intrinsics undetermined (Zhang's degenerate case); tilt the board differently between views", .camera + 1)]
+    #[error("camera {}: every board view is (nearly) parallel to the image plane (largest relative depth change across a board {depth_variation:.1e}, need 3e-2), which leaves the intrinsics undetermined (Zhang's degenerate case); tilt the board by 10° or more in several directions", .camera + 1)]
+    FrontoParallelBoards { camera: usize, depth_variation: f64 },
+    #[error("camera {}: the board views have fewer than three distinct orientations (singular value ratio {ratio:.1e}), which leaves the intrinsics undetermined (Zhang's degenerate case); tilt the board differently between views", .camera + 1)]
     ParallelBoards { camera: usize, ratio: f64 },
     #[error("camera {}: the closed-form image of the absolute conic is not positive definite; the views are too noisy or too close to degenerate", .camera + 1)]
     NotPositiveDefinite { camera: usize },

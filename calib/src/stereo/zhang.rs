@@ -9,10 +9,35 @@ use crate::camera::Intrinsics;
 use nalgebra::{DMatrix, DVector, Matrix3, Point2, Vector3, Vector6};
 
 /// Smallest accepted ratio of the second-smallest to the largest singular value of Zhang's
-/// `V` matrix (built from pixel-normalised homographies). Boards that are all parallel to
-/// one another give a `V` of rank 2 (ratio at round-off level with exact data, at noise
-/// level otherwise); three well-spread orientations give ratios of 10⁻² and more.
+/// `V` matrix (built from pixel-normalised homographies). Boards at fewer than three
+/// distinct orientations leave `V` rank-deficient; three well-spread orientations give
+/// ratios of 10⁻² and more. The ratio grows with noise and distortion even for degenerate
+/// views, so this only catches near-exact degeneracy; `MIN_DEPTH_VARIATION` catches the
+/// common case of boards held parallel to the image plane whatever the noise.
 pub(crate) const MIN_ORIENTATION_RATIO: f64 = 1e-4;
+
+/// Smallest accepted largest-over-views relative depth variation across the board (see
+/// `depth_variation`). A board tilted by θ at distance z with half-extent L gives about
+/// `2 L sin θ / z`: 0.03 is a tilt of about 5° for a 200 mm board at 600 mm. Pixel noise of
+/// 0.5 px moves the estimate by ~10⁻³, but radial distortion (k1 = −0.12) alone fakes up
+/// to ~0.02 on parallel boards held off-centre, hence the margin.
+pub(crate) const MIN_DEPTH_VARIATION: f64 = 0.03;
+
+/// `(max − min)/max` of the camera-frame depth of the board points `plane` under
+/// homography `h`: the third row of `H = K[r1 r2 t]` is `(r31, r32, t_z)`, so it gives each
+/// point's depth up to one common scale without knowing `K`. Zero for a board parallel to
+/// the image plane.
+pub(crate) fn depth_variation(h: &Matrix3<f64>, plane: &[nalgebra::Vector2<f64>]) -> f64 {
+    let depths: Vec<f64> =
+        plane.iter().map(|p| (h[(2, 0)] * p.x + h[(2, 1)] * p.y + h[(2, 2)]).abs()).collect();
+    let max = depths.iter().copied().fold(0.0, f64::max);
+    let min = depths.iter().copied().fold(f64::INFINITY, f64::min);
+    if max > 0.0 {
+        (max - min) / max
+    } else {
+        0.0
+    }
+}
 
 /// `v_ij` of Zhang's eq. (8): `h_iᵀ B h_j = v_ijᵀ b` with `b = [B11, B12, B22, B13, B23, B33]`.
 fn v(h: &Matrix3<f64>, i: usize, j: usize) -> Vector6<f64> {
@@ -36,15 +61,20 @@ fn pixel_normalisation(size: ImageSize) -> Matrix3<f64> {
     Matrix3::new(s, 0.0, -s * w / 2.0, 0.0, s, -s * h / 2.0, 0.0, 0.0, 1.0)
 }
 
-/// Intrinsics (k1 = k2 = 0) from at least three homographies of one camera. `camera` only
-/// names the camera in errors.
+/// Intrinsics (k1 = k2 = 0) from at least three homographies of one camera, with the
+/// `depth_variation` of each view. `camera` only names the camera in errors.
 pub(crate) fn intrinsics(
     homographies: &[Matrix3<f64>],
+    depth_variations: &[f64],
     size: ImageSize,
     camera: usize,
 ) -> Result<Intrinsics, StereoError> {
     if homographies.len() < 3 {
         return Err(StereoError::TooFewViews { camera, usable: homographies.len() });
+    }
+    let largest_variation = depth_variations.iter().copied().fold(0.0, f64::max);
+    if largest_variation < MIN_DEPTH_VARIATION {
+        return Err(StereoError::FrontoParallelBoards { camera, depth_variation: largest_variation });
     }
     let n = pixel_normalisation(size);
     let mut vm = DMatrix::zeros(2 * homographies.len(), 6);

@@ -1,0 +1,72 @@
+//! With pixel noise, the calibrated intrinsics scatter around the truth as their reported
+//! covariance says, and boards partly out of view are used.
+
+use calib::camera::N_INTRINSICS;
+use calib::stereo::{calibrate, Board, Options};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sim::board::{image_sizes, render, Placement};
+use sim::cameras::stereo_rig;
+
+const BOARD: Board = Board { rows: 5, cols: 6, square: 28.0 };
+const NOISE_PX: f64 = 0.2;
+const SEEDS: u64 = 30;
+
+#[test]
+fn intrinsics_errors_match_reported_covariance_across_seeds() {
+    let truth = stereo_rig();
+    let mut z = Vec::new();
+    for seed in 0..SEEDS {
+        let placement = Placement { views: 8, noise_px: NOISE_PX, ..Placement::default() };
+        let views = render(&truth, &BOARD, &placement, &mut ChaCha8Rng::seed_from_u64(1000 + seed));
+        let cal = calibrate(&views.corners, &BOARD, &image_sizes(&truth), &Options::default()).unwrap();
+        for (k, cam) in truth.iter().enumerate() {
+            let report = &cal.report.cameras[k];
+            // Per-corner RMS of a 2-D Gaussian is σ√2, less the fitted degrees of freedom.
+            let rms = report.reprojection_rms;
+            assert!(
+                (0.8..1.05).contains(&(rms / (NOISE_PX * 2f64.sqrt()))),
+                "seed {seed} camera {k}: rms {rms}"
+            );
+            let sigma = report.intrinsics_sigma().expect("regular covariance");
+            let est = cal.cameras[k].intrinsics.to_array();
+            let tru = cam.intrinsics.to_array();
+            for c in 0..N_INTRINSICS {
+                z.push((est[c] - tru[c]) / sigma[c]);
+            }
+        }
+    }
+    let n = z.len() as f64;
+    let rms = (z.iter().map(|v| v * v).sum::<f64>() / n).sqrt();
+    let within = z.iter().filter(|v| v.abs() < 2.0).count() as f64 / n;
+    assert!((0.8..1.25).contains(&rms), "normalised error RMS {rms} over {n} values");
+    assert!((0.9..0.99).contains(&within), "{within} of normalised errors within 2σ");
+}
+
+#[test]
+fn boards_partly_out_of_view_are_used() {
+    let truth = stereo_rig();
+    let placement = Placement { views: 8, lateral: 0.6, distance: (350.0, 550.0), ..Placement::default() };
+    let views = render(&truth, &BOARD, &placement, &mut ChaCha8Rng::seed_from_u64(77));
+    let full = BOARD.rows * BOARD.cols;
+    let partial = (0..8u32)
+        .flat_map(|v| (0..2).map(move |k| (v, k)))
+        .filter(|&(v, k)| {
+            let n = views.corners.iter().filter(|c| c.view == v && c.camera == k).count();
+            n > 0 && n < full
+        })
+        .count();
+    assert!(partial >= 2, "placement should cut some boards at the image edge, got {partial}");
+    let cal = calibrate(&views.corners, &BOARD, &image_sizes(&truth), &Options::default()).unwrap();
+    for (k, cam) in truth.iter().enumerate() {
+        let (a, b) = (cal.cameras[k].intrinsics.to_array(), cam.intrinsics.to_array());
+        for c in 0..N_INTRINSICS {
+            assert!(
+                (a[c] - b[c]).abs() < 1e-6 * (1.0 + b[c].abs()),
+                "camera {k} parameter {c}: {} vs {}",
+                a[c],
+                b[c]
+            );
+        }
+    }
+}
