@@ -1,5 +1,6 @@
 //! Pure estimation for ecoself (see `docs/architecture.md`).
 pub mod camera;
+pub mod camera_files;
 pub mod circle;
 pub mod cpa;
 pub mod formats;

@@ -1,0 +1,152 @@
+//! Round trips through every camera file format, reading files as OpenCV and ROS write
+//! them, and refusing distortion ecoself cannot represent.
+
+use calib::camera::Camera;
+use calib::camera_files::{opencv, ros, CameraFileError};
+use calib::formats::json;
+use sim::cameras::stereo_rig;
+
+#[test]
+fn opencv_round_trip_is_exact_with_extrinsics() {
+    for cam in stereo_rig() {
+        let back = opencv::read(&opencv::write(&cam)).unwrap();
+        assert_eq!(back, cam);
+    }
+}
+
+#[test]
+fn ros_round_trip_keeps_the_intrinsics() {
+    for (k, cam) in stereo_rig().into_iter().enumerate() {
+        let name = format!("head/camera_{k}");
+        let (back, back_name) = ros::read(&ros::write(&cam, &name)).unwrap();
+        assert_eq!(back_name, name);
+        assert_eq!(back.intrinsics, cam.intrinsics);
+        assert_eq!((back.width, back.height), (cam.width, cam.height));
+        // camera_info has no unrectified pose: the camera comes back at the origin.
+        assert_eq!(back.rotation, nalgebra::Matrix3::identity());
+    }
+}
+
+#[test]
+fn cameras_json_round_trip() {
+    let rig = stereo_rig();
+    assert_eq!(json::parse_cameras(&json::write_cameras(&rig)).unwrap(), rig);
+}
+
+/// As OpenCV's `calibration` sample writes it (exponent notation, `0.`, wrapped data).
+const OPENCV_FILE: &str = "%YAML:1.0
+---
+calibration_time: \"Tue 03 Mar 2026 10:00:00 CET\"
+image_width: 640
+image_height: 480
+flags: 0
+camera_matrix: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 5.3212345678901234e+02, 4.0000000000000002e-01, 3.1850000000000000e+02, 0.,
+       5.2900000000000000e+02, 2.4300000000000000e+02, 0., 0., 1. ]
+distortion_coefficients: !!opencv-matrix
+   rows: 5
+   cols: 1
+   dt: d
+   data: [ -1.2e-01, 5.0e-02, 0., 0., 0. ]
+avg_reprojection_error: 2.1e-01
+";
+
+#[test]
+fn reads_an_opencv_sample_file() {
+    let cam = opencv::read(OPENCV_FILE).unwrap();
+    assert_eq!((cam.width, cam.height), (640, 480));
+    let i = cam.intrinsics;
+    assert_eq!(
+        (i.fx, i.skew, i.cx, i.fy, i.cy),
+        ("5.3212345678901234e+02".parse().unwrap(), 0.4, 318.5, 529.0, 243.0)
+    );
+    assert_eq!((i.k1, i.k2), (-0.12, 0.05));
+    assert_eq!(cam.rotation, nalgebra::Matrix3::identity());
+}
+
+/// As `camera_calibration_parsers` writes it.
+const ROS_FILE: &str = "image_width: 640
+image_height: 480
+camera_name: narrow_stereo/left
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [532.1, 0, 318.5, 0, 529, 243, 0, 0, 1]
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [-0.12, 0.05, 0, 0, 0]
+rectification_matrix:
+  rows: 3
+  cols: 3
+  data: [0.9999, -0.0012, 0.0141, 0.0012, 1, 0.0001, -0.0141, -0.0001, 0.9999]
+projection_matrix:
+  rows: 3
+  cols: 4
+  data: [510.2, 0, 310.1, 0, 0, 510.2, 240.3, 0, 0, 0, 1, 0]
+";
+
+#[test]
+fn reads_a_ros_camera_info_file() {
+    let (cam, name) = ros::read(ROS_FILE).unwrap();
+    assert_eq!(name, "narrow_stereo/left");
+    assert_eq!((cam.intrinsics.fx, cam.intrinsics.cy, cam.intrinsics.k1), (532.1, 243.0, -0.12));
+}
+
+fn opencv_with_distortion(d: &str) -> String {
+    OPENCV_FILE.replace("[ -1.2e-01, 5.0e-02, 0., 0., 0. ]", d)
+}
+
+#[test]
+fn unrepresentable_distortion_is_refused_not_dropped() {
+    let e = opencv::read(&opencv_with_distortion("[ -1.2e-01, 5.0e-02, 1e-4, 0., 0. ]")).unwrap_err();
+    assert!(matches!(e, CameraFileError::UnrepresentableDistortion { term: "p1", .. }), "{e}");
+    assert!(e.to_string().contains("p1 = 0.0001 is not zero"), "{e}");
+    let e = opencv::read(&opencv_with_distortion("[ -1.2e-01, 5.0e-02, 0., 0., 0.01 ]")).unwrap_err();
+    assert!(matches!(e, CameraFileError::UnrepresentableDistortion { term: "k3", .. }), "{e}");
+    // A 4-term vector (k1, k2, p1, p2) and an 8-term one with zero extra terms are fine.
+    let four = OPENCV_FILE
+        .replace("rows: 5\n", "rows: 4\n")
+        .replace("[ -1.2e-01, 5.0e-02, 0., 0., 0. ]", "[ -0.1, 0.02, 0., 0. ]");
+    assert_eq!(opencv::read(&four).unwrap().intrinsics.k1, -0.1);
+    let e = opencv::read(&opencv_with_distortion("[ -1.2e-01, 5.0e-02, 0., 0. ]")).unwrap_err();
+    assert!(matches!(e, CameraFileError::Invalid { .. }), "a 5×1 matrix with 4 values: {e}");
+
+    let fisheye = ROS_FILE.replace("plumb_bob", "equidistant");
+    assert_eq!(ros::read(&fisheye).unwrap_err(), CameraFileError::UnsupportedModel("equidistant".into()));
+    let rational = ROS_FILE.replace("plumb_bob", "rational_polynomial").replace(
+        "cols: 5\n  data: [-0.12, 0.05, 0, 0, 0]",
+        "cols: 8\n  data: [-0.12, 0.05, 0, 0, 0, 0.3, 0, 0]",
+    );
+    let e = ros::read(&rational).unwrap_err();
+    assert!(
+        matches!(e, CameraFileError::UnrepresentableDistortion { term: "k4", value, .. } if value == 0.3),
+        "{e}"
+    );
+    let plumb5 = ROS_FILE.replace("[-0.12, 0.05, 0, 0, 0]", "[-0.12, 0.05, 0.001, -0.002, 0.01]");
+    assert!(matches!(
+        ros::read(&plumb5).unwrap_err(),
+        CameraFileError::UnrepresentableDistortion { term: "p1", .. }
+    ));
+}
+
+#[test]
+fn malformed_files_name_key_and_cause() {
+    let no_k = OPENCV_FILE.replace("camera_matrix", "cam_matrix");
+    assert_eq!(opencv::read(&no_k).unwrap_err(), CameraFileError::Missing("camera_matrix".into()));
+    let bad = OPENCV_FILE.replace("0., 0., 1. ]", "0., 0., 2. ]");
+    assert!(opencv::read(&bad)
+        .unwrap_err()
+        .to_string()
+        .starts_with("`camera_matrix`: not an upper-triangular"));
+    let mut cam: Camera = stereo_rig()[1].clone();
+    cam.rotation *= 1.01;
+    let e = opencv::read(&opencv::write(&cam)).unwrap_err();
+    assert!(e.to_string().contains("not a rotation"), "{e}");
+    let e = opencv::read("a: 1\n b: 2\n").unwrap_err();
+    assert_eq!(e, CameraFileError::Syntax { line: 2, reason: "unexpected indentation".into() });
+}
