@@ -28,7 +28,7 @@ fn intrinsics_errors_match_reported_covariance_across_seeds() {
                 (0.8..1.05).contains(&(rms / (NOISE_PX * 2f64.sqrt()))),
                 "seed {seed} camera {k}: rms {rms}"
             );
-            let sigma = report.intrinsics_sigma().expect("regular covariance");
+            let sigma = report.intrinsics_sigma.expect("regular covariance");
             let est = cal.cameras[k].intrinsics.to_array();
             let tru = cam.intrinsics.to_array();
             for c in 0..N_INTRINSICS {

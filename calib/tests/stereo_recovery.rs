@@ -109,7 +109,7 @@ fn pinned_skew_stays_at_its_value() {
     for (k, cam) in truth.iter().enumerate() {
         assert_eq!(cal.cameras[k].intrinsics.skew, 0.0);
         assert!(max_relative_intrinsics_error(&cal.cameras[k].intrinsics, &cam.intrinsics) < 1e-8);
-        let sigma = cal.report.cameras[k].intrinsics_sigma().unwrap();
+        let sigma = cal.report.cameras[k].intrinsics_sigma.unwrap();
         assert_eq!(sigma[2], 0.0, "a pinned parameter has no variance");
     }
 }

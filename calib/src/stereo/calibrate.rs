@@ -9,7 +9,7 @@ use super::{
 use crate::camera::{Camera, Intrinsics, N_INTRINSICS};
 use crate::kinematics::Pose;
 use crate::lm;
-use nalgebra::{DMatrix, Matrix3, SMatrix, Vector2, Vector3};
+use nalgebra::{DMatrix, Matrix3, Vector2, Vector3};
 use serde::Serialize;
 use std::collections::{BTreeMap, HashSet};
 
@@ -45,16 +45,11 @@ pub struct CameraReport {
     pub reprojection_rms: f64,
     /// Zhang's closed-form intrinsics with the linear k1, k2, before bundle adjustment.
     pub closed_form: Intrinsics,
-    /// Covariance of the intrinsics (`to_array` order; pinned ones are zero), `None` when
-    /// the normal matrix is singular.
-    pub intrinsics_covariance: Option<SMatrix<f64, N_INTRINSICS, N_INTRINSICS>>,
-}
-
-impl CameraReport {
-    /// Standard deviations of the intrinsics, `to_array` order.
-    pub fn intrinsics_sigma(&self) -> Option<[f64; N_INTRINSICS]> {
-        self.intrinsics_covariance.map(|c| std::array::from_fn(|k| c[(k, k)].max(0.0).sqrt()))
-    }
+    /// Standard deviations of the intrinsics (`to_array` order; pinned ones are zero),
+    /// `None` when the normal matrix is singular.
+    pub intrinsics_sigma: Option<[f64; N_INTRINSICS]>,
+    /// Their covariance, row by row.
+    pub intrinsics_covariance: Option<[[f64; N_INTRINSICS]; N_INTRINSICS]>,
 }
 
 /// What the calibration did and how good it is.
@@ -222,9 +217,13 @@ pub fn calibrate(
             zhang_views: zhang_poses[k].len(),
             reprojection_rms: rms(&bundle, Some(k)),
             closed_form: closed_form[k],
+            intrinsics_sigma: covariance.as_ref().map(|c| {
+                let o = bundle.intrinsics_offset(k);
+                std::array::from_fn(|a| c[(o + a, o + a)].max(0.0).sqrt())
+            }),
             intrinsics_covariance: covariance.as_ref().map(|c| {
                 let o = bundle.intrinsics_offset(k);
-                c.fixed_view::<N_INTRINSICS, N_INTRINSICS>(o, o).into_owned()
+                std::array::from_fn(|a| std::array::from_fn(|b| c[(o + a, o + b)]))
             }),
         })
         .collect();

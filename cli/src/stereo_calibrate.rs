@@ -1,0 +1,151 @@
+//! `ecoself stereo-calibrate`: cameras from chessboard corner detections (corners CSV,
+//! `docs/stereo.md`), written as the cameras JSON of the calibration core, optionally also
+//! as OpenCV and ROS camera files, with the calibration report.
+
+use anyhow::{bail, Context, Result};
+use calib::camera::N_INTRINSICS;
+use calib::camera_files::{opencv, ros};
+use calib::formats::json;
+use calib::stereo::{self, Board, ImageSize, Options};
+use std::path::PathBuf;
+
+/// Names of the intrinsics for `--fix`, in `Intrinsics::to_array` order.
+const INTRINSIC_NAMES: [&str; N_INTRINSICS] = ["fx", "fy", "skew", "cx", "cy", "k1", "k2"];
+
+/// Calibrate cameras from chessboard corner detections.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Corners CSV with columns view,camera,i,j,u,v (cameras numbered from 1).
+    #[arg(long)]
+    pub corners: PathBuf,
+    /// Board corner grid as ROWSxCOLS (corner (i, j) with 0 ≤ i < ROWS, 0 ≤ j < COLS).
+    #[arg(long, value_parser = parse_pair)]
+    pub board: (u32, u32),
+    /// Side of one board square, mm.
+    #[arg(long)]
+    pub square: f64,
+    /// Image size WIDTHxHEIGHT: once for all cameras, or once per camera in order.
+    #[arg(long = "image-size", value_parser = parse_pair, required = true)]
+    pub image_size: Vec<(u32, u32)>,
+    /// Camera (from 1) whose frame is the world frame.
+    #[arg(long, default_value_t = 1)]
+    pub world_camera: usize,
+    /// Hold an intrinsic at a value in every camera, e.g. `--fix skew=0` (fx, fy, skew, cx,
+    /// cy, k1, k2). Repeatable.
+    #[arg(long = "fix", value_parser = parse_fix)]
+    pub fix: Vec<(usize, f64)>,
+    /// Cameras JSON to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the calibration report (JSON) here.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Also write OpenCV FileStorage YAML files PREFIX1.yml, PREFIX2.yml, ….
+    #[arg(long)]
+    pub opencv: Option<String>,
+    /// Also write ROS camera_info YAML files PREFIX1.yaml, PREFIX2.yaml, ….
+    #[arg(long)]
+    pub ros: Option<String>,
+}
+
+fn parse_pair(s: &str) -> Result<(u32, u32), String> {
+    let (a, b) = s.split_once(['x', 'X']).ok_or_else(|| format!("`{s}`: expected AxB, e.g. 7x9"))?;
+    let n = |t: &str| t.trim().parse::<u32>().map_err(|_| format!("`{s}`: `{t}` is not a positive integer"));
+    Ok((n(a)?, n(b)?))
+}
+
+fn parse_fix(s: &str) -> Result<(usize, f64), String> {
+    let (name, value) =
+        s.split_once('=').ok_or_else(|| format!("`{s}`: expected NAME=VALUE, e.g. skew=0"))?;
+    let index = INTRINSIC_NAMES
+        .iter()
+        .position(|n| *n == name.trim())
+        .ok_or_else(|| format!("`{name}` is not one of {}", INTRINSIC_NAMES.join(", ")))?;
+    let value = value.trim().parse::<f64>().map_err(|_| format!("`{value}` is not a number"))?;
+    Ok((index, value))
+}
+
+/// Runs the subcommand.
+pub fn run(args: Args) -> Result<()> {
+    let text = std::fs::read_to_string(&args.corners)
+        .with_context(|| format!("reading corners {}", args.corners.display()))?;
+    let corners = stereo::corners::parse(&text).with_context(|| format!("in {}", args.corners.display()))?;
+    let board = Board { rows: args.board.0 as usize, cols: args.board.1 as usize, square: args.square };
+    let cameras_in_file = corners.iter().map(|c| c.camera + 1).max().unwrap_or(0);
+    let sizes: Vec<ImageSize> = match args.image_size.as_slice() {
+        [one] => vec![ImageSize { width: one.0, height: one.1 }; cameras_in_file.max(1)],
+        many => many.iter().map(|&(width, height)| ImageSize { width, height }).collect(),
+    };
+    if args.world_camera == 0 {
+        bail!("--world-camera numbers cameras from 1");
+    }
+    let mut opts = Options { world_camera: args.world_camera - 1, ..Options::default() };
+    for (index, value) in args.fix {
+        opts.fixed_intrinsics[index] = Some(value);
+    }
+    let cal = stereo::calibrate(&corners, &board, &sizes, &opts)
+        .with_context(|| format!("calibrating from {}", args.corners.display()))?;
+
+    write(&args.out, &json::write_cameras(&cal.cameras))?;
+    if let Some(path) = &args.report {
+        write(path, &(serde_json::to_string_pretty(&cal.report)? + "\n"))?;
+    }
+    for (k, cam) in cal.cameras.iter().enumerate() {
+        if let Some(prefix) = &args.opencv {
+            write(&PathBuf::from(format!("{prefix}{}.yml", k + 1)), &opencv::write(cam))?;
+        }
+        if let Some(prefix) = &args.ros {
+            write(
+                &PathBuf::from(format!("{prefix}{}.yaml", k + 1)),
+                &ros::write(cam, &format!("camera{}", k + 1)),
+            )?;
+        }
+    }
+    print_summary(&cal);
+    Ok(())
+}
+
+fn write(path: &PathBuf, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+fn print_summary(cal: &stereo::StereoCalibration) {
+    let r = &cal.report;
+    println!(
+        "{} views ({} dropped), {} iterations ({}), RMS {:.3} px -> {:.3} px",
+        r.views, r.views_dropped, r.iterations, r.termination, r.initial_rms, r.final_rms
+    );
+    for (k, (cam, rep)) in cal.cameras.iter().zip(&r.cameras).enumerate() {
+        let sigma = rep.intrinsics_sigma.unwrap_or([f64::NAN; N_INTRINSICS]);
+        let values = cam.intrinsics.to_array();
+        let fields: Vec<String> = (0..N_INTRINSICS)
+            .map(|c| format!("{} {:.4} ± {:.4}", INTRINSIC_NAMES[c], values[c], sigma[c]))
+            .collect();
+        println!(
+            "camera {}: {} corners, RMS {:.3} px; {}",
+            k + 1,
+            rep.detections,
+            rep.reprojection_rms,
+            fields.join(", ")
+        );
+    }
+    if let Some(sw) = r.square_widths {
+        println!(
+            "reconstructed square sides: mean {:.3} mm, SD {:.3} mm over {} sides",
+            sw.mean, sw.sd, sw.count
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_board_and_fix_arguments() {
+        assert_eq!(parse_pair("7x9"), Ok((7, 9)));
+        assert!(parse_pair("7*9").unwrap_err().contains("expected AxB"));
+        assert_eq!(parse_fix("skew=0"), Ok((2, 0.0)));
+        assert!(parse_fix("k3=0").unwrap_err().contains("not one of"));
+    }
+}
