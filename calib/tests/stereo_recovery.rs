@@ -113,3 +113,26 @@ fn pinned_skew_stays_at_its_value() {
         assert_eq!(sigma[2], 0.0, "a pinned parameter has no variance");
     }
 }
+
+#[test]
+fn views_seen_by_one_camera_only_are_used() {
+    let truth = stereo_rig();
+    let views = render(&truth, &BOARD, &placement(), &mut ChaCha8Rng::seed_from_u64(21));
+    // Camera 1 misses views 0 and 1 entirely; camera 2 misses view 2.
+    let corners: Vec<_> = views
+        .corners
+        .into_iter()
+        .filter(|c| !((c.camera == 0 && c.view < 2) || (c.camera == 1 && c.view == 2)))
+        .collect();
+    let cal = calibrate(&corners, &BOARD, &image_sizes(&truth), &Options::default()).unwrap();
+    assert_eq!(cal.report.views, 8);
+    assert_eq!(cal.report.cameras[0].zhang_views, 6);
+    assert_eq!(cal.report.cameras[1].zhang_views, 7);
+    let total: usize = cal.report.cameras.iter().map(|c| c.detections).sum();
+    assert_eq!(total, corners.len());
+    for (k, cam) in truth.iter().enumerate() {
+        assert!(max_relative_intrinsics_error(&cal.cameras[k].intrinsics, &cam.intrinsics) < 1e-8);
+    }
+    let sigma = cal.report.extrinsics_sigma.expect("regular covariance");
+    assert_eq!(sigma.len(), 1);
+}

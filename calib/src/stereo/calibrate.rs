@@ -65,6 +65,9 @@ pub struct Report {
     /// RMS reprojection error over all corners before and after the bundle adjustment, px.
     pub initial_rms: f64,
     pub final_rms: f64,
+    /// Standard deviations of cameras 2… relative to camera 1, `[ω (rad), t (mm)]` with
+    /// `ω` the left rotation increment; `None` when the covariance is singular.
+    pub extrinsics_sigma: Option<Vec<[f64; 6]>>,
     /// The paper's stereo accuracy figure (reconstructed square sides, mm); `None` with a
     /// single camera or no corner seen by two cameras.
     pub square_widths: Option<SquareWidths>,
@@ -235,6 +238,14 @@ pub fn calibrate(
         termination: format!("{:?}", lm_report.termination),
         initial_rms,
         final_rms: rms(&bundle, None),
+        extrinsics_sigma: covariance.as_ref().map(|c| {
+            (1..n_cam)
+                .map(|k| {
+                    let o = bundle.extrinsics_offset(k);
+                    std::array::from_fn(|a| c[(o + a, o + a)].max(0.0).sqrt())
+                })
+                .collect()
+        }),
         square_widths: square_widths(&cameras, corners),
     };
     Ok(StereoCalibration { cameras, report, covariance })

@@ -168,3 +168,88 @@ pub(crate) fn radial_distortion(k: &Intrinsics, corners: &[PosedCorner]) -> (f64
         _ => (0.0, 0.0),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Camera;
+    use crate::kinematics::so3_exp;
+    use nalgebra::Vector2;
+
+    fn truth() -> Intrinsics {
+        Intrinsics { fx: 530.0, fy: 524.0, skew: 0.7, cx: 321.0, cy: 236.0, k1: -0.2, k2: 0.07 }
+    }
+
+    /// Board poses at distinct orientations, and the board points of a 6×8 grid of 25 mm.
+    /// Board → camera transform `(R, t)`.
+    type BoardPose = (Matrix3<f64>, Vector3<f64>);
+
+    fn scene() -> (Vec<BoardPose>, Vec<Vector2<f64>>) {
+        let poses = [(0.4, -0.1, 0.2), (-0.3, 0.35, -0.1), (0.1, 0.45, 0.5), (-0.45, -0.3, 0.0)]
+            .iter()
+            .map(|&(a, b, c)| (so3_exp(&Vector3::new(a, b, c)), Vector3::new(-80.0, -60.0, 550.0)))
+            .collect();
+        let plane = (0..6)
+            .flat_map(|i| (0..8).map(move |j| Vector2::new(25.0 * i as f64, 25.0 * j as f64)))
+            .collect();
+        (poses, plane)
+    }
+
+    fn project(k: &Intrinsics, pose: &BoardPose, p: &Vector2<f64>) -> Point2<f64> {
+        let cam = Camera { width: 640, height: 480, intrinsics: *k, rotation: pose.0, translation: pose.1 };
+        cam.project(&Vector3::new(p.x, p.y, 0.0)).unwrap()
+    }
+
+    #[test]
+    fn closed_form_recovers_undistorted_camera_and_poses_exactly() {
+        let k = Intrinsics { k1: 0.0, k2: 0.0, ..truth() };
+        let (poses, plane) = scene();
+        let homs: Vec<Matrix3<f64>> = poses
+            .iter()
+            .map(|pose| {
+                let image: Vec<_> = plane.iter().map(|p| project(&k, pose, p).coords).collect();
+                super::super::homography::homography(&plane, &image).unwrap()
+            })
+            .collect();
+        let variations: Vec<f64> = homs.iter().map(|h| depth_variation(h, &plane)).collect();
+        let size = ImageSize { width: 640, height: 480 };
+        let est = intrinsics(&homs, &variations, size, 0).unwrap();
+        for (a, b) in est.to_array().iter().zip(k.to_array()) {
+            assert!((a - b).abs() < 1e-7, "{est:?} vs {k:?}");
+        }
+        for (h, (r, t)) in homs.iter().zip(&poses) {
+            let (re, te) = pose(&est.k_matrix(), h);
+            assert!((re - r).norm() < 1e-9 && (te - t).norm() < 1e-6, "{te} vs {t}");
+        }
+    }
+
+    #[test]
+    fn linear_distortion_is_exact_given_true_intrinsics_and_poses() {
+        let k = truth();
+        let (poses, plane) = scene();
+        let corners: Vec<PosedCorner> = poses
+            .iter()
+            .flat_map(|pose| {
+                plane.iter().map(move |p| PosedCorner {
+                    camera_point: pose.0 * Vector3::new(p.x, p.y, 0.0) + pose.1,
+                    pixel: project(&k, pose, p),
+                })
+            })
+            .collect();
+        let (k1, k2) = radial_distortion(&k, &corners);
+        assert!((k1 - k.k1).abs() < 1e-10 && (k2 - k.k2).abs() < 1e-10, "{k1} {k2}");
+    }
+
+    #[test]
+    fn depth_variation_is_zero_for_a_fronto_parallel_board() {
+        let (_, plane) = scene();
+        let k = Intrinsics { k1: 0.0, k2: 0.0, ..truth() };
+        let flat = (Matrix3::identity(), Vector3::new(-80.0, -60.0, 550.0));
+        let image: Vec<_> = plane.iter().map(|p| project(&k, &flat, p).coords).collect();
+        let h = super::super::homography::homography(&plane, &image).unwrap();
+        assert!(depth_variation(&h, &plane) < 1e-9);
+        let err =
+            intrinsics(&[h; 3], &[depth_variation(&h, &plane); 3], ImageSize { width: 640, height: 480 }, 1);
+        assert!(matches!(err, Err(StereoError::FrontoParallelBoards { camera: 1, .. })));
+    }
+}
