@@ -15,6 +15,28 @@ fn opencv_round_trip_is_exact_with_extrinsics() {
 }
 
 #[test]
+fn opencv_stereo_calib_pair_round_trip() {
+    let rig = stereo_rig();
+    let (intrinsics, extrinsics) = opencv::write_stereo(&[rig[0].clone(), rig[1].clone()]);
+    assert!(intrinsics.contains("M2: !!opencv-matrix") && extrinsics.contains("T: !!opencv-matrix"));
+    let back = opencv::read_stereo(&intrinsics, &extrinsics, [(640, 480), (640, 480)]).unwrap();
+    assert_eq!(back[0], rig[0]);
+    assert_eq!(back[1], rig[1]);
+    // With the world elsewhere, R, T are still camera 2 from camera 1.
+    let shift = nalgebra::Vector3::new(10.0, -20.0, 5.0);
+    let moved: Vec<Camera> =
+        rig.iter().map(|c| Camera { translation: c.translation + c.rotation * shift, ..c.clone() }).collect();
+    let (i2, e2) = opencv::write_stereo(&[moved[0].clone(), moved[1].clone()]);
+    let back = opencv::read_stereo(&i2, &e2, [(640, 480), (640, 480)]).unwrap();
+    assert!((back[1].translation - rig[1].translation).norm() < 1e-12);
+    let refused = i2.replacen("0., 0., 0. ]", "0., 0., 0.02 ]", 2);
+    assert!(matches!(
+        opencv::read_stereo(&refused, &e2, [(640, 480), (640, 480)]),
+        Err(CameraFileError::UnrepresentableDistortion { term: "k3", .. })
+    ));
+}
+
+#[test]
 fn ros_round_trip_keeps_the_intrinsics() {
     for (k, cam) in stereo_rig().into_iter().enumerate() {
         let name = format!("head/camera_{k}");
