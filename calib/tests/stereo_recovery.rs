@@ -136,3 +136,24 @@ fn views_seen_by_one_camera_only_are_used() {
     let sigma = cal.report.extrinsics_sigma.expect("regular covariance");
     assert_eq!(sigma.len(), 1);
 }
+
+#[test]
+fn three_cameras_and_strong_distortion_recover_exactly() {
+    let mut truth = stereo_rig();
+    let mut third = truth[1].clone();
+    third.intrinsics.k1 = -0.35;
+    third.intrinsics.k2 = 0.15;
+    third.translation = -(third.rotation * nalgebra::Vector3::new(30.0, 50.0, 0.0));
+    truth.push(third);
+    let views = render(&truth, &BOARD, &placement(), &mut ChaCha8Rng::seed_from_u64(8));
+    let cal = calibrate(&views.corners, &BOARD, &image_sizes(&truth), &Options::default()).unwrap();
+    for (k, cam) in truth.iter().enumerate() {
+        assert!(
+            max_relative_intrinsics_error(&cal.cameras[k].intrinsics, &cam.intrinsics) < 1e-8,
+            "camera {k}"
+        );
+        let (angle, dist) = pose_error(&cal.cameras[k], cam);
+        assert!(angle < 1e-9 && dist < 1e-6, "camera {k}: {angle} rad {dist} mm");
+    }
+    assert_eq!(cal.report.extrinsics_sigma.unwrap().len(), 2);
+}
