@@ -102,66 +102,14 @@ pub fn calibrate(
         grouped[c.camera].entry(view_index[&c.view]).or_default().push(c);
     }
 
-    // Closed form per camera: intrinsics and per-view board poses in that camera.
     let mut closed_form = Vec::with_capacity(n_cam);
-    let mut zhang_poses: Vec<BTreeMap<usize, Pose>> = Vec::with_capacity(n_cam);
+    let mut zhang_poses = Vec::with_capacity(n_cam);
     for (camera, views) in grouped.iter().enumerate() {
-        let homs: Vec<(usize, Matrix3<f64>, f64)> = views
-            .iter()
-            .filter(|(_, cs)| cs.len() >= MIN_CORNERS_PER_VIEW)
-            .filter_map(|(&v, cs)| {
-                let plane: Vec<Vector2<f64>> = cs.iter().map(|c| board.point(c.i, c.j).xy()).collect();
-                let image: Vec<Vector2<f64>> = cs.iter().map(|c| c.pixel.coords).collect();
-                homography(&plane, &image).map(|h| (v, h, zhang::depth_variation(&h, &plane)))
-            })
-            .collect();
-        let hs: Vec<Matrix3<f64>> = homs.iter().map(|(_, h, _)| *h).collect();
-        let variations: Vec<f64> = homs.iter().map(|(_, _, d)| *d).collect();
-        let mut k = zhang::intrinsics(&hs, &variations, sizes[camera], camera)?;
-        let kmat = k.k_matrix();
-        let poses: BTreeMap<usize, Pose> = homs
-            .iter()
-            .map(|(v, h, _)| {
-                let (rotation, translation) = zhang::pose(&kmat, h);
-                (*v, Pose { rotation, translation })
-            })
-            .collect();
-        let posed: Vec<zhang::PosedCorner> = poses
-            .iter()
-            .flat_map(|(v, pose)| {
-                views[v].iter().map(move |c| zhang::PosedCorner {
-                    camera_point: pose.transform(&board.point(c.i, c.j)),
-                    pixel: c.pixel,
-                })
-            })
-            .collect();
-        (k.k1, k.k2) = zhang::radial_distortion(&k, &posed);
-        let mut a = k.to_array();
-        for (v, fixed) in a.iter_mut().zip(opts.fixed_intrinsics) {
-            if let Some(x) = fixed {
-                *v = x;
-            }
-        }
-        closed_form.push(Intrinsics::from_array(a));
+        let (k, poses) = closed_form_camera(views, board, sizes[camera], camera, &opts.fixed_intrinsics)?;
+        closed_form.push(k);
         zhang_poses.push(poses);
     }
-
-    // Cameras 2… relative to camera 1: chordal mean of R_k R_1ᵀ, mean of the translations.
-    let mut extrinsics = Vec::with_capacity(n_cam - 1);
-    for (camera, poses) in zhang_poses.iter().enumerate().skip(1) {
-        let common: Vec<(&Pose, &Pose)> =
-            poses.iter().filter_map(|(v, pk)| zhang_poses[0].get(v).map(|p0| (p0, pk))).collect();
-        if common.is_empty() {
-            return Err(StereoError::NoCommonView { camera });
-        }
-        let sum: Matrix3<f64> = common.iter().map(|(p0, pk)| pk.rotation * p0.rotation.transpose()).sum();
-        let rotation = zhang::nearest_rotation(&sum);
-        let translation =
-            common.iter().map(|(p0, pk)| pk.translation - rotation * p0.translation).sum::<Vector3<f64>>()
-                / common.len() as f64;
-        extrinsics.push(Pose { rotation, translation });
-    }
-
+    let extrinsics = initial_extrinsics(&zhang_poses)?;
     // Board poses in camera 1, from the first camera that has one; views without any are dropped.
     let mut views = Vec::new();
     let mut dense = BTreeMap::new();
@@ -249,6 +197,78 @@ pub fn calibrate(
         square_widths: square_widths(&cameras, corners),
     };
     Ok(StereoCalibration { cameras, report, covariance })
+}
+
+/// Board poses of one camera, by dense view index.
+type ViewPoses = BTreeMap<usize, Pose>;
+
+/// Zhang's closed form for one camera from its detections grouped by view: intrinsics
+/// (with the linear k1, k2 and the fixed values applied) and the board pose of every view
+/// it has a homography for.
+fn closed_form_camera(
+    views: &BTreeMap<usize, Vec<&Corner>>,
+    board: &Board,
+    size: ImageSize,
+    camera: usize,
+    fixed: &[Option<f64>; N_INTRINSICS],
+) -> Result<(Intrinsics, ViewPoses), StereoError> {
+    let homs: Vec<(usize, Matrix3<f64>, f64)> = views
+        .iter()
+        .filter(|(_, cs)| cs.len() >= MIN_CORNERS_PER_VIEW)
+        .filter_map(|(&v, cs)| {
+            let plane: Vec<Vector2<f64>> = cs.iter().map(|c| board.point(c.i, c.j).xy()).collect();
+            let image: Vec<Vector2<f64>> = cs.iter().map(|c| c.pixel.coords).collect();
+            homography(&plane, &image).map(|h| (v, h, zhang::depth_variation(&h, &plane)))
+        })
+        .collect();
+    let hs: Vec<Matrix3<f64>> = homs.iter().map(|(_, h, _)| *h).collect();
+    let variations: Vec<f64> = homs.iter().map(|(_, _, d)| *d).collect();
+    let mut k = zhang::intrinsics(&hs, &variations, size, camera)?;
+    let kmat = k.k_matrix();
+    let poses: ViewPoses = homs
+        .iter()
+        .map(|(v, h, _)| {
+            let (rotation, translation) = zhang::pose(&kmat, h);
+            (*v, Pose { rotation, translation })
+        })
+        .collect();
+    let posed: Vec<zhang::PosedCorner> = poses
+        .iter()
+        .flat_map(|(v, pose)| {
+            views[v].iter().map(move |c| zhang::PosedCorner {
+                camera_point: pose.transform(&board.point(c.i, c.j)),
+                pixel: c.pixel,
+            })
+        })
+        .collect();
+    (k.k1, k.k2) = zhang::radial_distortion(&k, &posed);
+    let mut a = k.to_array();
+    for (v, fixed) in a.iter_mut().zip(fixed) {
+        if let Some(x) = fixed {
+            *v = *x;
+        }
+    }
+    Ok((Intrinsics::from_array(a), poses))
+}
+
+/// Cameras 2… relative to camera 1 from the views both posed: chordal mean of `R_k R_1ᵀ`,
+/// mean of `t_k − R t_1`.
+fn initial_extrinsics(zhang_poses: &[ViewPoses]) -> Result<Vec<Pose>, StereoError> {
+    let mut extrinsics = Vec::with_capacity(zhang_poses.len().saturating_sub(1));
+    for (camera, poses) in zhang_poses.iter().enumerate().skip(1) {
+        let common: Vec<(&Pose, &Pose)> =
+            poses.iter().filter_map(|(v, pk)| zhang_poses[0].get(v).map(|p0| (p0, pk))).collect();
+        if common.is_empty() {
+            return Err(StereoError::NoCommonView { camera });
+        }
+        let sum: Matrix3<f64> = common.iter().map(|(p0, pk)| pk.rotation * p0.rotation.transpose()).sum();
+        let rotation = zhang::nearest_rotation(&sum);
+        let translation =
+            common.iter().map(|(p0, pk)| pk.translation - rotation * p0.translation).sum::<Vector3<f64>>()
+                / common.len() as f64;
+        extrinsics.push(Pose { rotation, translation });
+    }
+    Ok(extrinsics)
 }
 
 /// RMS reprojection error (px per corner) of one camera's corners, or of all.
