@@ -4,5 +4,6 @@
 
 pub mod board;
 pub mod cameras;
+pub mod experiments;
 pub mod robots;
 pub mod sampling;
