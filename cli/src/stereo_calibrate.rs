@@ -1,13 +1,18 @@
 //! `ecoself stereo-calibrate`: cameras from chessboard corner detections (corners CSV,
 //! `docs/stereo.md`), written as the cameras JSON of the calibration core, optionally also
-//! as OpenCV and ROS camera files, with the calibration report.
+//! as OpenCV and ROS camera files, with the calibration report. `ecoself simulate-board`
+//! writes such a corners CSV (and the true cameras) from the simulated rig, so the whole
+//! path runs without a camera.
 
+use crate::files::{read, write_atomic};
 use anyhow::{bail, Context, Result};
 use calib::camera::N_INTRINSICS;
 use calib::camera_files::{opencv, ros};
 use calib::formats::json;
 use calib::stereo::{self, Board, ImageSize, Options};
-use std::path::PathBuf;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
 
 /// Names of the intrinsics for `--fix`, in `Intrinsics::to_array` order.
 const INTRINSIC_NAMES: [&str; N_INTRINSICS] = ["fx", "fy", "skew", "cx", "cy", "k1", "k2"];
@@ -67,8 +72,7 @@ fn parse_fix(s: &str) -> Result<(usize, f64), String> {
 
 /// Runs the subcommand.
 pub fn run(args: Args) -> Result<()> {
-    let text = std::fs::read_to_string(&args.corners)
-        .with_context(|| format!("reading corners {}", args.corners.display()))?;
+    let text = read(&args.corners)?;
     let corners = stereo::corners::parse(&text).with_context(|| format!("in {}", args.corners.display()))?;
     let board = Board { rows: args.board.0 as usize, cols: args.board.1 as usize, square: args.square };
     let cameras_in_file = corners.iter().map(|c| c.camera + 1).max().unwrap_or(0);
@@ -86,27 +90,64 @@ pub fn run(args: Args) -> Result<()> {
     let cal = stereo::calibrate(&corners, &board, &sizes, &opts)
         .with_context(|| format!("calibrating from {}", args.corners.display()))?;
 
-    write(&args.out, &json::write_cameras(&cal.cameras))?;
+    write_atomic(&args.out, &json::write_cameras(&cal.cameras))?;
     if let Some(path) = &args.report {
-        write(path, &(serde_json::to_string_pretty(&cal.report)? + "\n"))?;
+        write_atomic(path, &cal.report.to_json())?;
     }
     for (k, cam) in cal.cameras.iter().enumerate() {
         if let Some(prefix) = &args.opencv {
-            write(&PathBuf::from(format!("{prefix}{}.yml", k + 1)), &opencv::write(cam))?;
+            write_atomic(Path::new(&format!("{prefix}{}.yml", k + 1)), &opencv::write(cam))?;
         }
         if let Some(prefix) = &args.ros {
-            write(
-                &PathBuf::from(format!("{prefix}{}.yaml", k + 1)),
-                &ros::write(cam, &format!("camera{}", k + 1)),
-            )?;
+            let text = ros::write(cam, &format!("camera{}", k + 1));
+            write_atomic(Path::new(&format!("{prefix}{}.yaml", k + 1)), &text)?;
         }
     }
     print_summary(&cal);
     Ok(())
 }
 
-fn write(path: &PathBuf, text: &str) -> Result<()> {
-    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+/// Write a corners CSV of chessboard views seen by the simulated stereo rig.
+#[derive(Debug, clap::Args)]
+pub struct SimulateBoardArgs {
+    /// Board corner grid as ROWSxCOLS.
+    #[arg(long, value_parser = parse_pair, default_value = "7x9")]
+    pub board: (u32, u32),
+    /// Side of one board square, mm.
+    #[arg(long, default_value_t = 28.0)]
+    pub square: f64,
+    /// Number of board placements.
+    #[arg(long, default_value_t = 20)]
+    pub views: usize,
+    /// Gaussian pixel noise per coordinate, px.
+    #[arg(long, default_value_t = 0.2)]
+    pub noise: f64,
+    /// Seed of the simulation.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Corners CSV to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the true cameras (cameras JSON) here.
+    #[arg(long)]
+    pub cameras: Option<PathBuf>,
+}
+
+/// Runs `simulate-board`.
+pub fn run_simulate_board(args: SimulateBoardArgs) -> Result<()> {
+    if !(args.noise.is_finite() && args.noise >= 0.0) {
+        bail!("--noise must be a non-negative number of pixels");
+    }
+    let truth = sim::cameras::stereo_rig();
+    let board = Board { rows: args.board.0 as usize, cols: args.board.1 as usize, square: args.square };
+    let placement = sim::board::Placement { views: args.views, noise_px: args.noise, ..Default::default() };
+    let views = sim::board::render(&truth, &board, &placement, &mut ChaCha8Rng::seed_from_u64(args.seed));
+    write_atomic(&args.out, &stereo::corners::write(&views.corners))?;
+    if let Some(path) = &args.cameras {
+        write_atomic(path, &json::write_cameras(&truth))?;
+    }
+    println!("{} corners in {} views of {} cameras", views.corners.len(), args.views, truth.len());
+    Ok(())
 }
 
 fn print_summary(cal: &stereo::StereoCalibration) {

@@ -73,6 +73,13 @@ pub struct Report {
     pub square_widths: Option<SquareWidths>,
 }
 
+impl Report {
+    /// The report as pretty-printed JSON (for files next to the cameras JSON).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("plain data serialises") + "\n"
+    }
+}
+
 /// Calibrated cameras (world frame per `Options::world_camera`) and the report.
 #[derive(Clone, Debug)]
 pub struct StereoCalibration {
