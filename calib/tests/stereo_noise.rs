@@ -70,3 +70,25 @@ fn boards_partly_out_of_view_are_used() {
         }
     }
 }
+
+#[test]
+fn a_robust_loss_resists_misdetected_corners() {
+    let truth = stereo_rig();
+    let placement = Placement { views: 8, noise_px: NOISE_PX, ..Placement::default() };
+    let mut views = render(&truth, &BOARD, &placement, &mut ChaCha8Rng::seed_from_u64(4242));
+    // Every 40th corner misdetected by 15 px (a detector snapping to the wrong corner).
+    for c in views.corners.iter_mut().step_by(40) {
+        c.pixel.x += 15.0;
+    }
+    let sizes = image_sizes(&truth);
+    let fx_error = |opts: &Options| {
+        let cal = calibrate(&views.corners, &BOARD, &sizes, opts).unwrap();
+        (cal.cameras[0].intrinsics.fx - truth[0].intrinsics.fx).abs()
+    };
+    let plain = fx_error(&Options::default());
+    let mut robust_opts = Options::default();
+    robust_opts.lm.loss = calib::lm::Loss::Huber(1.0);
+    let robust = fx_error(&robust_opts);
+    assert!(robust < 3.0, "robust fx error {robust} px");
+    assert!(plain > 2.0 * robust, "outliers should hurt plain least squares more: {plain} vs {robust}");
+}

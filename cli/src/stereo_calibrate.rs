@@ -39,6 +39,10 @@ pub struct Args {
     /// cy, k1, k2). Repeatable.
     #[arg(long = "fix", value_parser = parse_fix)]
     pub fix: Vec<(usize, f64)>,
+    /// Huber loss with this threshold (px) instead of plain least squares, to resist
+    /// misdetected corners.
+    #[arg(long)]
+    pub huber: Option<f64>,
     /// Cameras JSON to write.
     #[arg(long)]
     pub out: PathBuf,
@@ -84,6 +88,12 @@ pub fn run(args: Args) -> Result<()> {
         bail!("--world-camera numbers cameras from 1");
     }
     let mut opts = Options { world_camera: args.world_camera - 1, ..Options::default() };
+    if let Some(c) = args.huber {
+        if !(c.is_finite() && c > 0.0) {
+            bail!("--huber must be a positive number of pixels");
+        }
+        opts.lm.loss = calib::lm::Loss::Huber(c);
+    }
     for (index, value) in args.fix {
         opts.fixed_intrinsics[index] = Some(value);
     }
