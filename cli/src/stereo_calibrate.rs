@@ -192,11 +192,83 @@ fn print_summary(cal: &stereo::StereoCalibration) {
 mod tests {
     use super::*;
 
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("ecoself-stereo-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn calibrate_args(corners: PathBuf, board: (u32, u32), out: PathBuf) -> Args {
+        Args {
+            corners,
+            board,
+            square: 28.0,
+            image_size: vec![(640, 480)],
+            world_camera: 1,
+            fix: vec![],
+            huber: None,
+            out,
+            report: None,
+            opencv: None,
+            ros: None,
+        }
+    }
+
     #[test]
     fn parses_board_and_fix_arguments() {
         assert_eq!(parse_pair("7x9"), Ok((7, 9)));
         assert!(parse_pair("7*9").unwrap_err().contains("expected AxB"));
         assert_eq!(parse_fix("skew=0"), Ok((2, 0.0)));
         assert!(parse_fix("k3=0").unwrap_err().contains("not one of"));
+    }
+
+    #[test]
+    fn simulated_board_views_calibrate_to_the_true_cameras_and_every_file_reads_back() {
+        let d = tmp("e2e");
+        let (k, truth, out) = (d.join("k.csv"), d.join("truth.json"), d.join("c.json"));
+        run_simulate_board(SimulateBoardArgs {
+            board: (7, 9),
+            square: 28.0,
+            views: 12,
+            noise: 0.0,
+            seed: 5,
+            out: k.clone(),
+            cameras: Some(truth.clone()),
+        })
+        .unwrap();
+        let prefix = d.join("cam").to_str().unwrap().to_string();
+        let args = Args {
+            report: Some(d.join("r.json")),
+            opencv: Some(prefix.clone()),
+            ros: Some(prefix),
+            ..calibrate_args(k, (7, 9), out.clone())
+        };
+        run(args).unwrap();
+        let truth = json::parse_cameras(&read(&truth).unwrap()).unwrap();
+        let got = json::parse_cameras(&read(&out).unwrap()).unwrap();
+        for (t, g) in truth.iter().zip(&got) {
+            let (a, b) = (t.intrinsics.to_array(), g.intrinsics.to_array());
+            assert!(a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6), "{a:?} vs {b:?}");
+            assert!((t.translation - g.translation).norm() < 1e-6);
+        }
+        assert_eq!(opencv::read(&read(&d.join("cam2.yml")).unwrap()).unwrap(), got[1]);
+        assert_eq!(ros::read(&read(&d.join("cam1.yaml")).unwrap()).unwrap().0.intrinsics, got[0].intrinsics);
+        assert!(read(&d.join("r.json")).unwrap().contains("\"square_widths\""));
+    }
+
+    #[test]
+    fn bad_input_names_the_cause_and_writes_nothing() {
+        let d = tmp("bad");
+        let (k, out) = (d.join("k.csv"), d.join("c.json"));
+        std::fs::write(&k, "view,camera,i,j,u,v\n0,1,0,0,10,nan\n").unwrap();
+        let e = run(calibrate_args(k.clone(), (7, 9), out.clone())).unwrap_err();
+        assert!(format!("{e:#}").contains("line 2, column `v`: `nan` is not a finite number"), "{e:#}");
+        std::fs::write(&k, "view,camera,i,j,u,v\n0,1,0,0,10,20\n0,1,0,1,30,20\n0,1,1,0,10,40\n").unwrap();
+        let e = run(calibrate_args(k.clone(), (7, 9), out.clone())).unwrap_err();
+        assert!(format!("{e:#}").contains("camera 1: only 0 views"), "{e:#}");
+        let e = run(calibrate_args(k, (1, 9), out.clone())).unwrap_err();
+        assert!(format!("{e:#}").contains("at least 2×2 corners"), "{e:#}");
+        assert!(!out.exists(), "no output on failure");
     }
 }
