@@ -252,4 +252,24 @@ mod tests {
             intrinsics(&[h; 3], &[depth_variation(&h, &plane); 3], ImageSize { width: 640, height: 480 }, 1);
         assert!(matches!(err, Err(StereoError::FrontoParallelBoards { camera: 1, .. })));
     }
+
+    #[test]
+    fn tilted_but_mutually_parallel_boards_are_degenerate() {
+        // Same orientation, different positions: every view constrains B identically.
+        let k = Intrinsics { k1: 0.0, k2: 0.0, ..truth() };
+        let (_, plane) = scene();
+        let r = so3_exp(&Vector3::new(0.4, -0.2, 0.0));
+        let homs: Vec<Matrix3<f64>> = [(-80.0, -60.0, 550.0), (-150.0, 10.0, 650.0), (0.0, -90.0, 500.0)]
+            .iter()
+            .map(|&(x, y, z)| {
+                let pose = (r, Vector3::new(x, y, z));
+                let image: Vec<_> = plane.iter().map(|p| project(&k, &pose, p).coords).collect();
+                super::super::homography::homography(&plane, &image).unwrap()
+            })
+            .collect();
+        let variations: Vec<f64> = homs.iter().map(|h| depth_variation(h, &plane)).collect();
+        assert!(variations.iter().all(|&v| v > MIN_DEPTH_VARIATION), "tilted boards: {variations:?}");
+        let err = intrinsics(&homs, &variations, ImageSize { width: 640, height: 480 }, 0);
+        assert!(matches!(err, Err(StereoError::ParallelBoards { camera: 0, .. })), "{err:?}");
+    }
 }
