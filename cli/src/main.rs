@@ -3,6 +3,7 @@
 mod commands;
 mod files;
 mod report;
+mod stereo_calibrate;
 
 use clap::{Parser, Subcommand};
 
@@ -29,6 +30,10 @@ enum Command {
     Adapt(commands::AdaptArgs),
     /// Write sample and camera files from the simulated robot.
     Simulate(commands::SimulateArgs),
+    /// Calibrate the cameras from chessboard corner detections (Zhang + bundle adjustment).
+    StereoCalibrate(stereo_calibrate::Args),
+    /// Write a corners CSV of chessboard views from the simulated rig.
+    SimulateBoard(stereo_calibrate::SimulateBoardArgs),
 }
 
 fn main() {
@@ -39,6 +44,8 @@ fn main() {
         Command::Evaluate(a) => commands::evaluate(a),
         Command::Adapt(a) => commands::adapt(a),
         Command::Simulate(a) => commands::simulate(a),
+        Command::StereoCalibrate(a) => stereo_calibrate::run(a),
+        Command::SimulateBoard(a) => stereo_calibrate::run_simulate_board(a),
     };
     if let Err(e) = result {
         eprintln!("ecoself: error: {e:#}");
