@@ -18,7 +18,7 @@ fn main() {
         ("paper method", Options::default()),
         (
             "with camera prior (CLI default)",
-            Options { camera_prior: Some(CameraPrior::chessboard()), ..Options::default() },
+            Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() },
         ),
         ("kinematic only (no full model)", Options { full_model: false, ..Options::default() }),
     ] {

@@ -7,7 +7,7 @@ use crate::cpa::{self, CpaError, CpaOptions};
 use crate::identify;
 use crate::kinematics::{Chain, OFFSET};
 use crate::lm::{self, Loss, Problem, Report, Termination};
-use crate::model::{resolve_pins, Model};
+use crate::model::{resolve_pins, Model, CAMERA_DIM};
 use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, WithPrior};
 use crate::samples::Sample;
 use crate::triangulate::triangulate;
@@ -33,48 +33,70 @@ pub struct Options {
     pub camera_prior: Option<CameraPrior>,
 }
 
-/// Standard deviations of a camera calibration, for `Options::camera_prior`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CameraPrior {
-    /// Relative, of fx and fy.
-    pub focal: f64,
-    /// Of skew, cx and cy (px).
-    pub pixel: f64,
-    /// Of k1 and k2.
-    pub distortion: f64,
-    /// Of each rotation component (rad).
-    pub rotation: f64,
-    /// Of each centre component (mm).
-    pub position: f64,
+/// How far the given cameras may be off, for `Options::camera_prior`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CameraPrior {
+    /// What a chessboard calibration typically achieves: focal lengths 0.3 %, skew and
+    /// principal point 1 px, distortion 0.02, rotation 0.5 mrad, centre 0.5 mm.
+    Chessboard,
+    /// Per camera, the standard deviation of each of its 13 parameters in the model's
+    /// layout (`model::CAMERA_DIM`); 0 means no prior on that parameter. `from_stereo`
+    /// builds it from ecoself's own chessboard calibration.
+    Sigmas(Vec<[f64; CAMERA_DIM]>),
 }
 
 impl CameraPrior {
-    /// What a chessboard calibration typically achieves.
-    pub fn chessboard() -> Self {
-        CameraPrior { focal: 0.003, pixel: 1.0, distortion: 0.02, rotation: 5e-4, position: 0.5 }
+    /// The uncertainty a stereo calibration reported: its intrinsic σ, and for cameras 2…
+    /// the rotation σ and the centre σ (translation σ plus the rotation's lever arm over
+    /// the baseline). `None` when the calibration had no covariance.
+    pub fn from_stereo(report: &crate::stereo::Report, cameras: &[Camera]) -> Option<CameraPrior> {
+        let extrinsics = report.extrinsics_sigma.as_ref()?;
+        let sigmas = report
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(k, cam)| {
+                let mut s = [0.0; CAMERA_DIM];
+                s[..7].copy_from_slice(&cam.intrinsics_sigma?);
+                if k > 0 {
+                    let e = extrinsics.get(k - 1)?;
+                    let lever = (cameras[k].centre() - cameras[0].centre()).norm();
+                    let rot = e[..3].iter().fold(0.0f64, |m, v| m.max(*v));
+                    s[7..10].copy_from_slice(&e[..3]);
+                    for c in 0..3 {
+                        s[10 + c] = (e[3 + c].powi(2) + (lever * rot).powi(2)).sqrt();
+                    }
+                }
+                Some(s)
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Some(CameraPrior::Sigmas(sigmas))
+    }
+
+    fn sigmas(&self, cam: &Camera) -> [f64; CAMERA_DIM] {
+        let i = &cam.intrinsics;
+        let (f, px, k, rot, pos) = (0.003, 1.0, 0.02, 5e-4, 0.5);
+        [f * i.fx, f * i.fy, px, px, px, k, k, rot, rot, rot, pos, pos, pos]
     }
 
     /// Rows `S` of the prior `S·δ` over the model's parameters.
     pub fn rows(&self, model: &Model) -> DMatrix<f64> {
-        let k = model.cameras.len();
-        let mut s = DMatrix::zeros(13 * k, model.dim());
-        for (c, cam) in model.cameras.iter().enumerate() {
-            let o = model.camera_offset(c);
-            let i = &cam.intrinsics;
-            let sigma = [
-                self.focal * i.fx,
-                self.focal * i.fy,
-                self.pixel,
-                self.pixel,
-                self.pixel,
-                self.distortion,
-                self.distortion,
-            ];
-            for (p, sd) in sigma.iter().chain(&[self.rotation; 3]).chain(&[self.position; 3]).enumerate() {
-                s[(13 * c + p, o + p)] = 1.0 / sd;
-            }
+        let per_camera: Vec<[f64; CAMERA_DIM]> = match self {
+            CameraPrior::Chessboard => model.cameras.iter().map(|c| self.sigmas(c)).collect(),
+            CameraPrior::Sigmas(s) => s.clone(),
+        };
+        let entries: Vec<(usize, f64)> = per_camera
+            .iter()
+            .enumerate()
+            .take(model.cameras.len())
+            .flat_map(|(c, s)| s.iter().enumerate().map(move |(p, sd)| (c * CAMERA_DIM + p, *sd)))
+            .filter(|(_, sd)| *sd > 0.0)
+            .collect();
+        let mut rows = DMatrix::zeros(entries.len(), model.dim());
+        for (row, (offset, sd)) in entries.iter().enumerate() {
+            rows[(row, model.camera_offset(0) + offset)] = 1.0 / sd;
         }
-        s
+        rows
     }
 }
 
@@ -170,7 +192,7 @@ pub fn calibrate(
 
     let (readings, pixel_data) = pixel_observations(samples);
     if opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty() {
-        let prior = opts.camera_prior.map(|p| p.rows(&model));
+        let prior = opts.camera_prior.as_ref().map(|p| p.rows(&model));
         let stage =
             if prior.is_some() { "full-model refinement (camera prior)" } else { "full-model refinement" };
         let (m, stage, report) =

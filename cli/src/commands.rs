@@ -44,7 +44,7 @@ impl FitArgs {
             loss_3d: huber(self.huber_mm),
             loss_2d: huber(self.huber_px),
             full_model: !self.no_full_model,
-            camera_prior: (!self.no_camera_prior).then(pipeline::CameraPrior::chessboard),
+            camera_prior: (!self.no_camera_prior).then_some(pipeline::CameraPrior::Chessboard),
             ..Options::default()
         }
     }
@@ -73,6 +73,11 @@ pub struct CalibrateArgs {
     /// Cameras JSON; needed when the samples carry pixels instead of x,y,z.
     #[arg(long)]
     cameras: Option<PathBuf>,
+    /// The report `stereo-calibrate --report` wrote for these cameras: its standard
+    /// deviations become the cameras' prior in the full-model refinement (instead of the
+    /// chessboard-grade default).
+    #[arg(long, requires = "cameras")]
+    camera_report: Option<PathBuf>,
     /// Output model JSON.
     #[arg(long)]
     out: PathBuf,
@@ -94,8 +99,26 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
             );
         }
     }
+    let mut opts = a.fit.options();
+    if let (Some(path), Some(cams)) = (&a.camera_report, &cameras) {
+        let report = calib::stereo::Report::from_json(&files::read(path)?)
+            .with_context(|| format!("{}: not a stereo-calibrate report", path.display()))?;
+        if report.cameras.len() != cams.len() {
+            bail!(
+                "{}: a report for {} cameras, the cameras file has {}",
+                path.display(),
+                report.cameras.len(),
+                cams.len()
+            );
+        }
+        let prior = pipeline::CameraPrior::from_stereo(&report, cams)
+            .with_context(|| format!("{}: the calibration reported no covariance", path.display()))?;
+        if !a.fit.no_camera_prior {
+            opts.camera_prior = Some(prior);
+        }
+    }
     eprintln!("calibrating {} joints from {} samples…", file.joints, file.samples.len());
-    let cal = pipeline::calibrate(&file.samples, file.joints, cameras.as_deref(), &a.fit.options())
+    let cal = pipeline::calibrate(&file.samples, file.joints, cameras.as_deref(), &opts)
         .map_err(|e| explain(e, &a.samples, &file.lines))?;
     print!("{}", report::render(&cal));
     files::write_atomic(&a.out, &json::write_model(&cal, 0, 0))?;

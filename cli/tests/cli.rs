@@ -166,3 +166,67 @@ fn bad_input_is_refused_with_its_place() {
     let p1 = write("one.json", &(doc[0].to_string() + "}]}\n"));
     fails(calib(&d.join("train.csv"), s(&p1), &[]), "pixel columns for 2 cameras", &out);
 }
+
+#[test]
+fn from_nothing_board_calibration_then_arm_with_its_covariance() {
+    let d = tmp("e2e");
+    let corners = d.join("corners.csv");
+    ok(ecoself(&["simulate-board", "--out", s(&corners), "--seed", "3"]));
+    let (cams, report) = (d.join("cameras.json"), d.join("report.json"));
+    ok(ecoself(&[
+        "stereo-calibrate",
+        "--corners",
+        s(&corners),
+        "--board",
+        "7x9",
+        "--square",
+        "28",
+        "--image-size",
+        "640x480",
+        "--out",
+        s(&cams),
+        "--report",
+        s(&report),
+    ]));
+    ok(ecoself(&["simulate", "--out-dir", s(&d), "--seed", "3"]));
+    let model = d.join("model.json");
+    let out = ok(ecoself(&[
+        "calibrate",
+        "--samples",
+        s(&d.join("train.csv")),
+        "--cameras",
+        s(&cams),
+        "--camera-report",
+        s(&report),
+        "--out",
+        s(&model),
+    ]));
+    assert!(out.contains("camera prior"), "{out}");
+    let eval = ok(ecoself(&["evaluate", "--model", s(&model), "--samples", s(&d.join("test.csv"))]));
+    let line = eval.lines().find(|l| l.starts_with("2D (all)")).expect("2D line");
+    let mean: f64 = line.split_whitespace().nth(2).unwrap().parse().unwrap();
+    assert!(mean < 1.5, "mean 2D error {mean} px: {eval}");
+    // A report for another camera count is refused.
+    let bad = d.join("bad.json");
+    let text = std::fs::read_to_string(&report).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let mut one = doc.clone();
+    one["cameras"].as_array_mut().unwrap().truncate(1);
+    std::fs::write(&bad, one.to_string()).unwrap();
+    let out2 = d.join("m2.json");
+    fails(
+        ecoself(&[
+            "calibrate",
+            "--samples",
+            s(&d.join("train.csv")),
+            "--cameras",
+            s(&cams),
+            "--camera-report",
+            s(&bad),
+            "--out",
+            s(&out2),
+        ]),
+        "a report for 1 cameras",
+        &out2,
+    );
+}

@@ -174,7 +174,7 @@ pub fn stereo(scale: Scale) -> StereoRun {
         run.full.ours.add(&full.model, &test);
         run.full.oracle.add(&oracle_full(&rig.robot, &rig.cameras, &train.samples, &[]), &test);
         run.links.push(link_lengths(&full.model));
-        let prior = Options { camera_prior: Some(pipeline::CameraPrior::chessboard()), ..Options::default() };
+        let prior = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
         let fp = pipeline::calibrate(&train.samples, 4, Some(&cams), &prior).expect("calibrates");
         run.full_with_prior.ours.add(&fp.model, &test);
         run.links_with_prior.push(link_lengths(&fp.model));
@@ -204,7 +204,7 @@ fn oracle_full_prior(
 ) -> Model {
     let start = Model { chain: truth.chain.clone(), cameras: calibrated.to_vec() };
     let pinned = start.gauge_pins(opts.cpa.parallel_tolerance);
-    let s = opts.camera_prior.expect("prior").rows(&start);
+    let s = opts.camera_prior.as_ref().expect("prior").rows(&start);
     let (readings, obs) = pipeline::pixel_observations(data);
     pipeline::refine_pixels(&start, &readings, &obs, &pinned, opts.loss_2d, Some(s), "oracle")
         .expect("identifiable")
@@ -261,7 +261,7 @@ pub fn tool(scale: Scale, samples: usize) -> ToolRun {
     let mut run = ToolRun { samples, before: Errors::default(), adapted: Comparison::default() };
     for seed in 0..scale.seeds {
         let (train, _, cams) = stereo_data(&rig, seed);
-        let opts = Options { camera_prior: Some(pipeline::CameraPrior::chessboard()), ..Options::default() };
+        let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
         let cal: Calibration =
             pipeline::calibrate(&train.samples, 4, Some(&cams), &opts).expect("calibrates");
         let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
@@ -277,6 +277,73 @@ pub fn tool(scale: Scale, samples: usize) -> ToolRun {
         let oracle = pipeline::adapt(&truth, cal.covariance.as_ref(), &new.samples, &Options::default())
             .expect("adapts");
         run.adapted.oracle.add(&oracle.model, &test);
+    }
+    run
+}
+
+/// The whole pipeline from nothing (paper §IV-A/B, issue 3): calibrate the stereo pair from
+/// chessboard views (Zhang + bundle adjustment), then learn the arm through those cameras.
+#[derive(Default)]
+pub struct EndToEndRun {
+    /// SD of reconstructed 28 mm square widths with 0.2 px detections (the paper's stereo
+    /// accuracy figure): board-calibrated cameras, then the cameras after full-model learning
+    /// under the board calibration's own covariance.
+    pub squares_noisy: [Vec<f64>; 2],
+    /// The same from exact corner positions: the calibration's own error alone.
+    pub squares_exact: [Vec<f64>; 2],
+    pub kinematic: Errors,
+    pub full: Errors,
+    pub full_with_prior: Errors,
+    /// With the board calibration's own covariance as the prior.
+    pub full_with_stereo_prior: Errors,
+}
+
+pub fn end_to_end(scale: Scale) -> EndToEndRun {
+    use crate::board::{image_sizes, render, Placement};
+    use calib::stereo::{self, Board};
+    let board = Board { rows: 7, cols: 9, square: 28.0 };
+    let truth = stereo_rig();
+    let rig = rig(nico_arm(), Visibility::AllCameras);
+    let mut run = EndToEndRun::default();
+    for seed in 0..scale.seeds {
+        let mut rng = ChaCha8Rng::seed_from_u64(7000 + seed);
+        let calib_views =
+            render(&truth, &board, &Placement { views: 20, noise_px: 0.2, ..Placement::default() }, &mut rng);
+        let stereo_cal = stereo::calibrate(
+            &calib_views.corners,
+            &board,
+            &image_sizes(&truth),
+            &stereo::Options::default(),
+        )
+        .expect("board calibration");
+        let cams = stereo_cal.cameras.clone();
+        let (train, test, _) = stereo_data(&rig, seed);
+        let kin = pipeline::calibrate(
+            &train.samples,
+            4,
+            Some(&cams),
+            &Options { full_model: false, ..Options::default() },
+        )
+        .expect("calibrates");
+        run.kinematic.add(&kin.model, &test);
+        let full =
+            pipeline::calibrate(&train.samples, 4, Some(&cams), &Options::default()).expect("calibrates");
+        run.full.add(&full.model, &test);
+        let prior = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
+        let fp = pipeline::calibrate(&train.samples, 4, Some(&cams), &prior).expect("calibrates");
+        run.full_with_prior.add(&fp.model, &test);
+        let own = pipeline::CameraPrior::from_stereo(&stereo_cal.report, &cams).expect("covariance");
+        let sp = Options { camera_prior: Some(own), ..Options::default() };
+        let fsp = pipeline::calibrate(&train.samples, 4, Some(&cams), &sp).expect("calibrates");
+        run.full_with_stereo_prior.add(&fsp.model, &test);
+        // Fresh target views measure the stereo accuracy before and after.
+        for (noise_px, out) in [(0.2, &mut run.squares_noisy), (0.0, &mut run.squares_exact)] {
+            let views =
+                render(&truth, &board, &Placement { views: 10, noise_px, ..Placement::default() }, &mut rng);
+            for (k, cameras) in [&cams, &fsp.model.cameras].into_iter().enumerate() {
+                out[k].push(stereo::square_widths(cameras, &views.corners).expect("views seen by both").sd);
+            }
+        }
     }
     run
 }

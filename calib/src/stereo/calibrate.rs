@@ -10,7 +10,7 @@ use crate::camera::{Camera, Intrinsics, N_INTRINSICS};
 use crate::kinematics::Pose;
 use crate::lm;
 use nalgebra::{DMatrix, Matrix3, Vector2, Vector3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
 
 /// Fewest corners of one view in one camera for a homography.
@@ -35,7 +35,7 @@ impl Default for Options {
 }
 
 /// One camera's part of the report.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CameraReport {
     /// Corners of this camera used by the bundle adjustment.
     pub detections: usize,
@@ -53,7 +53,7 @@ pub struct CameraReport {
 }
 
 /// What the calibration did and how good it is.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Report {
     pub cameras: Vec<CameraReport>,
     /// Views in the bundle adjustment.
@@ -77,6 +77,11 @@ impl Report {
     /// The report as pretty-printed JSON (for files next to the cameras JSON).
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).expect("plain data serialises") + "\n"
+    }
+
+    /// Reads a report written by `to_json` (its σ feed `pipeline::CameraPrior::from_stereo`).
+    pub fn from_json(text: &str) -> Result<Report, serde_json::Error> {
+        serde_json::from_str(text)
     }
 }
 

@@ -98,7 +98,7 @@ fn main() {
         )
         .unwrap();
     }
-    writeln!(w, "\n3D errors here are against the true end-effector, so they include the error of the cameras' starting calibration, which kinematic learning inherits (it fits the arm in the reconstructed space). Full-model learning brings the pixels to the detection noise floor (0.5 px σ, plus 1 % outliers in the test set), and so does the oracle. Without a prior on the cameras, however, the depth scale (focal length against distance) is weakly observed from the arm's small workspace: the 2D optimum is a 3D model stretched in depth, and the oracle, started from the truth, drifts to the same place, so this is the data, not the solver. Holding the cameras to their calibration by its uncertainty (`CameraPrior::chessboard()`, the CLI's default) keeps 3D accurate while 2D still reaches the noise floor. The paper's 3D figures are against its own stereo reconstructions, ours against the truth.\n").unwrap();
+    writeln!(w, "\n3D errors here are against the true end-effector, so they include the error of the cameras' starting calibration, which kinematic learning inherits (it fits the arm in the reconstructed space). Full-model learning brings the pixels to the detection noise floor (0.5 px σ, plus 1 % outliers in the test set), and so does the oracle. Without a prior on the cameras, however, the depth scale (focal length against distance) is weakly observed from the arm's small workspace: the 2D optimum is a 3D model stretched in depth, and the oracle, started from the truth, drifts to the same place, so this is the data, not the solver. Holding the cameras to their calibration by its uncertainty (`CameraPrior::Chessboard`, the CLI's default) keeps 3D accurate while 2D still reaches the noise floor. The paper's 3D figures are against its own stereo reconstructions, ours against the truth.\n").unwrap();
     writeln!(w, "\n## Fig. 7: link lengths after full-model learning\n").unwrap();
     writeln!(w, "Shoulder = where axes 1 and 2 meet, elbow = where axes 3 and 4 meet, as measured on the real robot.\n").unwrap();
     writeln!(w, "| link | true (mm) | paper (mm) | ours, full model (mm) | error | ours, with camera prior (mm) | error |").unwrap();
@@ -145,6 +145,39 @@ fn main() {
         svg("3D error after tool adaptation", "tool samples", "mean 3D error (mm)", &tool_curve),
     )
     .unwrap();
+    // Issue 3: the pipeline from nothing.
+    let e2e = experiments::end_to_end(scale);
+    let w = &mut md;
+    writeln!(w, "## From nothing: chessboard calibration, then the arm\n").unwrap();
+    writeln!(w, "The stereo pair calibrated by ecoself itself (`ecoself stereo-calibrate`: Zhang's closed form and bundle adjustment, 20 views of a 7×9 board of 28 mm squares, 0.2 px detection noise), then the arm learnt through those cameras exactly as above. The paper's stereo accuracy is the SD of reconstructed square widths; ours is measured on 10 fresh board views, with 0.2 px detections and with exact corners (which isolates the calibration's own error from detection noise).\n").unwrap();
+    writeln!(w, "| stereo accuracy (SD of square widths, mm) | paper | board calibration | after full-model learning (board covariance as prior) |").unwrap();
+    writeln!(w, "|---|---|---|---|").unwrap();
+    let sq = |v: &Vec<f64>| Stat::of(v);
+    writeln!(
+        w,
+        "| 0.2 px detections | 1.66 → 1.09 | {:.3} | {:.3} |",
+        sq(&e2e.squares_noisy[0]),
+        sq(&e2e.squares_noisy[1])
+    )
+    .unwrap();
+    writeln!(
+        w,
+        "| exact corners (calibration error only) | — | {:.3} | {:.3} |\n",
+        sq(&e2e.squares_exact[0]),
+        sq(&e2e.squares_exact[1])
+    )
+    .unwrap();
+    writeln!(w, "| arm model through the board-calibrated cameras | 3D (mm) | 2D (px) |").unwrap();
+    writeln!(w, "|---|---|---|").unwrap();
+    for (name, e) in [
+        ("kinematic learning", &e2e.kinematic),
+        ("full-model learning", &e2e.full),
+        ("full-model learning, chessboard-grade camera prior", &e2e.full_with_prior),
+        ("full-model learning, the board calibration's covariance as prior", &e2e.full_with_stereo_prior),
+    ] {
+        writeln!(w, "| {name} | {:.3} | {:.3} |", e.mm(), e.px()).unwrap();
+    }
+    writeln!(w, "\nWith a 60 mm baseline the square-width figure at 0.2 px is set by detection noise (the true cameras give the same), so it cannot show a calibration gain; the exact-corner row does.\n").unwrap();
     std::fs::write(out.join("results.md"), md).unwrap();
     eprintln!("wrote {}", out.join("results.md").display());
 }
