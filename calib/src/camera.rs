@@ -32,6 +32,11 @@ impl Intrinsics {
         Intrinsics { fx: a[0], fy: a[1], skew: a[2], cx: a[3], cy: a[4], k1: a[5], k2: a[6] }
     }
 
+    /// From a calibration matrix `K` (normalised so `K[2][2] = 1`) and radial terms.
+    pub fn from_k_matrix(k: &Matrix3<f64>, k1: f64, k2: f64) -> Self {
+        Intrinsics { fx: k[(0, 0)], fy: k[(1, 1)], skew: k[(0, 1)], cx: k[(0, 2)], cy: k[(1, 2)], k1, k2 }
+    }
+
     /// The upper-triangular calibration matrix K (distortion excluded).
     pub fn k_matrix(&self) -> Matrix3<f64> {
         Matrix3::new(self.fx, self.skew, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)

@@ -288,24 +288,9 @@ mod tests {
                 radius: 48.0,
             },
         };
-        let m = problem.residual_count();
-        let (mut r, mut j) = (DVector::zeros(m), DMatrix::zeros(m, 6));
-        problem.residuals_and_jacobian(&mut r, &mut j);
-        let h = 1e-7;
-        for p in 0..6 {
-            let mut d = DVector::zeros(6);
-            d[p] = h;
-            let mut plus = problem.clone();
-            plus.retract(&d);
-            d[p] = -h;
-            let mut minus = problem.clone();
-            minus.retract(&d);
-            let (mut rp, mut rm) = (DVector::zeros(m), DVector::zeros(m));
-            plus.residuals(&mut rp);
-            minus.residuals(&mut rm);
-            let fd = (rp - rm) / (2.0 * h);
-            assert!((fd - j.column(p)).norm() < 1e-5, "column {p}");
-        }
+        crate::lm::assert_jacobian_matches_finite_differences(&problem, 1e-7, 1e-5, &|c| {
+            format!("column {c}")
+        });
     }
 
     #[test]

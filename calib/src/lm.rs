@@ -342,6 +342,40 @@ fn finish(report: &mut Report, j: &DMatrix<f64>, sqrt_w: &DVector<f64>, m: usize
     report.covariance = jtj.cholesky().map(|ch| ch.inverse() * report.residual_variance);
 }
 
+/// Test support: every analytic Jacobian of the crate is checked against central
+/// differences of `retract` through this one function.
+#[cfg(test)]
+pub(crate) fn assert_jacobian_matches_finite_differences<P: Problem>(
+    p: &P,
+    step: f64,
+    tolerance: f64,
+    name: &dyn Fn(usize) -> String,
+) {
+    let (m, n) = (p.residual_count(), p.dim());
+    let (mut r, mut j) = (DVector::zeros(m), DMatrix::zeros(m, n));
+    p.residuals_and_jacobian(&mut r, &mut j);
+    let mut r0 = DVector::zeros(m);
+    p.residuals(&mut r0);
+    assert!(
+        (&r - &r0).norm() <= 1e-9 * (1.0 + r.norm()),
+        "residuals() and residuals_and_jacobian() disagree"
+    );
+    for c in 0..n {
+        let mut d = DVector::zeros(n);
+        d[c] = step;
+        let mut plus = p.clone();
+        plus.retract(&d);
+        let mut minus = p.clone();
+        minus.retract(&(-d));
+        let (mut rp, mut rm) = (DVector::zeros(m), DVector::zeros(m));
+        plus.residuals(&mut rp);
+        minus.residuals(&mut rm);
+        let fd = (rp - rm) / (2.0 * step);
+        let err = (&fd - j.column(c)).norm();
+        assert!(err <= tolerance * (1.0 + fd.norm()), "{}: |finite difference − analytic| = {err}", name(c));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -223,28 +223,7 @@ pub(crate) mod tests {
     }
 
     fn check_jacobian<P: Problem>(p: &P, names: &dyn Fn(usize) -> String) {
-        let (m, n) = (p.residual_count(), p.dim());
-        let (mut r, mut j) = (DVector::zeros(m), DMatrix::zeros(m, n));
-        p.residuals_and_jacobian(&mut r, &mut j);
-        let mut r0 = DVector::zeros(m);
-        p.residuals(&mut r0);
-        assert!((&r - &r0).norm() < 1e-9, "residuals() and residuals_and_jacobian() disagree");
-        let h = 1e-6;
-        for c in 0..n {
-            let mut d = DVector::zeros(n);
-            d[c] = h;
-            let mut plus = p.clone();
-            plus.retract(&d);
-            d[c] = -h;
-            let mut minus = p.clone();
-            minus.retract(&d);
-            let (mut rp, mut rm) = (DVector::zeros(m), DVector::zeros(m));
-            plus.residuals(&mut rp);
-            minus.residuals(&mut rm);
-            let fd = (rp - rm) / (2.0 * h);
-            let err = (&fd - j.column(c)).norm();
-            assert!(err < 1e-4 * (1.0 + fd.norm()), "{}: |fd - analytic| = {err}", names(c));
-        }
+        crate::lm::assert_jacobian_matches_finite_differences(p, 1e-6, 1e-4, names);
     }
 
     fn readings() -> Vec<Vec<f64>> {

@@ -139,17 +139,26 @@ pub struct PredictArgs {
     out: PathBuf,
 }
 
-pub fn predict(a: PredictArgs) -> Result<()> {
-    let model = files::model(&a.model)?.calibration.model;
-    let file = files::samples(&a.samples)?;
+/// A model and samples for it, refused when their joint counts differ.
+fn model_and_samples(
+    model: &Path,
+    samples: &Path,
+) -> Result<(calib::model::Model, samples_csv::SamplesFile)> {
+    let model = files::model(model)?.calibration.model;
+    let file = files::samples(samples)?;
     if file.joints != model.chain.joint_count() {
         bail!(
             "{}: {} joint columns, the model has {} joints",
-            a.samples.display(),
+            samples.display(),
             file.joints,
             model.chain.joint_count()
         );
     }
+    Ok((model, file))
+}
+
+pub fn predict(a: PredictArgs) -> Result<()> {
+    let (model, file) = model_and_samples(&a.model, &a.samples)?;
     let mut out = String::from("x,y,z");
     (1..=model.cameras.len()).for_each(|c| write!(out, ",u{c},v{c}").unwrap());
     out.push('\n');
@@ -191,16 +200,7 @@ fn summary(v: &[f64]) -> Option<(f64, f64, f64)> {
 }
 
 pub fn evaluate(a: EvaluateArgs) -> Result<()> {
-    let model = files::model(&a.model)?.calibration.model;
-    let file = files::samples(&a.samples)?;
-    if file.joints != model.chain.joint_count() {
-        bail!(
-            "{}: {} joint columns, the model has {} joints",
-            a.samples.display(),
-            file.joints,
-            model.chain.joint_count()
-        );
-    }
+    let (model, file) = model_and_samples(&a.model, &a.samples)?;
     let mut mm = Vec::new();
     let mut px = vec![Vec::new(); model.cameras.len()];
     for s in &file.samples {

@@ -122,15 +122,7 @@ fn intrinsics(k: &Matrix3<f64>, key: &str, distortion: &[f64]) -> Result<Intrins
         }
     }
     let coefficient = |n: usize| distortion.get(n).copied().unwrap_or(0.0);
-    Ok(Intrinsics {
-        fx: k[(0, 0)],
-        fy: k[(1, 1)],
-        skew: k[(0, 1)],
-        cx: k[(0, 2)],
-        cy: k[(1, 2)],
-        k1: coefficient(0),
-        k2: coefficient(1),
-    })
+    Ok(Intrinsics::from_k_matrix(k, coefficient(0), coefficient(1)))
 }
 
 /// Row-major entries of `K`.

@@ -208,25 +208,6 @@ mod tests {
 
     #[test]
     fn jacobian_matches_finite_differences_of_retract() {
-        let b = rig();
-        let (m, n) = (b.residual_count(), b.dim());
-        let mut r = DVector::zeros(m);
-        let mut j = DMatrix::zeros(m, n);
-        b.residuals_and_jacobian(&mut r, &mut j);
-        let h = 1e-6;
-        for c in 0..n {
-            let mut d = DVector::zeros(n);
-            d[c] = h;
-            let mut plus = b.clone();
-            plus.retract(&d);
-            let mut minus = b.clone();
-            minus.retract(&(-d));
-            let (mut rp, mut rm) = (DVector::zeros(m), DVector::zeros(m));
-            plus.residuals(&mut rp);
-            minus.residuals(&mut rm);
-            let fd = (rp - rm) / (2.0 * h);
-            let err = (&fd - j.column(c)).norm();
-            assert!(err < 1e-5 * (1.0 + fd.norm()), "column {c}: error {err}, |fd| {}", fd.norm());
-        }
+        crate::lm::assert_jacobian_matches_finite_differences(&rig(), 1e-6, 1e-5, &|c| format!("column {c}"));
     }
 }

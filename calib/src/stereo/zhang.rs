@@ -102,15 +102,7 @@ pub(crate) fn intrinsics(
     let kn = l.transpose().try_inverse().ok_or(StereoError::NotPositiveDefinite { camera })?;
     let k = n.try_inverse().expect("pixel normalisation is invertible") * kn;
     let k = k / k[(2, 2)];
-    Ok(Intrinsics {
-        fx: k[(0, 0)],
-        fy: k[(1, 1)],
-        skew: k[(0, 1)],
-        cx: k[(0, 2)],
-        cy: k[(1, 2)],
-        k1: 0.0,
-        k2: 0.0,
-    })
+    Ok(Intrinsics::from_k_matrix(&k, 0.0, 0.0))
 }
 
 /// Board pose `(R, t)` (board → camera, `x_cam = R·P + t`) from a homography and `K`:
