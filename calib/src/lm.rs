@@ -308,9 +308,9 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
     report
 }
 
-/// Weighted normal equations over the free columns: `(JᵀWJ, JᵀWr)`. Gathers the weighted
-/// free columns as rows of `Jᵀ` and multiplies through the blocked GEMM kernel (several
-/// times faster than `tr_mul`'s column dot products at these sizes).
+/// Weighted normal equations over the free columns: `(JᵀWJ, JᵀWr)`. The product runs in
+/// faer, whose kernel is about 1.6× nalgebra's at these sizes (`benches/linear_algebra.rs`);
+/// the small results come back as nalgebra matrices for the rest of the solver.
 fn normal_equations(
     j: &DMatrix<f64>,
     r: &DVector<f64>,
@@ -318,15 +318,12 @@ fn normal_equations(
     free: &[usize],
 ) -> (DMatrix<f64>, DVector<f64>) {
     let (m, nf) = (j.nrows(), free.len());
-    let mut jf = DMatrix::zeros(m, nf);
     let (src, w) = (j.as_slice(), sqrt_w.as_slice());
-    for (dst, &col) in jf.as_mut_slice().chunks_exact_mut(m).zip(free) {
-        for ((d, &v), &wc) in dst.iter_mut().zip(&src[col * m..(col + 1) * m]).zip(w) {
-            *d = v * wc;
-        }
-    }
-    let jt = jf.transpose();
-    (&jt * &jf, &jt * r.component_mul(sqrt_w))
+    let jf = faer::Mat::<f64>::from_fn(m, nf, |i, a| src[free[a] * m + i] * w[i]);
+    let rw = faer::Mat::<f64>::from_fn(m, 1, |i, _| r[i] * w[i]);
+    let a = jf.transpose() * &jf;
+    let g = jf.transpose() * &rw;
+    (DMatrix::from_fn(nf, nf, |x, y| a[(x, y)]), DVector::from_fn(nf, |x, _| g[(x, 0)]))
 }
 
 /// Fills the covariance and residual variance from the final Jacobian.
