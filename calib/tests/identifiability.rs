@@ -1,0 +1,126 @@
+//! Data that cannot determine a parameter is refused before solving, naming the parameter
+//! (or the joint, or the stage) and the reason.
+
+use calib::cpa::CpaError;
+use calib::pipeline::{calibrate, CalibError, Options};
+use calib::samples::Tag;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sim::robots::nico_arm;
+use sim::sampling::{Noise, Rig, Visibility};
+
+fn stereo_rig() -> Rig {
+    Rig {
+        robot: nico_arm(),
+        cameras: sim::cameras::stereo_rig(),
+        noise: Noise::none(),
+        visibility: Visibility::AllCameras,
+    }
+}
+
+#[test]
+fn a_camera_that_saw_nothing_is_named() {
+    let rig = stereo_rig();
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let mut train = rig.cpa(&mut rng, 6, false);
+    train.extend(rig.random(&mut rng, 40));
+    // Camera 2 never detected the end-effector; x,y,z come from a tracker instead.
+    let samples: Vec<_> = train
+        .samples
+        .iter()
+        .zip(&train.truth)
+        .map(|(s, x)| calib::samples::Sample {
+            point: Some(*x),
+            pixels: vec![s.pixels[0], None],
+            ..s.clone()
+        })
+        .collect();
+    match calibrate(&samples, 4, Some(&rig.cameras), &Options::default()) {
+        Err(CalibError::Unidentifiable { stage, parameters, reason }) => {
+            assert_eq!(stage, "full-model refinement");
+            assert!(parameters.iter().any(|p| p == "camera2.fx"), "{parameters:?}");
+            assert!(parameters.iter().all(|p| p.starts_with("camera2.")), "{parameters:?}");
+            assert!(reason.contains("no residual"), "{reason}");
+        }
+        other => panic!("expected camera 2 to be reported, got {other:?}"),
+    }
+    // Pinning that camera is not enough: one camera cannot see the arm's scale (lengths and
+    // base distance scale together), and the check says which lengths move together.
+    let opts = Options { pins: vec!["camera2".into()], ..Options::default() };
+    match calibrate(&samples, 4, Some(&rig.cameras), &opts) {
+        Err(CalibError::Unidentifiable { parameters, reason, .. }) => {
+            assert!(
+                parameters.iter().any(|p| p.starts_with("base.t") || p.starts_with("tool.")),
+                "{parameters:?}"
+            );
+            assert!(reason.contains("together"), "{reason}");
+        }
+        other => panic!("expected the monocular scale to be reported, got {other:?}"),
+    }
+    // With the arm's kinematics from the tracker kept, camera 1 alone is refined.
+    let opts = Options { pins: vec!["camera2".into(), "kinematics".into()], ..Options::default() };
+    calibrate(&samples, 4, Some(&rig.cameras), &opts).expect("camera 1 alone is identifiable");
+}
+
+#[test]
+fn too_few_samples_for_the_free_parameters_are_refused() {
+    // The paper's 9-point minimum suffices for the 3D stage but not for the 26 camera
+    // parameters on top: the full-model stage says so.
+    let cameras = sim::cameras::stereo_rig();
+    let rig =
+        Rig { robot: nico_arm(), cameras: vec![], noise: Noise::none(), visibility: Visibility::Tracker };
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let train = rig.cpa(&mut rng, 2, false);
+    assert_eq!(train.len(), 9);
+    let samples: Vec<_> = train
+        .samples
+        .iter()
+        .zip(&train.truth)
+        .map(|(s, x)| calib::samples::Sample {
+            pixels: cameras.iter().map(|c| c.project(x)).collect(),
+            ..s.clone()
+        })
+        .collect();
+    match calibrate(&samples, 4, Some(&cameras), &Options::default()) {
+        Err(CalibError::TooFewObservations { stage, residuals, parameters }) => {
+            assert_eq!(stage, "full-model refinement");
+            assert!(residuals < parameters, "{residuals} vs {parameters}");
+        }
+        other => panic!("expected too few observations, got {other:?}"),
+    }
+}
+
+#[test]
+fn an_end_effector_on_the_last_axis_is_refused() {
+    // A marker on the forearm's roll axis: that joint's offset and gear are unobservable.
+    let mut robot = nico_arm();
+    robot.chain.tool.x = 0.0;
+    let rig = Rig { robot, cameras: vec![], noise: Noise::none(), visibility: Visibility::Tracker };
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let train = rig.cpa(&mut rng, 4, false);
+    let err = calibrate(&train.samples, 4, None, &Options::default()).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CalibError::Cpa(CpaError::Circle { joint: 4, .. } | CpaError::EndEffectorOnAxis { joint: 4, .. })
+        ),
+        "{err}"
+    );
+    assert!(err.to_string().contains("joint 4"), "{err}");
+}
+
+#[test]
+fn an_arc_that_moves_another_joint_names_the_sample() {
+    let rig =
+        Rig { robot: nico_arm(), cameras: vec![], noise: Noise::none(), visibility: Visibility::Tracker };
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut train = rig.cpa(&mut rng, 4, false);
+    let k = train.samples.iter().position(|s| s.tag == Tag::Arc(2)).unwrap();
+    train.samples[k].q[0] += 0.2;
+    match calibrate(&train.samples, 4, None, &Options::default()) {
+        Err(CalibError::Cpa(CpaError::ArcMovesOtherJoint { sample, arc: 3, moved: 1, .. })) => {
+            assert_eq!(sample, k)
+        }
+        other => panic!("expected the sample to be named, got {other:?}"),
+    }
+}
