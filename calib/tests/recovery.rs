@@ -86,3 +86,22 @@ fn minimal_cpa_protocol_of_nine_points_suffices_without_noise() {
     let err = max_error(&cal.model, &test);
     assert!(err < 1e-6, "max error {err:e} mm");
 }
+
+#[test]
+fn chains_of_1_2_and_16_joints_are_recovered_exactly() {
+    use AxisRelation::*;
+    let cycle = [General, Intersecting, Parallel, NearlyParallel];
+    for n in [1usize, 2, 16] {
+        let relations: Vec<AxisRelation> = (0..n - 1).map(|k| cycle[k % cycle.len()]).collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(77 + n as u64);
+        let mut robot = random_robot(&mut rng, &relations);
+        // Long chains fold back on themselves; small ranges keep the arcs well separated.
+        robot.limits.iter_mut().for_each(|l| *l = (-0.6, 0.6));
+        let rig = rig(robot, Visibility::Tracker);
+        let (train, test) = train_and_test(&rig, n as u64, 4, 20 * n);
+        let cal =
+            calibrate(&train, n, None, &Options::default()).unwrap_or_else(|e| panic!("{n} joints: {e}"));
+        let err = max_error(&cal.model, &test);
+        assert!(err < 1e-6, "{n} joints: max error {err:e} mm");
+    }
+}
