@@ -14,11 +14,11 @@ bin=target/release/ecoself
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 
-say "1. The robot moves: CPA arcs (one joint at a time) and random poses, seen by both cameras"
+say "1. The cameras are calibrated from a chessboard; the robot moves: CPA arcs (one joint at a time) and random poses, seen by both cameras"
 "$bin" simulate --seed "$seed" --out-dir "$work" --tool-mm 100 --tool-samples 20
 
 say "2. Learning the body model from scratch (CPA → offset/gear → 3D LM → full-model LM)"
-"$bin" calibrate --samples "$work/train.csv" --cameras "$work/cameras.json" --out "$work/model.json" | head -3
+"$bin" calibrate --samples "$work/train.csv" --cameras "$work/cameras.json" --camera-report "$work/camera-report.json" --out "$work/model.json" | head -3
 
 say "3. Predicting 100 unseen poses (pixels in both cameras; paper: 2.93 px)"
 "$bin" evaluate --model "$work/model.json" --samples "$work/test.csv" | tail -1

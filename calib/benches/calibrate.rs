@@ -24,7 +24,8 @@ fn main() {
     ] {
         let mut times = Vec::new();
         for seed in 0..10 {
-            let (train, _, cams) = sim::experiments::stereo_data(&rig, seed);
+            let (train, _, calibration) = sim::experiments::stereo_data(&rig, seed);
+            let cams = calibration.cameras;
             // Warm up once per data set, then time.
             calibrate(&train.samples, 4, Some(&cams), &opts).expect("calibrates");
             for _ in 0..10 {

@@ -349,10 +349,18 @@ pub fn simulate(a: SimulateArgs) -> Result<()> {
     put("train.csv", &samples_csv::write(&train.samples, n, cams))?;
     put("test.csv", &samples_csv::write(&test.samples, n, cams))?;
     put("cameras-true.json", &json::write_cameras(&truth_cameras))?;
-    let calibrated =
-        if a.exact { truth_cameras } else { sim::cameras::imperfect_calibration(&truth_cameras, &mut rng) };
-    put("cameras.json", &json::write_cameras(&calibrated))?;
+    // The robot starts, as the paper's did, from a chessboard calibration of its cameras.
+    if a.exact {
+        put("cameras.json", &json::write_cameras(&truth_cameras))?;
+    } else {
+        let calibration = sim::cameras::chessboard_calibration(&truth_cameras, &mut rng);
+        put("cameras.json", &json::write_cameras(&calibration.cameras))?;
+        put("camera-report.json", &calibration.report.to_json())?;
+    }
     let mut written = vec!["train.csv", "test.csv", "cameras.json", "cameras-true.json"];
+    if !a.exact {
+        written.push("camera-report.json");
+    }
     if let Some(len) = a.tool_mm {
         let tooled = Rig { robot: robot.with_tool(sim::robots::tool_offset(len)), ..rig };
         put(

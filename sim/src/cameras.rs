@@ -1,10 +1,11 @@
 //! The stereo pair of the paper: two 640×480 cameras, world frame = camera 1.
 
+use crate::board::{image_sizes, render, Placement};
 use calib::camera::{Camera, Intrinsics};
 use calib::kinematics::so3_exp;
+use calib::stereo::{Board, StereoCalibration};
 use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
-use rand_distr::{Distribution, Normal};
 
 /// Baseline between the two cameras (mm).
 pub const BASELINE: f64 = 60.0;
@@ -38,32 +39,16 @@ pub fn stereo_rig() -> Vec<Camera> {
     vec![left, right]
 }
 
-/// A "standard techniques" calibration of `truth`: every parameter off by the error a
-/// chessboard calibration typically leaves (focal lengths ~0.2 %, principal point
-/// ~0.5 px, distortion ~5 %, camera-2 rotation ~0.02°), which reconstructs a 28 mm
-/// square to about the paper's 1.66 mm before full-model learning.
-pub fn imperfect_calibration<R: Rng>(truth: &[Camera], rng: &mut R) -> Vec<Camera> {
-    let n = |s: f64| Normal::new(0.0, s).unwrap();
-    truth
-        .iter()
-        .enumerate()
-        .map(|(k, c)| {
-            let mut cam = c.clone();
-            let i = &mut cam.intrinsics;
-            i.fx *= 1.0 + n(0.002).sample(rng);
-            i.fy *= 1.0 + n(0.002).sample(rng);
-            i.cx += n(0.5).sample(rng);
-            i.cy += n(0.5).sample(rng);
-            i.k1 *= 1.0 + n(0.05).sample(rng);
-            i.k2 *= 1.0 + n(0.05).sample(rng);
-            if k > 0 {
-                // Camera 1 defines the world frame; the others carry the stereo error.
-                let centre = c.centre();
-                let w = Vector3::new(n(3e-4).sample(rng), n(3e-4).sample(rng), n(3e-4).sample(rng));
-                cam.rotation = so3_exp(&w) * c.rotation;
-                cam.translation = -(cam.rotation * centre);
-            }
-            cam
-        })
-        .collect()
+/// The board the simulated robot calibrates its cameras with: 7×9 corners, 28 mm squares
+/// (the paper's target).
+pub const BOARD: Board = Board { rows: 7, cols: 9, square: 28.0 };
+
+/// The paper's "standard techniques" start (§III-A): the rig calibrated by ecoself's own
+/// Zhang + bundle adjustment from 20 simulated views of `BOARD` with 0.2 px detection
+/// noise, so the cameras carry a realistic calibration error and its covariance.
+pub fn chessboard_calibration<R: Rng>(truth: &[Camera], rng: &mut R) -> StereoCalibration {
+    let placement = Placement { views: 20, noise_px: 0.2, ..Placement::default() };
+    let views = render(truth, &BOARD, &placement, rng);
+    calib::stereo::calibrate(&views.corners, &BOARD, &image_sizes(truth), &calib::stereo::Options::default())
+        .expect("the simulated board views determine the cameras")
 }

@@ -2,7 +2,7 @@
 //! solver on the same data started from the true parameters, the best any estimator can
 //! do. `docs/results.md` is generated from these by the `paper-results` binary.
 
-use crate::cameras::{imperfect_calibration, stereo_rig};
+use crate::cameras::{chessboard_calibration, stereo_rig};
 use crate::robots::{nico_arm, tool_offset, Robot};
 use crate::sampling::{Dataset, Noise, Rig, Visibility};
 use calib::camera::Camera;
@@ -152,44 +152,80 @@ pub struct StereoRun {
     pub kinematic: Comparison,
     pub full: Comparison,
     pub intrinsics_pinned: Comparison,
-    /// Full model held to the given cameras by their calibration uncertainty.
+    /// Full model held to the cameras by a chessboard-grade prior.
     pub full_with_prior: Comparison,
-    /// Link lengths (upper arm, forearm) of each full-model estimate (mm).
+    /// Full model held to the cameras by their calibration's own covariance.
+    pub full_with_own_prior: Comparison,
+    /// Link lengths (upper arm, forearm) of the full model (mm), without and with the
+    /// calibration's own covariance as prior.
     pub links: Vec<[f64; 2]>,
-    /// The same with the camera prior.
     pub links_with_prior: Vec<[f64; 2]>,
+    /// The paper's stereo accuracy figure (SD of reconstructed square widths, mm) of the
+    /// board-calibrated cameras and of the cameras after full-model learning (own prior),
+    /// from fresh views with 0.2 px detections and from exact corners (the calibration
+    /// error alone).
+    pub squares_noisy: [Vec<f64>; 2],
+    pub squares_exact: [Vec<f64>; 2],
+}
+
+/// One full-model variant: ours from scratch and its oracle from the true arm.
+fn full_variant(
+    run: &mut Comparison,
+    rig: &Rig,
+    train: &[calib::samples::Sample],
+    test: &Dataset,
+    cams: &[Camera],
+    opts: &Options,
+) -> Model {
+    let ours = pipeline::calibrate(train, 4, Some(cams), opts).expect("calibrates");
+    run.ours.add(&ours.model, test);
+    run.oracle.add(&oracle_full_prior(&rig.robot, cams, train, opts), test);
+    ours.model
 }
 
 pub fn stereo(scale: Scale) -> StereoRun {
+    use crate::board::{render, Placement};
     let rig = rig(nico_arm(), Visibility::AllCameras);
     let mut run = StereoRun::default();
     for seed in 0..scale.seeds {
-        let (train, test, cams) = stereo_data(&rig, seed);
+        let (train, test, calibration) = stereo_data(&rig, seed);
+        let cams = &calibration.cameras;
         let kin_opts = Options { full_model: false, ..Options::default() };
-        let kin = pipeline::calibrate(&train.samples, 4, Some(&cams), &kin_opts).expect("calibrates");
+        let kin = pipeline::calibrate(&train.samples, 4, Some(cams), &kin_opts).expect("calibrates");
         run.kinematic.ours.add(&kin.model, &test);
-        run.kinematic.oracle.add(&oracle_3d(&rig.robot, &train.samples, Some(&cams)), &test);
+        run.kinematic.oracle.add(&oracle_3d(&rig.robot, &train.samples, Some(cams)), &test);
         let full =
-            pipeline::calibrate(&train.samples, 4, Some(&cams), &Options::default()).expect("calibrates");
+            pipeline::calibrate(&train.samples, 4, Some(cams), &Options::default()).expect("calibrates");
         run.full.ours.add(&full.model, &test);
         run.full.oracle.add(&oracle_full(&rig.robot, &rig.cameras, &train.samples, &[]), &test);
         run.links.push(link_lengths(&full.model));
-        let prior = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
-        let fp = pipeline::calibrate(&train.samples, 4, Some(&cams), &prior).expect("calibrates");
-        run.full_with_prior.ours.add(&fp.model, &test);
-        run.links_with_prior.push(link_lengths(&fp.model));
-        let oracle_fp = oracle_full_prior(&rig.robot, &cams, &train.samples, &prior);
-        run.full_with_prior.oracle.add(&oracle_fp, &test);
+        let chessboard =
+            Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
+        full_variant(&mut run.full_with_prior, &rig, &train.samples, &test, cams, &chessboard);
+        let own =
+            pipeline::CameraPrior::from_stereo(&calibration.report, cams).expect("calibration covariance");
+        let own = Options { camera_prior: Some(own), ..Options::default() };
+        let learnt = full_variant(&mut run.full_with_own_prior, &rig, &train.samples, &test, cams, &own);
+        run.links_with_prior.push(link_lengths(&learnt));
         let pinned = Options { pins: vec!["intrinsics".into()], ..Options::default() };
-        let ip = pipeline::calibrate(&train.samples, 4, Some(&cams), &pinned).expect("calibrates");
+        let ip = pipeline::calibrate(&train.samples, 4, Some(cams), &pinned).expect("calibrates");
         run.intrinsics_pinned.ours.add(&ip.model, &test);
         let oracle_ip = oracle_full(
             &rig.robot,
-            &cams_with_true_extrinsics(&cams, &rig.cameras),
+            &cams_with_true_extrinsics(cams, &rig.cameras),
             &train.samples,
             &["intrinsics".into()],
         );
         run.intrinsics_pinned.oracle.add(&oracle_ip, &test);
+        // Fresh target views measure the stereo accuracy before and after.
+        let mut rng = ChaCha8Rng::seed_from_u64(7000 + seed);
+        for (noise_px, out) in [(0.2, &mut run.squares_noisy), (0.0, &mut run.squares_exact)] {
+            let placement = Placement { views: 10, noise_px, ..Placement::default() };
+            let views = render(&rig.cameras, &crate::cameras::BOARD, &placement, &mut rng);
+            for (k, cameras) in [cams, &learnt.cameras].into_iter().enumerate() {
+                out[k].push(calib::stereo::square_widths(cameras, &views.corners).expect("seen by both").sd);
+            }
+        }
     }
     run
 }
@@ -218,13 +254,14 @@ fn cams_with_true_extrinsics(calibrated: &[Camera], truth: &[Camera]) -> Vec<Cam
 }
 
 /// The stereo experiment's data for one seed: training set (60 CPA + 100 random), test set
-/// and the imperfectly calibrated cameras the robot starts with.
-pub fn stereo_data(rig: &Rig, seed: u64) -> (Dataset, Dataset, Vec<Camera>) {
+/// and the cameras the robot starts with, calibrated from chessboard views (with their
+/// covariance).
+pub fn stereo_data(rig: &Rig, seed: u64) -> (Dataset, Dataset, calib::stereo::StereoCalibration) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut train = rig.cpa(&mut rng, 15, false);
     train.extend(rig.random(&mut rng, 100));
     let test = rig.random(&mut rng, 100);
-    let cams = imperfect_calibration(&rig.cameras, &mut rng);
+    let cams = chessboard_calibration(&rig.cameras, &mut rng);
     (train, test, cams)
 }
 
@@ -247,7 +284,7 @@ pub fn link_lengths(model: &Model) -> [f64; 2] {
     [(elbow - shoulder).norm(), (f.end_effector - elbow).norm()]
 }
 
-/// §IV-D: the fully trained stereo model (with the camera prior, the CLI's default)
+/// §IV-D: the fully trained stereo model (under its cameras' calibration covariance)
 /// retrained with a 100 mm screwdriver in the hand from `samples` random poses; test on
 /// 100 tool poses.
 pub struct ToolRun {
@@ -260,8 +297,10 @@ pub fn tool(scale: Scale, samples: usize) -> ToolRun {
     let rig = rig(nico_arm(), Visibility::AllCameras);
     let mut run = ToolRun { samples, before: Errors::default(), adapted: Comparison::default() };
     for seed in 0..scale.seeds {
-        let (train, _, cams) = stereo_data(&rig, seed);
-        let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
+        let (train, _, calibration) = stereo_data(&rig, seed);
+        let prior = pipeline::CameraPrior::from_stereo(&calibration.report, &calibration.cameras);
+        let cams = calibration.cameras;
+        let opts = Options { camera_prior: prior, ..Options::default() };
         let cal: Calibration =
             pipeline::calibrate(&train.samples, 4, Some(&cams), &opts).expect("calibrates");
         let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
@@ -277,73 +316,6 @@ pub fn tool(scale: Scale, samples: usize) -> ToolRun {
         let oracle = pipeline::adapt(&truth, cal.covariance.as_ref(), &new.samples, &Options::default())
             .expect("adapts");
         run.adapted.oracle.add(&oracle.model, &test);
-    }
-    run
-}
-
-/// The whole pipeline from nothing (paper §IV-A/B, issue 3): calibrate the stereo pair from
-/// chessboard views (Zhang + bundle adjustment), then learn the arm through those cameras.
-#[derive(Default)]
-pub struct EndToEndRun {
-    /// SD of reconstructed 28 mm square widths with 0.2 px detections (the paper's stereo
-    /// accuracy figure): board-calibrated cameras, then the cameras after full-model learning
-    /// under the board calibration's own covariance.
-    pub squares_noisy: [Vec<f64>; 2],
-    /// The same from exact corner positions: the calibration's own error alone.
-    pub squares_exact: [Vec<f64>; 2],
-    pub kinematic: Errors,
-    pub full: Errors,
-    pub full_with_prior: Errors,
-    /// With the board calibration's own covariance as the prior.
-    pub full_with_stereo_prior: Errors,
-}
-
-pub fn end_to_end(scale: Scale) -> EndToEndRun {
-    use crate::board::{image_sizes, render, Placement};
-    use calib::stereo::{self, Board};
-    let board = Board { rows: 7, cols: 9, square: 28.0 };
-    let truth = stereo_rig();
-    let rig = rig(nico_arm(), Visibility::AllCameras);
-    let mut run = EndToEndRun::default();
-    for seed in 0..scale.seeds {
-        let mut rng = ChaCha8Rng::seed_from_u64(7000 + seed);
-        let calib_views =
-            render(&truth, &board, &Placement { views: 20, noise_px: 0.2, ..Placement::default() }, &mut rng);
-        let stereo_cal = stereo::calibrate(
-            &calib_views.corners,
-            &board,
-            &image_sizes(&truth),
-            &stereo::Options::default(),
-        )
-        .expect("board calibration");
-        let cams = stereo_cal.cameras.clone();
-        let (train, test, _) = stereo_data(&rig, seed);
-        let kin = pipeline::calibrate(
-            &train.samples,
-            4,
-            Some(&cams),
-            &Options { full_model: false, ..Options::default() },
-        )
-        .expect("calibrates");
-        run.kinematic.add(&kin.model, &test);
-        let full =
-            pipeline::calibrate(&train.samples, 4, Some(&cams), &Options::default()).expect("calibrates");
-        run.full.add(&full.model, &test);
-        let prior = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
-        let fp = pipeline::calibrate(&train.samples, 4, Some(&cams), &prior).expect("calibrates");
-        run.full_with_prior.add(&fp.model, &test);
-        let own = pipeline::CameraPrior::from_stereo(&stereo_cal.report, &cams).expect("covariance");
-        let sp = Options { camera_prior: Some(own), ..Options::default() };
-        let fsp = pipeline::calibrate(&train.samples, 4, Some(&cams), &sp).expect("calibrates");
-        run.full_with_stereo_prior.add(&fsp.model, &test);
-        // Fresh target views measure the stereo accuracy before and after.
-        for (noise_px, out) in [(0.2, &mut run.squares_noisy), (0.0, &mut run.squares_exact)] {
-            let views =
-                render(&truth, &board, &Placement { views: 10, noise_px, ..Placement::default() }, &mut rng);
-            for (k, cameras) in [&cams, &fsp.model.cameras].into_iter().enumerate() {
-                out[k].push(stereo::square_widths(cameras, &views.corners).expect("views seen by both").sd);
-            }
-        }
     }
     run
 }

@@ -23,11 +23,12 @@ fn stereo_experiment_matches_the_oracle() {
     let run = experiments::stereo(Scale { seeds: 8 });
     agree("kinematic", &run.kinematic.ours, &run.kinematic.oracle);
     agree("full model", &run.full.ours, &run.full.oracle);
-    agree("full model, camera prior", &run.full_with_prior.ours, &run.full_with_prior.oracle);
+    agree("full model, chessboard prior", &run.full_with_prior.ours, &run.full_with_prior.oracle);
+    agree("full model, own covariance", &run.full_with_own_prior.ours, &run.full_with_own_prior.oracle);
     agree("intrinsics pinned", &run.intrinsics_pinned.ours, &run.intrinsics_pinned.oracle);
-    // And it beats the paper's figures: 2.93 px (full model) and 2.92 mm (kinematic).
+    // And it beats the paper's final figures: 2.93 px and 2.29 mm.
     assert!(run.full.ours.px().mean < 2.93, "2D {}", run.full.ours.px().mean);
-    assert!(run.full_with_prior.ours.mm().mean < 2.92, "3D {}", run.full_with_prior.ours.mm().mean);
+    assert!(run.full_with_own_prior.ours.mm().mean < 2.29, "3D {}", run.full_with_own_prior.ours.mm().mean);
 }
 
 #[test]
