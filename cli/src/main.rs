@@ -1,5 +1,6 @@
 //! `ecoself`: the offline command line of the ecoself calibration system.
 
+mod camera_io;
 mod commands;
 mod files;
 mod report;
@@ -34,6 +35,10 @@ enum Command {
     StereoCalibrate(stereo_calibrate::Args),
     /// Write a corners CSV of chessboard views from the simulated rig.
     SimulateBoard(stereo_calibrate::SimulateBoardArgs),
+    /// Cameras JSON from OpenCV or ROS camera files.
+    ImportCameras(camera_io::ImportArgs),
+    /// OpenCV or ROS camera files from a cameras JSON.
+    ExportCameras(camera_io::ExportArgs),
 }
 
 fn main() {
@@ -46,6 +51,8 @@ fn main() {
         Command::Simulate(a) => commands::simulate(a),
         Command::StereoCalibrate(a) => stereo_calibrate::run(a),
         Command::SimulateBoard(a) => stereo_calibrate::run_simulate_board(a),
+        Command::ImportCameras(a) => camera_io::import(a),
+        Command::ExportCameras(a) => camera_io::export(a),
     };
     if let Err(e) = result {
         eprintln!("ecoself: error: {e:#}");

@@ -7,12 +7,11 @@
 use crate::files::{read, write_atomic};
 use anyhow::{bail, Context, Result};
 use calib::camera::N_INTRINSICS;
-use calib::camera_files::{opencv, ros};
 use calib::formats::json;
 use calib::stereo::{self, Board, ImageSize, Options};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// Names of the intrinsics for `--fix`, in `Intrinsics::to_array` order.
 const INTRINSIC_NAMES: [&str; N_INTRINSICS] = ["fx", "fy", "skew", "cx", "cy", "k1", "k2"];
@@ -104,15 +103,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(path) = &args.report {
         write_atomic(path, &cal.report.to_json())?;
     }
-    for (k, cam) in cal.cameras.iter().enumerate() {
-        if let Some(prefix) = &args.opencv {
-            write_atomic(Path::new(&format!("{prefix}{}.yml", k + 1)), &opencv::write(cam))?;
-        }
-        if let Some(prefix) = &args.ros {
-            let text = ros::write(cam, &format!("camera{}", k + 1));
-            write_atomic(Path::new(&format!("{prefix}{}.yaml", k + 1)), &text)?;
-        }
-    }
+    crate::camera_io::write_camera_files(&cal.cameras, args.opencv.as_deref(), args.ros.as_deref())?;
     print_summary(&cal);
     Ok(())
 }
@@ -191,6 +182,7 @@ fn print_summary(cal: &stereo::StereoCalibration) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use calib::camera_files::{opencv, ros};
 
     fn tmp(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("ecoself-stereo-{}-{name}", std::process::id()));

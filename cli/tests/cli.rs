@@ -230,3 +230,33 @@ fn from_nothing_board_calibration_then_arm_with_its_covariance() {
         &out2,
     );
 }
+
+#[test]
+fn camera_files_round_trip_through_opencv_and_ros() {
+    let d = tmp("camfiles");
+    ok(ecoself(&["simulate", "--exact", "--out-dir", s(&d), "--random", "5", "--test", "5"]));
+    let json = d.join("cameras-true.json");
+    let prefix = d.join("cam");
+    ok(ecoself(&["export-cameras", "--cameras", s(&json), "--opencv", s(&prefix), "--ros", s(&prefix)]));
+    let back = d.join("back.json");
+    let (c1, c2) = (d.join("cam1.yml"), d.join("cam2.yml"));
+    ok(ecoself(&["import-cameras", "--opencv", s(&c1), "--opencv", s(&c2), "--out", s(&back)]));
+    let parse = |p: &Path| calib::formats::json::parse_cameras(&std::fs::read_to_string(p).unwrap()).unwrap();
+    assert_eq!(parse(&back), parse(&json), "OpenCV round trip is exact");
+    let one = d.join("one.json");
+    ok(ecoself(&["import-cameras", "--ros", s(&d.join("cam2.yaml")), "--out", s(&one)]));
+    assert_eq!(parse(&one)[0].intrinsics, parse(&json)[1].intrinsics, "ROS keeps the intrinsics");
+    // A distortion model ecoself cannot represent is refused, naming the file.
+    // k3 = 0.05: the fifth plumb-bob coefficient.
+    let text = std::fs::read_to_string(&c1).unwrap();
+    let k3 = text.replacen("0., 0., 0. ]", "0., 0., 0.05 ]", 1);
+    assert_ne!(k3, text);
+    let bad = d.join("k3.yml");
+    std::fs::write(&bad, k3).unwrap();
+    let out = d.join("never.json");
+    fails(
+        ecoself(&["import-cameras", "--opencv", s(&bad), "--out", s(&out)]),
+        "k3.yml: `distortion_coefficients`: distortion term k3",
+        &out,
+    );
+}
