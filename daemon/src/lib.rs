@@ -1,1 +1,8 @@
-//! daemon (see `docs/architecture.md`).
+//! ecoselfd, the online calibration daemon, as a library: the binary (`src/main.rs`) only
+//! reads the configuration, opens the drivers and runs [`supervisor`]'s loop, so tests and the
+//! demo run the same loop on mock or in-process sources (see `docs/daemon.md`).
+
+pub mod aligner;
+pub mod buffer;
+pub mod config;
+pub mod persist;

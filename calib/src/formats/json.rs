@@ -228,7 +228,14 @@ pub fn write_model(cal: &Calibration, version: u64, parent_version: u64) -> Stri
             .chain
             .joints
             .iter()
-            .map(|j| JointJson { d: j.d, r: j.r, alpha: j.alpha, beta: 0.0, offset: j.offset, gear: j.gear })
+            .map(|j| JointJson {
+                d: j.d,
+                r: j.r,
+                alpha: j.alpha,
+                beta: j.beta,
+                offset: j.offset,
+                gear: j.gear,
+            })
             .collect(),
         base: PoseJson { r: row_major(&m.chain.base.rotation), t: m.chain.base.translation.into() },
         tool: m.chain.tool.into(),
@@ -274,7 +281,7 @@ pub fn parse_model(text: &str) -> Result<ModelFile, JsonError> {
         if ![j.d, j.r, j.alpha, j.beta, j.offset, j.gear].iter().all(|v| v.is_finite()) || j.gear == 0.0 {
             return Err(invalid(format!("joints[{k}]"), "parameters must be finite and gear non-zero"));
         }
-        joints.push(Joint { d: j.d, r: j.r, alpha: j.alpha, beta: 0.0, offset: j.offset, gear: j.gear });
+        joints.push(Joint { d: j.d, r: j.r, alpha: j.alpha, beta: j.beta, offset: j.offset, gear: j.gear });
     }
     let base = Pose { rotation: rotation_from("base", &doc.base.r)?, translation: Vector3::from(doc.base.t) };
     let model = Model {

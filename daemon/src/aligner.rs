@@ -1,0 +1,297 @@
+//! Forms samples from the two streams: each camera detection is matched with the joint
+//! readings at its capture time, interpolated between the CAN frames around it. The
+//! detections of the cameras taken at one instant are grouped into one sample. A sample
+//! taken while a joint moves fast is refused (its pixels and readings do not describe the
+//! same pose), and so is one whose encoder readings around the capture time are too far
+//! apart (a stalled bus). Every refusal is counted.
+
+use std::collections::VecDeque;
+
+use drivers::can::JointReading;
+use nalgebra::Point2;
+use shm_types::CameraDetections;
+
+use crate::config::AlignmentConfig;
+
+/// Joint history kept per joint (ns): covers any configured latency and speed window.
+const HISTORY_NS: u64 = 2_000_000_000;
+/// A group waiting this long (ns, behind the newest detection) for encoder data is dropped.
+const GIVE_UP_NS: u64 = 1_000_000_000;
+
+/// Readings at one instant with the pixels seen then; not yet tagged.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Aligned {
+    /// Capture time (CLOCK_MONOTONIC ns).
+    pub time_ns: u64,
+    pub q: Vec<f64>,
+    pub pixels: Vec<Option<Point2<f64>>>,
+}
+
+/// Why detections did not become a sample.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct AlignCounters {
+    pub samples: u64,
+    /// A joint moved faster than `max_joint_speed_rad_s`.
+    pub too_fast: u64,
+    /// Encoder readings around the capture time further apart than `max_encoder_gap_ns`.
+    pub encoder_gap: u64,
+    /// No encoder readings reached the capture time within a second.
+    pub no_encoder_data: u64,
+    /// Frames without the end-effector marker.
+    pub no_marker: u64,
+}
+
+struct Group {
+    time_ns: u64,
+    pixels: Vec<Option<Point2<f64>>>,
+}
+
+/// The aligner.
+pub struct Aligner {
+    config: AlignmentConfig,
+    tracks: Vec<VecDeque<(u64, f64)>>,
+    cameras: usize,
+    pending: VecDeque<Group>,
+    newest_detection_ns: u64,
+    counters: AlignCounters,
+}
+
+impl Aligner {
+    pub fn new(config: AlignmentConfig, joints: usize, cameras: usize) -> Self {
+        Self {
+            config,
+            tracks: vec![VecDeque::new(); joints],
+            cameras,
+            pending: VecDeque::new(),
+            newest_detection_ns: 0,
+            counters: AlignCounters::default(),
+        }
+    }
+
+    pub fn counters(&self) -> AlignCounters {
+        self.counters
+    }
+
+    /// Adds a joint reading (readings of one joint must come in time order; an older one is
+    /// ignored).
+    pub fn add_reading(&mut self, r: &JointReading) {
+        let Some(track) = self.tracks.get_mut(r.joint) else { return };
+        if track.back().is_some_and(|&(t, _)| t >= r.time_ns) {
+            return;
+        }
+        track.push_back((r.time_ns, r.q_rad));
+        while track.front().is_some_and(|&(t, _)| t + HISTORY_NS < r.time_ns) {
+            track.pop_front();
+        }
+    }
+
+    /// Adds a validated detection frame.
+    pub fn add_detection(&mut self, d: &CameraDetections) {
+        let marker = d.markers().and_then(|m| match self.config.marker_id {
+            Some(id) => m.iter().find(|k| k.id == id),
+            None => m.first(),
+        });
+        let Some(marker) = marker else {
+            self.counters.no_marker += 1;
+            return;
+        };
+        let camera = d.camera_id as usize;
+        if camera >= self.cameras {
+            return;
+        }
+        let time_ns = d.capture_time_ns.saturating_add_signed(-self.config.camera_latency_ns);
+        self.newest_detection_ns = self.newest_detection_ns.max(time_ns);
+        let sync = self.config.camera_sync_ns;
+        let pixel = Some(Point2::new(marker.u, marker.v));
+        match self
+            .pending
+            .iter_mut()
+            .find(|g| g.time_ns.abs_diff(time_ns) <= sync && g.pixels[camera].is_none())
+        {
+            Some(g) => g.pixels[camera] = pixel,
+            None => {
+                let mut pixels = vec![None; self.cameras];
+                pixels[camera] = pixel;
+                let at = self.pending.partition_point(|g| g.time_ns <= time_ns);
+                self.pending.insert(at, Group { time_ns, pixels });
+            }
+        }
+    }
+
+    /// Appends to `out` every sample whose detections are complete (or can no longer be
+    /// completed) and whose encoder readings are in.
+    pub fn drain(&mut self, out: &mut Vec<Aligned>) {
+        let sync = self.config.camera_sync_ns;
+        while let Some(g) = self.pending.front() {
+            let complete = g.pixels.iter().all(Option::is_some);
+            let superseded = self.newest_detection_ns > g.time_ns + 2 * sync;
+            if !complete && !superseded {
+                return;
+            }
+            let t = g.time_ns;
+            match self.joints_at(t) {
+                Ok(q) => {
+                    let g = self.pending.pop_front().expect("front exists");
+                    self.counters.samples += 1;
+                    out.push(Aligned { time_ns: t, q, pixels: g.pixels });
+                }
+                Err(Refusal::NotYet) if self.newest_detection_ns < t + GIVE_UP_NS => return,
+                Err(r) => {
+                    self.pending.pop_front();
+                    match r {
+                        Refusal::TooFast => self.counters.too_fast += 1,
+                        Refusal::Gap => self.counters.encoder_gap += 1,
+                        Refusal::NotYet => self.counters.no_encoder_data += 1,
+                    }
+                }
+            }
+        }
+    }
+
+    /// Joint readings at `t`, or why not.
+    fn joints_at(&self, t: u64) -> Result<Vec<f64>, Refusal> {
+        let half = self.config.speed_window_ns / 2;
+        let mut q = Vec::with_capacity(self.tracks.len());
+        let mut fast = false;
+        for track in &self.tracks {
+            if track.back().is_none_or(|&(tb, _)| tb < t + half) {
+                return Err(Refusal::NotYet);
+            }
+            let after = track.partition_point(|&(ti, _)| ti < t);
+            if after == 0 {
+                return Err(Refusal::NotYet);
+            }
+            let (ta, qa) = track[after - 1];
+            let (tb, qb) = track[after];
+            if ta + self.config.max_encoder_gap_ns < tb && tb != t {
+                return Err(Refusal::Gap);
+            }
+            q.push(if tb == t { qb } else { qa + (qb - qa) * (t - ta) as f64 / (tb - ta) as f64 });
+            // Speed over the window around t: the readings just outside it on either side.
+            let lo = track.partition_point(|&(ti, _)| ti + half <= t).saturating_sub(1);
+            let hi = track.partition_point(|&(ti, _)| ti < t + half).min(track.len() - 1);
+            let (t0, q0) = track[lo];
+            let (t1, q1) = track[hi];
+            if t1 > t0 && (q1 - q0).abs() / ((t1 - t0) as f64 * 1e-9) > self.config.max_joint_speed_rad_s {
+                fast = true;
+            }
+        }
+        if fast {
+            Err(Refusal::TooFast)
+        } else {
+            Ok(q)
+        }
+    }
+}
+
+enum Refusal {
+    NotYet,
+    Gap,
+    TooFast,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_types::Marker;
+
+    const MS: u64 = 1_000_000;
+
+    fn aligner() -> Aligner {
+        Aligner::new(AlignmentConfig::default(), 2, 2)
+    }
+
+    fn det(camera: u32, t: u64, u: f64) -> CameraDetections {
+        let mut d = CameraDetections::new(camera, t, t);
+        d.push(Marker::new(7, u, u + 1.0));
+        d
+    }
+
+    /// Joint 0 at `q0 + v·t`, joint 1 still, readings every ms over [from, to).
+    fn readings(a: &mut Aligner, from: u64, to: u64, q0: f64, v: f64) {
+        for t in (from..to).step_by(MS as usize) {
+            for joint in 0..2 {
+                let q = if joint == 0 { q0 + v * t as f64 * 1e-9 } else { 0.5 };
+                a.add_reading(&JointReading { joint, q_rad: q, time_ns: t });
+            }
+        }
+    }
+
+    #[test]
+    fn interpolates_the_readings_at_capture_time() {
+        let mut a = aligner();
+        // Slow motion (0.01 rad/s) sampled at 1 kHz; capture half-way between two frames.
+        readings(&mut a, 0, 200 * MS, 1.0, 0.01);
+        let t = 100 * MS + MS / 2;
+        a.add_detection(&det(0, t, 10.0));
+        a.add_detection(&det(1, t + MS, 20.0));
+        let mut out = Vec::new();
+        a.drain(&mut out);
+        assert_eq!(out.len(), 1, "{:?}", a.counters());
+        assert!((out[0].q[0] - (1.0 + 0.01 * t as f64 * 1e-9)).abs() < 1e-12);
+        assert_eq!(out[0].q[1], 0.5);
+        assert_eq!(out[0].pixels, vec![Some(Point2::new(10.0, 11.0)), Some(Point2::new(20.0, 21.0))]);
+    }
+
+    #[test]
+    fn waits_for_encoder_readings_after_the_capture() {
+        let mut a = aligner();
+        readings(&mut a, 0, 100 * MS, 0.0, 0.0);
+        a.add_detection(&det(0, 95 * MS, 1.0));
+        a.add_detection(&det(1, 95 * MS, 1.0));
+        let mut out = Vec::new();
+        a.drain(&mut out);
+        assert!(out.is_empty(), "the speed window after the capture is not covered yet");
+        readings(&mut a, 100 * MS, 120 * MS, 0.0, 0.0);
+        a.drain(&mut out);
+        assert_eq!(out.len(), 1);
+    }
+
+    #[test]
+    fn refuses_fast_motion_and_gaps_and_counts_them() {
+        let mut a = aligner();
+        readings(&mut a, 0, 200 * MS, 0.0, 1.0);
+        a.add_detection(&det(0, 100 * MS, 1.0));
+        a.add_detection(&det(1, 100 * MS, 1.0));
+        let mut b = aligner();
+        readings(&mut b, 0, 50 * MS, 0.0, 0.0);
+        readings(&mut b, 150 * MS, 250 * MS, 0.0, 0.0);
+        b.add_detection(&det(0, 100 * MS, 1.0));
+        b.add_detection(&det(1, 100 * MS, 1.0));
+        let mut out = Vec::new();
+        a.drain(&mut out);
+        b.drain(&mut out);
+        assert!(out.is_empty());
+        assert_eq!(a.counters().too_fast, 1);
+        assert_eq!(b.counters().encoder_gap, 1);
+    }
+
+    #[test]
+    fn a_lone_camera_frame_is_emitted_once_superseded() {
+        let mut a = aligner();
+        readings(&mut a, 0, 300 * MS, 0.0, 0.0);
+        a.add_detection(&det(0, 100 * MS, 1.0));
+        let mut out = Vec::new();
+        a.drain(&mut out);
+        assert!(out.is_empty(), "camera 1 may still come");
+        a.add_detection(&det(0, 116 * MS, 2.0));
+        a.add_detection(&det(1, 116 * MS, 2.0));
+        a.drain(&mut out);
+        assert_eq!(out.len(), 2);
+        assert_eq!(out[0].pixels[1], None);
+        assert!(out[1].pixels.iter().all(Option::is_some));
+    }
+
+    #[test]
+    fn latency_shifts_the_capture_time() {
+        let config = AlignmentConfig { camera_latency_ns: 10 * MS as i64, ..AlignmentConfig::default() };
+        let mut a = Aligner::new(config, 2, 2);
+        readings(&mut a, 0, 200 * MS, 0.0, 0.01);
+        a.add_detection(&det(0, 110 * MS, 1.0));
+        a.add_detection(&det(1, 110 * MS, 1.0));
+        let mut out = Vec::new();
+        a.drain(&mut out);
+        assert_eq!(out[0].time_ns, 100 * MS);
+        assert!((out[0].q[0] - 0.001).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,153 @@
+//! The bounded sample buffer. A robot at work repeats the same few poses for hours; keeping
+//! only the newest samples would fill the buffer with one pose and lose what the rest of the
+//! workspace taught. So a new sample always enters (it reflects the robot as it is now) and,
+//! when the buffer is full, it evicts its nearest neighbour in joint space: dense regions are
+//! thinned, rarely visited poses survive. CPA arc and home samples are the only data that
+//! determine a from-scratch calibration and are evicted only by other arc/home samples.
+
+use calib::samples::{Sample, Tag};
+
+/// A sample with its place in the stream.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Entry {
+    /// Sequence number, increasing by one per sample formed since the buffer was created.
+    pub seq: u64,
+    /// Capture time, CLOCK_MONOTONIC ns.
+    pub time_ns: u64,
+    pub sample: Sample,
+}
+
+/// The buffer.
+#[derive(Clone, Debug)]
+pub struct SampleBuffer {
+    capacity: usize,
+    entries: Vec<Entry>,
+    next_seq: u64,
+}
+
+impl SampleBuffer {
+    pub fn new(capacity: usize) -> Self {
+        Self { capacity, entries: Vec::with_capacity(capacity), next_seq: 0 }
+    }
+
+    /// A buffer resumed from persisted entries; `next_seq` continues after the largest.
+    pub fn restore(capacity: usize, mut entries: Vec<Entry>, next_seq: u64) -> Self {
+        entries.sort_by_key(|e| e.seq);
+        let floor = entries.last().map_or(0, |e| e.seq + 1);
+        let mut b = Self { capacity, entries, next_seq: next_seq.max(floor) };
+        while b.entries.len() > capacity {
+            b.entries.remove(0);
+        }
+        b
+    }
+
+    /// Adds `sample`, returns its sequence number.
+    pub fn push(&mut self, time_ns: u64, sample: Sample) -> u64 {
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        if self.entries.len() == self.capacity {
+            let protected = |t: Tag| t != Tag::Random;
+            let new_protected = protected(sample.tag);
+            let victim = self
+                .entries
+                .iter()
+                .enumerate()
+                .filter(|(_, e)| new_protected || !protected(e.sample.tag))
+                .min_by(|a, b| {
+                    distance2(&a.1.sample.q, &sample.q).total_cmp(&distance2(&b.1.sample.q, &sample.q))
+                })
+                .map(|(i, _)| i)
+                // Only protected samples left: the oldest goes.
+                .unwrap_or(0);
+            self.entries.remove(victim);
+        }
+        self.entries.push(Entry { seq, time_ns, sample });
+        seq
+    }
+
+    /// Entries in sequence order.
+    pub fn entries(&self) -> &[Entry] {
+        &self.entries
+    }
+
+    /// Entries with `seq >= from`, in order.
+    pub fn since(&self, from: u64) -> &[Entry] {
+        let start = self.entries.partition_point(|e| e.seq < from);
+        &self.entries[start..]
+    }
+
+    /// Drops entries before `from` (data of a robot that has since changed).
+    pub fn forget_before(&mut self, from: u64) {
+        self.entries.retain(|e| e.seq >= from);
+    }
+
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// Sequence number the next sample gets.
+    pub fn next_seq(&self) -> u64 {
+        self.next_seq
+    }
+}
+
+fn distance2(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(tag: Tag, q: f64) -> Sample {
+        Sample { tag, q: vec![q, 0.0], point: None, pixels: vec![] }
+    }
+
+    #[test]
+    fn rare_pose_survives_a_flood_of_one_pose() {
+        let mut b = SampleBuffer::new(10);
+        b.push(0, sample(Tag::Random, 2.0));
+        for i in 0..1000 {
+            b.push(i, sample(Tag::Random, (i % 3) as f64 * 1e-3));
+        }
+        assert_eq!(b.len(), 10);
+        assert!(b.entries().iter().any(|e| e.sample.q[0] == 2.0), "the one far pose was evicted");
+        // The newest always enters.
+        assert_eq!(b.entries().last().unwrap().seq, 1000);
+        assert_eq!(b.next_seq(), 1001);
+    }
+
+    #[test]
+    fn arc_samples_are_evicted_only_by_arc_samples() {
+        let mut b = SampleBuffer::new(5);
+        for i in 0..3 {
+            b.push(0, sample(Tag::Arc(0), i as f64));
+        }
+        for i in 0..100 {
+            b.push(0, sample(Tag::Random, 0.5 + i as f64 * 1e-4));
+        }
+        assert_eq!(b.entries().iter().filter(|e| e.sample.tag == Tag::Arc(0)).count(), 3);
+        // A home sample may replace the arc sample at the same pose.
+        b.push(0, sample(Tag::Home, 0.0));
+        assert_eq!(b.len(), 5);
+        assert_eq!(b.entries().iter().filter(|e| e.sample.tag == Tag::Arc(0)).count(), 2);
+        assert_eq!(b.entries().iter().filter(|e| e.sample.tag == Tag::Random).count(), 2);
+    }
+
+    #[test]
+    fn since_and_forget_use_sequence_numbers() {
+        let mut b = SampleBuffer::new(100);
+        for i in 0..10 {
+            b.push(i, sample(Tag::Random, i as f64));
+        }
+        assert_eq!(b.since(7).len(), 3);
+        b.forget_before(4);
+        assert_eq!(b.entries().first().unwrap().seq, 4);
+        let r = SampleBuffer::restore(100, b.entries().to_vec(), 0);
+        assert_eq!(r.next_seq(), 10);
+    }
+}

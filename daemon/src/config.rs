@@ -1,0 +1,339 @@
+//! The daemon's one TOML configuration file: parsed strictly (unknown keys refused at every
+//! level) and range-checked, so a typo or an impossible setting stops the service at start
+//! with the key and the reason instead of producing a silently wrong calibration.
+
+use std::path::{Path, PathBuf};
+
+use drivers::can::CanConfig;
+use drivers::ipc::IpcConfig;
+use serde::Deserialize;
+
+/// Everything `ecoselfd` is configured with.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Where active/previous/candidate models and the sample buffer are kept.
+    pub state_dir: PathBuf,
+    /// Cameras JSON (`docs/formats.md`) with the cameras' calibration the daemon starts from;
+    /// one entry per camera id, image sizes included.
+    pub cameras_file: PathBuf,
+    /// Optional model JSON to start monitoring from instead of calibrating from scratch.
+    #[serde(default)]
+    pub nominal_model: Option<PathBuf>,
+    /// The joint encoders on CAN (one `[[can.joints]]` per joint, in chain order).
+    pub can: CanConfig,
+    /// iceoryx2 placement.
+    #[serde(default)]
+    pub ipc: IpcConfig,
+    #[serde(default)]
+    pub alignment: AlignmentConfig,
+    #[serde(default)]
+    pub buffer: BufferConfig,
+    #[serde(default)]
+    pub calibration: CalibrationConfig,
+    #[serde(default)]
+    pub drift: DriftConfig,
+    #[serde(default)]
+    pub promotion: PromotionConfig,
+}
+
+/// How detections are matched with encoder readings.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlignmentConfig {
+    /// Camera capture time minus the encoder time of the same instant (ns): subtracted from
+    /// each capture time before interpolating the joints.
+    pub camera_latency_ns: i64,
+    /// Longest gap between the two encoder readings bracketing a capture time (ns); a
+    /// longer gap means a stalled bus and the detection is not used.
+    pub max_encoder_gap_ns: u64,
+    /// Fastest joint motion at which a sample is still taken (motor rad/s): motion blur and
+    /// timing error grow with speed.
+    pub max_joint_speed_rad_s: f64,
+    /// Joint speed is measured over this window centred on the capture time (ns), long
+    /// enough that one encoder count of jitter does not read as motion.
+    pub speed_window_ns: u64,
+    /// Detections of the different cameras within this time of each other form one sample.
+    pub camera_sync_ns: u64,
+    /// Marker id of the end-effector; `None` takes the first marker of a frame.
+    pub marker_id: Option<u32>,
+}
+
+impl Default for AlignmentConfig {
+    fn default() -> Self {
+        Self {
+            camera_latency_ns: 0,
+            max_encoder_gap_ns: 20_000_000,
+            max_joint_speed_rad_s: 0.05,
+            speed_window_ns: 20_000_000,
+            camera_sync_ns: 2_000_000,
+            marker_id: None,
+        }
+    }
+}
+
+/// The bounded sample buffer.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BufferConfig {
+    /// Most samples kept.
+    pub capacity: usize,
+    /// Write the buffer to the state directory after this many new samples.
+    pub persist_every: usize,
+}
+
+impl Default for BufferConfig {
+    fn default() -> Self {
+        Self { capacity: 2000, persist_every: 50 }
+    }
+}
+
+/// Calibration from scratch (the paper's CPA protocol, detected in the stream).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// Motor readings of the home pose; `None` takes the first sample's.
+    pub home_q: Option<Vec<f64>>,
+    /// A joint farther than this from home (motor rad) has moved.
+    pub still_tolerance_rad: f64,
+    /// Arc samples needed per joint before calibrating.
+    pub arc_samples: usize,
+    /// Samples off the arcs (several joints moved) needed as well.
+    pub random_samples: usize,
+    /// Detection noise (px) assumed by the drift test and the promotion gate.
+    pub pixel_sigma_px: f64,
+    /// Parameters never estimated (see `calib::model::resolve_pins`).
+    pub pins: Vec<String>,
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        Self {
+            home_q: None,
+            still_tolerance_rad: 1e-3,
+            arc_samples: 15,
+            random_samples: 100,
+            pixel_sigma_px: 0.5,
+            pins: Vec::new(),
+        }
+    }
+}
+
+/// Drift detection (CUSUM on normalised pixel residuals, `calib::drift`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DriftConfig {
+    /// Mean number of samples of an unchanged robot between false alarms.
+    pub false_alarm_interval: f64,
+}
+
+impl Default for DriftConfig {
+    fn default() -> Self {
+        Self { false_alarm_interval: 1e6 }
+    }
+}
+
+/// When an adapted candidate replaces the active model.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PromotionConfig {
+    /// Samples after the change point the adaptation trains on.
+    pub train_samples: usize,
+    /// Most recent samples after those, held out to judge the candidate.
+    pub holdout_samples: usize,
+    /// Held-out RMS (px) of the candidate may be at most this multiple of its training RMS
+    /// (larger means it fits the training samples but not the robot: inconsistent).
+    pub max_holdout_ratio: f64,
+    /// Hold a passing candidate for a human (`ecoself approve`) instead of promoting it.
+    pub require_approval: bool,
+}
+
+impl Default for PromotionConfig {
+    fn default() -> Self {
+        Self { train_samples: 12, holdout_samples: 6, max_holdout_ratio: 3.0, require_approval: false }
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {message}")]
+    Parse { path: PathBuf, message: String },
+    #[error("{path}: {key}: {reason}")]
+    Invalid { path: PathBuf, key: String, reason: String },
+}
+
+impl Config {
+    /// Reads, parses and validates the file at `path`.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ConfigError::Read { path: path.into(), source })?;
+        Config::parse(&text, path)
+    }
+
+    /// Parses and validates `text` (`path` names it in errors).
+    pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text)
+            .map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
+        config.validate().map_err(|(key, reason)| ConfigError::Invalid { path: path.into(), key, reason })?;
+        Ok(config)
+    }
+
+    /// Range checks; the error names the key.
+    fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, reason: String| Err((key.to_string(), reason));
+        if let Err(e) = self.can.validate() {
+            return Err(("can".into(), e.to_string()));
+        }
+        let joints = self.can.joints.len();
+        let a = &self.alignment;
+        if a.camera_latency_ns.unsigned_abs() > 1_000_000_000 {
+            return bad(
+                "alignment.camera_latency_ns",
+                format!("must be within ±1 s, got {}", a.camera_latency_ns),
+            );
+        }
+        if !(1_000..=1_000_000_000).contains(&a.max_encoder_gap_ns) {
+            return bad(
+                "alignment.max_encoder_gap_ns",
+                format!("must be 1 µs..1 s, got {}", a.max_encoder_gap_ns),
+            );
+        }
+        if !(a.max_joint_speed_rad_s.is_finite() && a.max_joint_speed_rad_s > 0.0) {
+            return bad(
+                "alignment.max_joint_speed_rad_s",
+                format!("must be > 0, got {}", a.max_joint_speed_rad_s),
+            );
+        }
+        if !(1_000..=500_000_000).contains(&a.speed_window_ns) {
+            return bad(
+                "alignment.speed_window_ns",
+                format!("must be 1 µs..500 ms, got {}", a.speed_window_ns),
+            );
+        }
+        if a.camera_sync_ns > 100_000_000 {
+            return bad("alignment.camera_sync_ns", format!("must be ≤ 100 ms, got {}", a.camera_sync_ns));
+        }
+        let b = &self.buffer;
+        if !(100..=1_000_000).contains(&b.capacity) {
+            return bad("buffer.capacity", format!("must be 100..=1000000 samples, got {}", b.capacity));
+        }
+        if b.persist_every == 0 {
+            return bad("buffer.persist_every", "must be ≥ 1".into());
+        }
+        let c = &self.calibration;
+        if let Some(h) = &c.home_q {
+            if h.len() != joints {
+                return bad("calibration.home_q", format!("{} readings for {joints} joints", h.len()));
+            }
+            if h.iter().any(|v| !v.is_finite()) {
+                return bad("calibration.home_q", "readings must be finite".into());
+            }
+        }
+        if !(c.still_tolerance_rad.is_finite() && c.still_tolerance_rad > 0.0) {
+            return bad(
+                "calibration.still_tolerance_rad",
+                format!("must be > 0, got {}", c.still_tolerance_rad),
+            );
+        }
+        if c.arc_samples < 3 {
+            return bad(
+                "calibration.arc_samples",
+                format!("a circle needs ≥ 3 points, got {}", c.arc_samples),
+            );
+        }
+        if c.arc_samples * joints + c.random_samples > b.capacity {
+            return bad(
+                "calibration.random_samples",
+                format!(
+                    "{} arc + {} random samples do not fit buffer.capacity {}",
+                    c.arc_samples * joints,
+                    c.random_samples,
+                    b.capacity
+                ),
+            );
+        }
+        if !(c.pixel_sigma_px.is_finite() && c.pixel_sigma_px > 0.0) {
+            return bad("calibration.pixel_sigma_px", format!("must be > 0, got {}", c.pixel_sigma_px));
+        }
+        if !(self.drift.false_alarm_interval.is_finite() && self.drift.false_alarm_interval >= 100.0) {
+            return bad(
+                "drift.false_alarm_interval",
+                format!("must be ≥ 100 samples, got {}", self.drift.false_alarm_interval),
+            );
+        }
+        let p = &self.promotion;
+        if p.train_samples < 4 {
+            return bad("promotion.train_samples", format!("must be ≥ 4, got {}", p.train_samples));
+        }
+        if p.holdout_samples < 2 {
+            return bad("promotion.holdout_samples", format!("must be ≥ 2, got {}", p.holdout_samples));
+        }
+        if !(p.max_holdout_ratio.is_finite() && p.max_holdout_ratio >= 1.0) {
+            return bad("promotion.max_holdout_ratio", format!("must be ≥ 1, got {}", p.max_holdout_ratio));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) const MINIMAL: &str = r#"
+state_dir = "/var/lib/ecoself"
+cameras_file = "/etc/ecoself/cameras.json"
+[can]
+interface = "vcan0"
+[[can.joints]]
+protocol = "odrive"
+node_id = 1
+[[can.joints]]
+protocol = "odrive"
+node_id = 2
+"#;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::parse(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn minimal_file_takes_defaults() {
+        let c = parse(MINIMAL).unwrap();
+        assert_eq!(c.can.joints.len(), 2);
+        assert_eq!(c.buffer, BufferConfig::default());
+        assert_eq!(c.ipc, IpcConfig::default());
+    }
+
+    #[test]
+    fn unknown_key_is_refused_with_its_name() {
+        let e = parse(&format!("{MINIMAL}\n[drift]\nfalse_alarm_intervall = 5.0\n")).unwrap_err().to_string();
+        assert!(e.contains("false_alarm_intervall"), "{e}");
+        let e = parse(&format!("bogus = 1\n{MINIMAL}")).unwrap_err().to_string();
+        assert!(e.contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_the_key() {
+        for (extra, key) in [
+            ("[buffer]\ncapacity = 10", "buffer.capacity"),
+            ("[alignment]\nmax_joint_speed_rad_s = -1.0", "alignment.max_joint_speed_rad_s"),
+            ("[calibration]\nhome_q = [0.0]", "calibration.home_q"),
+            ("[calibration]\narc_samples = 2", "calibration.arc_samples"),
+            ("[drift]\nfalse_alarm_interval = 10.0", "drift.false_alarm_interval"),
+            ("[promotion]\nmax_holdout_ratio = 0.5", "promotion.max_holdout_ratio"),
+        ] {
+            let e = parse(&format!("{MINIMAL}\n{extra}\n")).unwrap_err().to_string();
+            assert!(e.contains(&format!("test.toml: {key}:")), "{extra}: {e}");
+        }
+    }
+
+    #[test]
+    fn can_errors_are_reported_under_can() {
+        let text = MINIMAL.replace("node_id = 2", "node_id = 64");
+        let e = parse(&text).unwrap_err().to_string();
+        assert!(e.starts_with("test.toml: can:") && e.contains("joints[1]"), "{e}");
+    }
+}
