@@ -102,6 +102,10 @@ pub struct CalibrationConfig {
     pub random_samples: usize,
     /// Detection noise (px) assumed by the drift test and the promotion gate.
     pub pixel_sigma_px: f64,
+    /// Hold the full-model fit to the configured cameras by a chessboard calibration's
+    /// uncertainty (`calib::pipeline::CameraPrior::chessboard`): without it the depth scale
+    /// is weakly observed from an arm's small workspace and the 3D error grows.
+    pub camera_prior: bool,
     /// Parameters never estimated (see `calib::model::resolve_pins`).
     pub pins: Vec<String>,
 }
@@ -114,6 +118,7 @@ impl Default for CalibrationConfig {
             arc_samples: 15,
             random_samples: 100,
             pixel_sigma_px: 0.5,
+            camera_prior: true,
             pins: Vec::new(),
         }
     }

@@ -3,6 +3,10 @@
 //! demo run the same loop on mock or in-process sources (see `docs/daemon.md`).
 
 pub mod aligner;
+pub mod arcs;
 pub mod buffer;
 pub mod config;
+pub mod estimator;
 pub mod persist;
+pub mod state;
+pub mod supervisor;

@@ -104,7 +104,12 @@ fn oracle_3d(truth: &Robot, data: &[calib::samples::Sample], cams: Option<&[Came
 }
 
 /// The oracle of the full-model refinement, from the true arm and the true cameras.
-fn oracle_full(truth: &Robot, cams: &[Camera], data: &[calib::samples::Sample], pins: &[String]) -> Model {
+pub fn oracle_full(
+    truth: &Robot,
+    cams: &[Camera],
+    data: &[calib::samples::Sample],
+    pins: &[String],
+) -> Model {
     let opts = Options::default();
     let model = Model { chain: truth.chain.clone(), cameras: cams.to_vec() };
     let gauge = model.gauge_pins(opts.cpa.parallel_tolerance);
@@ -197,7 +202,7 @@ pub fn stereo(scale: Scale) -> StereoRun {
 
 /// The oracle of the full model with a camera prior: the same problem (prior centred on
 /// the calibrated cameras the robot believes in) started from the true arm.
-fn oracle_full_prior(
+pub fn oracle_full_prior(
     truth: &Robot,
     calibrated: &[Camera],
     data: &[calib::samples::Sample],

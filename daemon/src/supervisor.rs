@@ -1,0 +1,595 @@
+//! The supervisor: the lifecycle state machine over the sample stream. It tags and buffers
+//! samples, calibrates from scratch once the CPA arcs are in, tests every later sample
+//! against the active model (CUSUM on its uncertainty-normalised pixel χ²), adapts after a
+//! drift alarm on the samples since the change point, and promotes a candidate only through
+//! the held-out gate. Estimation runs on the [`Estimator`] thread; nothing here blocks on it.
+//! Every model is on disk before it is reported as published.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use calib::camera::Camera;
+use calib::cpa::CpaOptions;
+use calib::drift::{Cusum, CusumConfig};
+use calib::formats::json::ModelFile;
+use calib::model::Model;
+use calib::pipeline::{Calibration, CameraPrior, Options};
+use calib::samples::{Sample, Tag};
+use calib::uncertainty::{pixel_chi2, predict};
+
+use crate::aligner::Aligned;
+use crate::arcs::{ArcTagger, Needs};
+use crate::buffer::SampleBuffer;
+use crate::config::Config;
+use crate::estimator::{Estimator, Job, Outcome};
+use crate::persist::{PersistError, Refused, Slot, StateDir};
+use crate::state::State;
+
+/// Monitored sample sequence numbers remembered to map a CUSUM change point back to a sample.
+const CHANGE_POINT_MEMORY: usize = 4096;
+/// After a failed first calibration, wait this many samples before trying again.
+const CALIBRATION_RETRY_SAMPLES: u64 = 20;
+/// Rejected candidates after one alarm before the alarm is taken as unconfirmed.
+const MAX_ATTEMPTS: usize = 3;
+/// Pixel errors kept for the status's recent-residual figure.
+const RESIDUAL_WINDOW: usize = 200;
+
+/// The samples a model was fitted on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Fitted {
+    pub count: usize,
+    /// Sequence numbers and capture times (CLOCK_MONOTONIC ns) of the first and last.
+    pub first_seq: u64,
+    pub last_seq: u64,
+    pub first_ns: u64,
+    pub last_ns: u64,
+}
+
+impl Fitted {
+    fn of(entries: &[crate::buffer::Entry]) -> Fitted {
+        match (entries.first(), entries.last()) {
+            (Some(a), Some(b)) => Fitted {
+                count: entries.len(),
+                first_seq: a.seq,
+                last_seq: b.seq,
+                first_ns: a.time_ns,
+                last_ns: b.time_ns,
+            },
+            _ => Fitted::default(),
+        }
+    }
+}
+
+/// A model with its place in the version history.
+#[derive(Clone, Debug)]
+pub struct Versioned {
+    pub calibration: Calibration,
+    pub version: u64,
+    pub parent: u64,
+    /// What it was fitted on; `None` for models read from disk (model files do not record it).
+    pub fitted: Option<Fitted>,
+}
+
+impl From<ModelFile> for Versioned {
+    fn from(f: ModelFile) -> Self {
+        Versioned { calibration: f.calibration, version: f.version, parent: f.parent_version, fitted: None }
+    }
+}
+
+/// Something that happened, for the loop (publishing) and for tests and the demo.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Event {
+    Transition {
+        from: State,
+        to: State,
+        reason: String,
+    },
+    /// A model became active (it is on disk): publish it.
+    Activated {
+        version: u64,
+    },
+    /// Drift alarm at sample `seq`; the change began at `change_seq`.
+    Alarm {
+        seq: u64,
+        change_seq: u64,
+    },
+    CandidateRejected {
+        reason: String,
+    },
+    /// A candidate passed the gate and waits for `approve`.
+    CandidateHeld {
+        version: u64,
+    },
+    EstimationFailed {
+        reason: String,
+    },
+}
+
+/// Why an operator command was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum CommandError {
+    #[error("no candidate is waiting for approval")]
+    NoCandidate,
+    #[error("there is no previous model to return to")]
+    NoPrevious,
+    #[error(transparent)]
+    Persist(#[from] PersistError),
+}
+
+/// The supervisor.
+pub struct Supervisor {
+    config: Config,
+    cameras: Vec<Camera>,
+    joints: usize,
+    store: StateDir,
+    estimator: Estimator,
+    state: State,
+    buffer: SampleBuffer,
+    tagger: ArcTagger,
+    active: Option<Versioned>,
+    previous: Option<Versioned>,
+    candidate: Option<Versioned>,
+    last_version: u64,
+    cusum: Cusum,
+    /// Sequence numbers of the samples fed to `cusum`; the front one has index `fed_base`.
+    fed: VecDeque<u64>,
+    fed_base: u64,
+    change_seq: u64,
+    attempts: usize,
+    holdout: Vec<Sample>,
+    calibrate_after: u64,
+    /// What the job in flight is fitted on.
+    job_fitted: Fitted,
+    since_persist: usize,
+    samples_total: u64,
+    residuals: VecDeque<f64>,
+    refused: Vec<Refused>,
+    events: Vec<Event>,
+}
+
+impl Supervisor {
+    /// Opens the state directory and resumes from it; `nominal` (the configured starting
+    /// model) is used only when the directory holds no active model.
+    pub fn open(
+        config: &Config,
+        cameras: Vec<Camera>,
+        nominal: Option<ModelFile>,
+    ) -> Result<Self, PersistError> {
+        let store = StateDir::open(&config.state_dir)?;
+        let loaded = store.load();
+        for r in &loaded.refused {
+            tracing::error!(path = %r.path.display(), reason = %r.reason, "refusing a corrupt state file; the other files are used and this one is left for inspection");
+        }
+        let estimator = Estimator::spawn(Options {
+            cpa: CpaOptions {
+                still_tolerance: config.calibration.still_tolerance_rad,
+                ..CpaOptions::default()
+            },
+            pins: config.calibration.pins.clone(),
+            camera_prior: config.calibration.camera_prior.then(CameraPrior::chessboard),
+            ..Options::default()
+        })
+        .map_err(|source| PersistError::Io { path: "estimator thread".into(), source })?;
+        let capacity = config.buffer.capacity;
+        let buffer = match loaded.buffer {
+            Some((entries, next)) => SampleBuffer::restore(capacity, entries, next),
+            None => SampleBuffer::new(capacity),
+        };
+        let home = config.calibration.home_q.clone().or_else(|| {
+            buffer.entries().iter().find(|e| e.sample.tag == Tag::Home).map(|e| e.sample.q.clone())
+        });
+        let mut s = Supervisor {
+            config: config.clone(),
+            cameras,
+            joints: config.can.joints.len(),
+            store,
+            estimator,
+            state: State::Uninitialised,
+            tagger: ArcTagger::new(home, config.calibration.still_tolerance_rad),
+            active: loaded.active.map(Versioned::from),
+            previous: loaded.previous.map(Versioned::from),
+            candidate: loaded.candidate.map(Versioned::from),
+            last_version: 0,
+            cusum: Cusum::new(CusumConfig::for_false_alarm_interval(config.drift.false_alarm_interval)),
+            fed: VecDeque::new(),
+            fed_base: 0,
+            change_seq: 0,
+            attempts: 0,
+            holdout: Vec::new(),
+            calibrate_after: 0,
+            job_fitted: Fitted::default(),
+            since_persist: 0,
+            samples_total: buffer.next_seq(),
+            buffer,
+            residuals: VecDeque::new(),
+            refused: loaded.refused,
+            events: Vec::new(),
+        };
+        if s.active.is_none() {
+            if let Some(n) = nominal {
+                let n = Versioned::from(n);
+                s.store.write_model(Slot::Active, &n.calibration, n.version, n.parent)?;
+                s.active = Some(n);
+            }
+        }
+        s.last_version = [&s.active, &s.previous, &s.candidate]
+            .iter()
+            .filter_map(|m| m.as_ref())
+            .map(|m| m.version)
+            .max()
+            .unwrap_or(0);
+        if s.candidate.is_some() && !config.promotion.require_approval {
+            s.candidate = None;
+            s.store.remove(Slot::Candidate)?;
+        }
+        if let Some(a) = &s.active {
+            let version = a.version;
+            s.events.push(Event::Activated { version });
+            let (to, why) = if s.candidate.is_some() {
+                (State::Adapting, format!("resumed model {version}; a candidate waits for approval"))
+            } else {
+                (State::Monitoring, format!("resumed model {version}"))
+            };
+            s.transition(to, why);
+        } else if !s.buffer.is_empty() {
+            let n = s.buffer.len();
+            s.transition(State::Collecting, format!("resumed {n} buffered samples"));
+        }
+        Ok(s)
+    }
+
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    pub fn active(&self) -> Option<&Versioned> {
+        self.active.as_ref()
+    }
+
+    pub fn previous(&self) -> Option<&Versioned> {
+        self.previous.as_ref()
+    }
+
+    pub fn candidate(&self) -> Option<&Versioned> {
+        self.candidate.as_ref()
+    }
+
+    pub fn buffer(&self) -> &SampleBuffer {
+        &self.buffer
+    }
+
+    /// Samples formed since the state directory was created.
+    pub fn samples_total(&self) -> u64 {
+        self.samples_total
+    }
+
+    /// State files refused at start.
+    pub fn refused(&self) -> &[Refused] {
+        &self.refused
+    }
+
+    /// What a first calibration still needs (empty once calibrated).
+    pub fn needs(&self) -> Needs {
+        if self.active.is_some() {
+            return Needs::default();
+        }
+        let c = &self.config.calibration;
+        Needs::of(
+            self.buffer.entries().iter().map(|e| &e.sample.tag),
+            self.joints,
+            c.arc_samples,
+            c.random_samples,
+        )
+    }
+
+    /// RMS pixel error of the recent samples against the active model (NaN before any).
+    pub fn recent_rms_px(&self) -> f64 {
+        let n = self.residuals.len() as f64;
+        (self.residuals.iter().map(|e| e * e).sum::<f64>() / n).sqrt()
+    }
+
+    /// Events since the last call.
+    pub fn take_events(&mut self) -> Vec<Event> {
+        std::mem::take(&mut self.events)
+    }
+
+    /// Whether an estimation job is in flight.
+    pub fn estimating(&self) -> bool {
+        self.estimator.busy()
+    }
+
+    /// Takes one aligned sample.
+    pub fn on_sample(&mut self, a: Aligned) -> Result<(), PersistError> {
+        let tag = if self.active.is_none() { self.tagger.tag(&a.q) } else { Tag::Random };
+        let sample = Sample { tag, q: a.q, point: None, pixels: a.pixels };
+        let seq = self.buffer.push(a.time_ns, sample.clone());
+        self.samples_total += 1;
+        match self.state {
+            State::Uninitialised => {
+                self.transition(State::Collecting, "first sample".into());
+                self.try_calibrate();
+            }
+            State::Collecting => self.try_calibrate(),
+            State::Calibrated | State::Promoted => {
+                self.transition(State::Monitoring, "testing new samples against the active model".into());
+                self.monitor(seq, &sample);
+            }
+            State::Monitoring => self.monitor(seq, &sample),
+            State::Drift => self.try_adapt(),
+            State::Adapting => {}
+        }
+        self.since_persist += 1;
+        if self.since_persist >= self.config.buffer.persist_every {
+            self.persist_buffer()?;
+        }
+        Ok(())
+    }
+
+    /// Handles a finished estimation, if any; never blocks.
+    pub fn poll_estimator(&mut self) -> Result<(), PersistError> {
+        match self.estimator.try_result() {
+            Some(o) => self.finish(o),
+            None => Ok(()),
+        }
+    }
+
+    /// Waits up to `timeout` for the estimation in flight and handles it (replay tests, which
+    /// model an estimator faster than the sample rate; shutdown drain).
+    pub fn wait_estimator(&mut self, timeout: Duration) -> Result<(), PersistError> {
+        match self.estimator.wait_result(timeout) {
+            Some(o) => self.finish(o),
+            None => Ok(()),
+        }
+    }
+
+    /// Writes the buffer to the state directory.
+    pub fn persist_buffer(&mut self) -> Result<(), PersistError> {
+        self.since_persist = 0;
+        self.store.write_buffer(self.buffer.entries(), self.buffer.next_seq())
+    }
+
+    /// Promotes the candidate held for approval; returns its version.
+    pub fn approve(&mut self) -> Result<u64, CommandError> {
+        let c = self.candidate.take().ok_or(CommandError::NoCandidate)?;
+        let version = c.version;
+        self.promote(c, "approved by the operator")?;
+        Ok(version)
+    }
+
+    /// Makes the previous model active again, as a new version; returns it.
+    pub fn rollback(&mut self) -> Result<u64, CommandError> {
+        let back = self.previous.take().ok_or(CommandError::NoPrevious)?;
+        self.last_version += 1;
+        let restored = Versioned { version: self.last_version, parent: back.version, ..back.clone() };
+        let old = self.active.take().expect("a previous model implies an active one");
+        self.store.write_model(Slot::Previous, &old.calibration, old.version, old.parent)?;
+        self.store.write_model(Slot::Active, &restored.calibration, restored.version, restored.parent)?;
+        let version = restored.version;
+        self.previous = Some(old);
+        self.active = Some(restored);
+        self.events.push(Event::Activated { version });
+        self.restart_monitoring();
+        self.transition(
+            State::Monitoring,
+            format!("rolled back: model {version} restores model {}", back.version),
+        );
+        Ok(version)
+    }
+
+    fn transition(&mut self, to: State, reason: String) {
+        let from = self.state;
+        tracing::info!(?from, ?to, %reason, "state");
+        self.state = to;
+        self.events.push(Event::Transition { from, to, reason });
+    }
+
+    fn try_calibrate(&mut self) {
+        if self.estimator.busy() || self.buffer.next_seq() < self.calibrate_after || !self.needs().satisfied()
+        {
+            return;
+        }
+        let samples: Vec<Sample> = self.buffer.entries().iter().map(|e| e.sample.clone()).collect();
+        self.job_fitted = Fitted::of(self.buffer.entries());
+        tracing::info!(samples = samples.len(), "calibrating from scratch");
+        let job = Job::Calibrate { samples, joints: self.joints, cameras: self.cameras.clone() };
+        if self.estimator.submit(job).is_err() {
+            tracing::error!("estimator thread is gone");
+        }
+    }
+
+    fn monitor(&mut self, seq: u64, sample: &Sample) {
+        let active = self.active.as_ref().expect("monitoring implies an active model");
+        let cal = &active.calibration;
+        let prediction = predict(&cal.model, cal.covariance.as_ref(), &sample.q);
+        for (p, o) in prediction.pixels.iter().zip(&sample.pixels) {
+            if let (Some(p), Some(o)) = (p, o) {
+                if self.residuals.len() == RESIDUAL_WINDOW {
+                    self.residuals.pop_front();
+                }
+                self.residuals.push_back((p.pixel - o).norm());
+            }
+        }
+        let Some((chi2, dof)) =
+            pixel_chi2(&prediction, &sample.pixels, self.config.calibration.pixel_sigma_px)
+        else {
+            return;
+        };
+        self.fed.push_back(seq);
+        if self.fed.len() > CHANGE_POINT_MEMORY {
+            self.fed.pop_front();
+            self.fed_base += 1;
+        }
+        if let Some(alarm) = self.cusum.update(chi2, dof) {
+            let index = alarm.change_point.saturating_sub(self.fed_base) as usize;
+            let change_seq = self.fed.get(index).copied().unwrap_or(seq);
+            self.change_seq = change_seq;
+            self.attempts = 0;
+            self.events.push(Event::Alarm { seq, change_seq });
+            self.transition(
+                State::Drift,
+                format!(
+                    "CUSUM {:.1} > {:.1} at sample {seq}; change began at sample {change_seq}",
+                    alarm.statistic, self.cusum.config.threshold
+                ),
+            );
+            self.try_adapt();
+        }
+    }
+
+    fn try_adapt(&mut self) {
+        let p = self.config.promotion;
+        let since = self.buffer.since(self.change_seq);
+        let needed = p.train_samples + p.holdout_samples * (self.attempts + 1);
+        if self.estimator.busy() || since.len() < needed {
+            return;
+        }
+        let (train, holdout) = since.split_at(since.len() - p.holdout_samples);
+        let samples: Vec<Sample> = train.iter().map(|e| e.sample.clone()).collect();
+        self.job_fitted = Fitted::of(train);
+        self.holdout = holdout.iter().map(|e| e.sample.clone()).collect();
+        let active = self.active.as_ref().expect("drift implies an active model");
+        let job = Job::Adapt {
+            model: Box::new(active.calibration.model.clone()),
+            covariance: active.calibration.covariance.clone(),
+            samples,
+        };
+        let n = train.len();
+        if self.estimator.submit(job).is_err() {
+            tracing::error!("estimator thread is gone");
+            return;
+        }
+        self.transition(State::Adapting, format!("adapting on {n} samples since the change point"));
+    }
+
+    fn finish(&mut self, outcome: Outcome) -> Result<(), PersistError> {
+        let Outcome { result, seconds } = outcome;
+        match (self.state, result) {
+            (State::Collecting, Ok(cal)) => {
+                self.last_version += 1;
+                let m = Versioned {
+                    calibration: cal,
+                    version: self.last_version,
+                    parent: 0,
+                    fitted: Some(self.job_fitted),
+                };
+                self.store.write_model(Slot::Active, &m.calibration, m.version, 0)?;
+                let version = m.version;
+                self.active = Some(m);
+                self.events.push(Event::Activated { version });
+                self.restart_monitoring();
+                self.transition(
+                    State::Calibrated,
+                    format!("first calibration, model {version} ({seconds:.2} s)"),
+                );
+            }
+            (State::Adapting, Ok(cal)) => self.gate(cal, seconds)?,
+            (state, Err(e)) => {
+                let reason = e.to_string();
+                tracing::warn!(?state, %reason, "estimation failed");
+                self.events.push(Event::EstimationFailed { reason: reason.clone() });
+                if state == State::Adapting {
+                    self.reject(format!("adaptation failed: {reason}"));
+                } else {
+                    self.calibrate_after = self.buffer.next_seq() + CALIBRATION_RETRY_SAMPLES;
+                }
+            }
+            (state, Ok(_)) => {
+                tracing::warn!(?state, "estimation result arrived in an unexpected state; dropped")
+            }
+        }
+        Ok(())
+    }
+
+    /// The promotion gate: the candidate must predict the held-out recent samples better than
+    /// the active model, and about as well as it fits its own training samples.
+    fn gate(&mut self, cal: Calibration, seconds: f64) -> Result<(), PersistError> {
+        let active = self.active.as_ref().expect("adapting implies an active model");
+        let cand = pixel_rms(&cal.model, &self.holdout);
+        let act = pixel_rms(&active.calibration.model, &self.holdout);
+        let train = cal.stages.last().map_or(f64::NAN, |s| s.final_rms);
+        let sigma = self.config.calibration.pixel_sigma_px;
+        let ratio = self.config.promotion.max_holdout_ratio;
+        if !(cand.is_finite() && cand < act) {
+            self.reject(format!(
+                "candidate predicts the held-out samples no better: {cand:.2} px vs active {act:.2} px"
+            ));
+            return Ok(());
+        }
+        if !(train.is_finite() && cand <= ratio * train.max(sigma)) {
+            self.reject(format!(
+                "candidate is inconsistent: held-out {cand:.2} px vs training {train:.2} px"
+            ));
+            return Ok(());
+        }
+        self.last_version += 1;
+        let parent = active.version;
+        let c =
+            Versioned { calibration: cal, version: self.last_version, parent, fitted: Some(self.job_fitted) };
+        let why = format!("held-out {cand:.2} px vs active {act:.2} px, fitted in {seconds:.2} s");
+        if self.config.promotion.require_approval {
+            self.store.write_model(Slot::Candidate, &c.calibration, c.version, parent)?;
+            self.events.push(Event::CandidateHeld { version: c.version });
+            tracing::info!(version = c.version, %why, "candidate waits for approval");
+            self.candidate = Some(c);
+            return Ok(());
+        }
+        self.promote(c, &why)
+    }
+
+    fn reject(&mut self, reason: String) {
+        tracing::warn!(%reason, "candidate discarded; the active model stays");
+        self.events.push(Event::CandidateRejected { reason: reason.clone() });
+        self.attempts += 1;
+        if self.attempts >= MAX_ATTEMPTS {
+            self.restart_monitoring();
+            self.transition(
+                State::Monitoring,
+                format!("alarm not confirmed after {MAX_ATTEMPTS} candidates: {reason}"),
+            );
+        } else {
+            self.transition(State::Drift, reason);
+        }
+    }
+
+    fn promote(&mut self, c: Versioned, why: &str) -> Result<(), PersistError> {
+        // Order matters for a crash in between: previous first (then both hold the old
+        // model), active next, the candidate file last.
+        let old = self.active.take().expect("promotion implies an active model");
+        self.store.write_model(Slot::Previous, &old.calibration, old.version, old.parent)?;
+        self.store.write_model(Slot::Active, &c.calibration, c.version, c.parent)?;
+        self.store.remove(Slot::Candidate)?;
+        let version = c.version;
+        self.previous = Some(old);
+        self.active = Some(c);
+        self.candidate = None;
+        // Samples before the change describe a robot that no longer exists; what they
+        // taught lives on in the covariance prior of the adaptation.
+        self.buffer.forget_before(self.change_seq);
+        self.events.push(Event::Activated { version });
+        self.restart_monitoring();
+        self.transition(State::Promoted, format!("model {version} promoted: {why}"));
+        Ok(())
+    }
+
+    fn restart_monitoring(&mut self) {
+        self.cusum = Cusum::new(self.cusum.config);
+        self.fed.clear();
+        self.fed_base = 0;
+        self.residuals.clear();
+        self.holdout.clear();
+    }
+}
+
+/// RMS pixel error of `model` over `samples` (NaN when nothing is visible).
+pub fn pixel_rms(model: &Model, samples: &[Sample]) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for s in samples {
+        for (p, o) in model.predict_pixels(&s.q).iter().zip(&s.pixels) {
+            if let (Some(p), Some(o)) = (p, o) {
+                sum += (p - o).norm_squared();
+                n += 1;
+            }
+        }
+    }
+    (sum / n as f64).sqrt()
+}

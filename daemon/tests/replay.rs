@@ -1,0 +1,282 @@
+//! Deterministic replay of simulated streams through the supervisor (seeded data, and an
+//! estimator waited for as soon as it has a job, i.e. one faster than the sample rate, so
+//! sample counts do not depend on the machine). The paper's robot (`sim::robots::nico_arm`)
+//! seen by the stereo rig with realistic noise, cameras imperfectly calibrated.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use calib::camera::Camera;
+use calib::model::Model;
+use calib::pipeline::{self, Options};
+use calib::samples::Sample;
+use daemon::aligner::Aligned;
+use daemon::config::Config;
+use daemon::state::State;
+use daemon::supervisor::{Event, Supervisor};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use sim::experiments::{oracle_full_prior, stereo_data, Errors};
+use sim::robots::{nico_arm, tool_offset};
+use sim::sampling::{Noise, Rig, Visibility};
+
+const SAMPLE_PERIOD_NS: u64 = 16_666_667;
+
+fn rig() -> Rig {
+    Rig {
+        robot: nico_arm(),
+        cameras: sim::cameras::stereo_rig(),
+        noise: Noise::realistic(),
+        visibility: Visibility::AllCameras,
+    }
+}
+
+fn state_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ecoself-replay-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn config(dir: &std::path::Path, extra: &str) -> Config {
+    let joints = (1..=4)
+        .map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n"))
+        .collect::<String>();
+    let text = format!(
+        "state_dir = {dir:?}\ncameras_file = \"unused.json\"\n{extra}\n[calibration]\narc_samples = 10\n[can]\ninterface = \"vcan0\"\n{joints}"
+    );
+    Config::parse(&text, std::path::Path::new("replay.toml")).unwrap()
+}
+
+/// Feeds samples one by one, remembering every sample by its sequence number.
+struct Replay {
+    sup: Supervisor,
+    fed: Vec<Sample>,
+    events: Vec<(usize, Event)>,
+}
+
+impl Replay {
+    fn open(config: &Config, cameras: Vec<Camera>) -> Replay {
+        let mut sup = Supervisor::open(config, cameras, None).unwrap();
+        let events = sup.take_events().into_iter().map(|e| (0, e)).collect();
+        Replay { sup, fed: Vec::new(), events }
+    }
+
+    fn feed(&mut self, s: &Sample) {
+        let time_ns = 1_000_000_000 + self.fed.len() as u64 * SAMPLE_PERIOD_NS;
+        self.sup.on_sample(Aligned { time_ns, q: s.q.clone(), pixels: s.pixels.clone() }).unwrap();
+        if self.sup.estimating() {
+            self.sup.wait_estimator(Duration::from_secs(120)).unwrap();
+        }
+        self.fed.push(s.clone());
+        let at = self.fed.len();
+        self.events.extend(self.sup.take_events().into_iter().map(|e| (at, e)));
+    }
+
+    /// (samples fed when it happened, event) of the events matching `f` after `from` samples.
+    fn find(&self, from: usize, f: impl Fn(&Event) -> bool) -> Option<&(usize, Event)> {
+        self.events.iter().find(|(at, e)| *at > from && f(e))
+    }
+}
+
+fn errors(model: &Model, test: &sim::sampling::Dataset) -> Errors {
+    let mut e = Errors::default();
+    e.add(model, test);
+    e
+}
+
+/// Calibrates from scratch on seed `seed`'s stereo training set; returns the replay and the
+/// test set.
+fn calibrated(tag: &str, seed: u64, extra: &str) -> (Replay, sim::sampling::Dataset, Config) {
+    let rig = rig();
+    let (train, test, cams) = stereo_data(&rig, seed);
+    let config = config(&state_dir(tag), extra);
+    let mut r = Replay::open(&config, cams);
+    for s in &train.samples {
+        r.feed(s);
+    }
+    assert_eq!(r.sup.active().map(|a| a.version), Some(1), "{:?}", r.events);
+    (r, test, config)
+}
+
+#[test]
+fn calibrates_from_scratch_within_the_oracle() {
+    let rig = rig();
+    let (train, _, _) = stereo_data(&rig, 0);
+    let (r, test, config) = calibrated("scratch", 0, "");
+    let cams = stereo_data(&rig, 0).2;
+    // The stream's arcs were found by the daemon itself: its tags are the protocol's.
+    let tags: Vec<_> = r.sup.buffer().entries().iter().map(|e| e.sample.tag).collect();
+    let truth: Vec<_> = train.samples.iter().map(|s| s.tag).collect();
+    assert_eq!(tags, truth);
+    assert!(matches!(r.sup.state(), State::Calibrated));
+    let ours = errors(&r.sup.active().unwrap().calibration.model, &test);
+    let opts = Options { camera_prior: Some(pipeline::CameraPrior::chessboard()), ..Options::default() };
+    let oracle = errors(&oracle_full_prior(&rig.robot, &cams, &train.samples, &opts), &test);
+    println!(
+        "from scratch: {:.3} px {:.3} mm; oracle {:.3} px {:.3} mm",
+        ours.px().mean,
+        ours.mm().mean,
+        oracle.px().mean,
+        oracle.mm().mean
+    );
+    assert!(ours.px().mean <= 1.2 * oracle.px().mean, "{} vs {}", ours.px(), oracle.px());
+    assert!(ours.mm().mean <= 1.2 * oracle.mm().mean, "{} vs {}", ours.mm(), oracle.mm());
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}
+
+#[test]
+fn a_tool_grip_is_detected_adapted_and_promoted() {
+    let (mut r, _, config) = calibrated("tool", 1, "");
+    let rig = rig();
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    for s in rig.random(&mut rng, 300).samples {
+        r.feed(&s);
+    }
+    assert!(r.find(0, |e| matches!(e, Event::Alarm { .. })).is_none(), "false alarm: {:?}", r.events);
+    let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
+    let grip = r.fed.len();
+    for s in tooled.random(&mut rng, 40).samples {
+        r.feed(&s);
+        if r.sup.active().unwrap().version == 2 {
+            break;
+        }
+    }
+    let (alarm_at, _) = r.find(grip, |e| matches!(e, Event::Alarm { .. })).expect("drift detected");
+    let (promoted_at, _) = r.find(grip, |e| matches!(e, Event::Activated { version: 2 })).expect("promoted");
+    println!("alarm after {} samples, promoted after {}", alarm_at - grip, promoted_at - grip);
+    assert!(alarm_at - grip <= 10, "alarm after {} samples", alarm_at - grip);
+    assert!(promoted_at - grip <= 30, "promoted after {} samples", promoted_at - grip);
+    let active = r.sup.active().unwrap();
+    assert_eq!((active.version, active.parent), (2, 1));
+    assert_eq!(r.sup.previous().unwrap().version, 1);
+
+    // Within 1.2× of the same adaptation started from the truth on the same samples.
+    let f = active.fitted.unwrap();
+    let used = &r.fed[f.first_seq as usize..=f.last_seq as usize];
+    let truth = Model { chain: tooled.robot.chain.clone(), cameras: tooled.cameras.clone() };
+    let v1 = r.sup.previous().unwrap().calibration.clone();
+    let oracle = pipeline::adapt(&truth, v1.covariance.as_ref(), used, &Options::default()).unwrap();
+    let test = tooled.random(&mut rng, 100);
+    let ours = errors(&active.calibration.model, &test);
+    let best = errors(&oracle.model, &test);
+    let before = errors(&v1.model, &test);
+    println!(
+        "tool: before {:.2} px, adapted {:.3} px {:.3} mm, oracle {:.3} px {:.3} mm ({} samples)",
+        before.px().mean,
+        ours.px().mean,
+        ours.mm().mean,
+        best.px().mean,
+        best.mm().mean,
+        used.len()
+    );
+    assert!(ours.px().mean <= 1.2 * best.px().mean, "{} vs {}", ours.px(), best.px());
+    // In 3D the oracle, started from the true cameras, knows more than the daemon can: the
+    // adapted model inherits model 1's camera error. What the grip must not cost is 3D
+    // accuracy: the adapted model with the tool is as good as model 1 was without it.
+    let bare = errors(&v1.model, &rig.random(&mut rng, 100));
+    println!("3D: model 1 without the tool {:.3} mm", bare.mm().mean);
+    assert!(ours.mm().mean <= 1.2 * bare.mm().mean, "{} vs {}", ours.mm(), bare.mm());
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}
+
+#[test]
+fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
+    let (mut r, _, config) = calibrated("steady", 2, "");
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let from = r.fed.len();
+    for s in rig().random(&mut rng, 10_000).samples {
+        r.feed(&s);
+    }
+    assert_eq!(r.fed.len() - from, 10_000);
+    assert!(r.find(from, |e| matches!(e, Event::Alarm { .. })).is_none(), "{:?}", r.find(from, |_| true));
+    assert_eq!(r.sup.state(), State::Monitoring);
+    assert_eq!(r.sup.active().unwrap().version, 1);
+    assert!(r.sup.buffer().len() <= config.buffer.capacity);
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}
+
+#[test]
+fn a_candidate_worse_on_the_held_out_samples_is_never_promoted() {
+    // A tool gripped and released again: the adaptation trains on tool samples, but the
+    // held-out recent samples are of the bare arm, which the active model still fits.
+    let (mut r, _, config) = calibrated("worse", 3, "");
+    let rig = rig();
+    let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let grip = r.fed.len();
+    let mut tool = tooled.random(&mut rng, 100).samples.into_iter();
+    let change_seq = loop {
+        r.feed(&tool.next().unwrap());
+        if let Some((_, Event::Alarm { change_seq, .. })) = r.find(grip, |e| matches!(e, Event::Alarm { .. }))
+        {
+            break *change_seq as usize;
+        }
+    };
+    while r.fed.len() - change_seq < config.promotion.train_samples {
+        r.feed(&tool.next().unwrap());
+    }
+    for s in rig.random(&mut rng, config.promotion.holdout_samples).samples {
+        r.feed(&s);
+    }
+    let rejected = r.find(grip, |e| matches!(e, Event::CandidateRejected { .. }));
+    assert!(rejected.is_some(), "{:?}", &r.events[r.events.len().saturating_sub(6)..]);
+    assert!(r.find(grip, |e| matches!(e, Event::Activated { .. })).is_none());
+    assert_eq!(r.sup.active().unwrap().version, 1);
+    assert!(r.sup.previous().is_none());
+    let on_disk = calib::formats::json::parse_model(
+        &std::fs::read_to_string(config.state_dir.join("active.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(on_disk.version, 1);
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}
+
+#[test]
+fn approval_holds_the_candidate_then_rollback_restores_the_previous_model() {
+    let (mut r, _, config) = calibrated("approve", 4, "");
+    let mut config = config;
+    config.promotion.require_approval = true;
+    // Reopen with approval required: resumes model 1 and the buffer.
+    r.sup.persist_buffer().unwrap();
+    let buffered = r.sup.buffer().len();
+    drop(r);
+    let cams = stereo_data(&rig(), 4).2;
+    let mut r = Replay::open(&config, cams.clone());
+    assert_eq!(r.sup.active().unwrap().version, 1);
+    assert_eq!(r.sup.buffer().len(), buffered);
+    assert_eq!(r.sup.state(), State::Monitoring);
+
+    let tooled = Rig { robot: nico_arm().with_tool(tool_offset(100.0)), ..rig() };
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for s in tooled.random(&mut rng, 40).samples {
+        r.feed(&s);
+        if r.sup.candidate().is_some() {
+            break;
+        }
+    }
+    let held = r.sup.candidate().expect("a candidate is held").version;
+    assert_eq!(held, 2);
+    assert_eq!(r.sup.active().unwrap().version, 1, "not promoted without approval");
+    assert!(config.state_dir.join("candidate.json").exists());
+    // A restart keeps the held candidate.
+    drop(r);
+    let mut r = Replay::open(&config, cams);
+    assert_eq!(r.sup.candidate().map(|c| c.version), Some(2));
+    assert_eq!(r.sup.state(), State::Adapting);
+
+    assert_eq!(r.sup.approve().unwrap(), 2);
+    assert_eq!(r.sup.active().unwrap().version, 2);
+    assert!(!config.state_dir.join("candidate.json").exists());
+    assert!(r.sup.approve().is_err());
+    let v1 = r.sup.previous().unwrap().calibration.model.clone();
+    assert_eq!(r.sup.rollback().unwrap(), 3);
+    let a = r.sup.active().unwrap();
+    assert_eq!((a.version, a.parent), (3, 1));
+    assert_eq!(a.calibration.model.chain, v1.chain);
+    assert_eq!(r.sup.previous().unwrap().version, 2);
+    drop(r);
+    let store = daemon::persist::StateDir::open(&config.state_dir).unwrap().load();
+    assert_eq!(store.active.unwrap().version, 3);
+    assert_eq!(store.previous.unwrap().version, 2);
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}
