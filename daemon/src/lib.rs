@@ -8,5 +8,7 @@ pub mod buffer;
 pub mod config;
 pub mod estimator;
 pub mod persist;
+pub mod run;
+pub mod snapshot;
 pub mod state;
 pub mod supervisor;

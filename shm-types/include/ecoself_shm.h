@@ -9,7 +9,7 @@
  * ecoself_model_snapshot.created_realtime_ns (CLOCK_REALTIME, for humans). Unknown floats
  * (absent sigma, std dev of a pinned parameter) are NaN.
  *
- * Kinematics: joint i transform (frame i -> i+1) = Rz(theta) Tz(d) Tx(r) Rx(alpha), with the
+ * Kinematics: joint i transform (frame i -> i+1) = Rz(theta) Tz(d) Tx(r) Rx(alpha) Ry(beta_rad), with the
  * motor reading q = offset + gear * theta; base = world -> frame 1; tool = end-effector point
  * in frame n+1. Cameras: x_cam = R X + t, x = x_cam/z, y = y_cam/z, r2 = x^2 + y^2,
  * x_d = x (1 + k1 r2 + k2 r2^2), y_d alike, u = fx x_d + skew y_d + cx, v = fy y_d + cy.
@@ -86,6 +86,7 @@ typedef struct ecoself_joint_params {
     double alpha_rad;
     double offset_rad;
     double gear;
+    double beta_rad; /* Hayati rotation about y_{i+1} after Rx(alpha); 0 unless axes i, i+1 nearly parallel */
 } ecoself_joint_params;
 
 /* type name "ecoself::BaseTransform" */

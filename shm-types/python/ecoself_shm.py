@@ -53,7 +53,7 @@ class CameraDetections(_Payload):
 
 class JointParams(_Payload):
     _type_name_ = "ecoself::JointParams"
-    _fields_ = [("d_mm", f64), ("r_mm", f64), ("alpha_rad", f64), ("offset_rad", f64), ("gear", f64)]
+    _fields_ = [("d_mm", f64), ("r_mm", f64), ("alpha_rad", f64), ("offset_rad", f64), ("gear", f64), ("beta_rad", f64)]
 
 
 class BaseTransform(_Payload):

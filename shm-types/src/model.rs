@@ -2,7 +2,7 @@
 //!
 //! Kinematics (paper eq. 2 and §II-A): joint *i* has DH parameters `d` (mm, along `z_i`),
 //! `r` (mm, along `x_{i+1}`), `alpha` (rad, about `x_{i+1}`); its transform frame *i* → *i+1*
-//! is `Rz(θ)·Tz(d)·Tx(r)·Rx(alpha)`, where the joint angle θ comes from the motor reading `q`
+//! is `Rz(θ)·Tz(d)·Tx(r)·Rx(alpha)·Ry(beta)`, where the joint angle θ comes from the motor reading `q`
 //! by `q = offset + gear·θ`. The chain sits in the world frame through `base` (world → frame
 //! 1), and the end-effector point is `tool_mm` in frame *n+1*.
 //!
@@ -39,12 +39,21 @@ pub struct JointParams {
     pub offset_rad: f64,
     /// Gear ratio G, dimensionless (motor radians per joint radian).
     pub gear: f64,
+    /// Hayati's rotation about `y_{i+1}` (rad), applied after `Rx(alpha)`: 0 unless axes
+    /// `i` and `i+1` are nearly parallel, where it replaces the ill-conditioned DH `d`.
+    pub beta_rad: f64,
 }
 
 impl JointParams {
-    /// All five values NaN: the "unknown" standard deviation.
-    pub const UNKNOWN: Self =
-        Self { d_mm: f64::NAN, r_mm: f64::NAN, alpha_rad: f64::NAN, offset_rad: f64::NAN, gear: f64::NAN };
+    /// All six values NaN: the "unknown" standard deviation.
+    pub const UNKNOWN: Self = Self {
+        d_mm: f64::NAN,
+        r_mm: f64::NAN,
+        alpha_rad: f64::NAN,
+        offset_rad: f64::NAN,
+        gear: f64::NAN,
+        beta_rad: f64::NAN,
+    };
 }
 
 /// A rigid transform `X' = R·X + t`, `R` row-major.
@@ -192,8 +201,14 @@ impl ModelSnapshot {
             samples_last_ns: 0,
             n_joints: 0,
             n_cameras: 0,
-            joints: [JointParams { d_mm: 0.0, r_mm: 0.0, alpha_rad: 0.0, offset_rad: 0.0, gear: 1.0 };
-                MAX_JOINTS],
+            joints: [JointParams {
+                d_mm: 0.0,
+                r_mm: 0.0,
+                alpha_rad: 0.0,
+                offset_rad: 0.0,
+                gear: 1.0,
+                beta_rad: 0.0,
+            }; MAX_JOINTS],
             joints_sigma: [JointParams::UNKNOWN; MAX_JOINTS],
             base: BaseTransform::IDENTITY,
             base_sigma: [f64::NAN; 6],

@@ -45,7 +45,7 @@ fn layouts() -> Vec<Layout> {
             "ecoself_camera_detections",
             [format_version, camera_id, frame_seq, capture_time_ns, n_markers, reserved, markers]
         ),
-        layout!(JointParams, "ecoself_joint_params", [d_mm, r_mm, alpha_rad, offset_rad, gear]),
+        layout!(JointParams, "ecoself_joint_params", [d_mm, r_mm, alpha_rad, offset_rad, gear, beta_rad]),
         layout!(BaseTransform, "ecoself_base_transform", [rotation, translation_mm]),
         layout!(
             CameraParams,

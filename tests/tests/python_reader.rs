@@ -60,7 +60,14 @@ fn a_python_controller_reads_the_published_model() {
     model.samples_fitted = 1234;
     model.n_joints = 2;
     model.n_cameras = 2;
-    model.joints[1] = JointParams { d_mm: 12.5, r_mm: -300.25, alpha_rad: 1.5, offset_rad: 0.01, gear: 2.0 };
+    model.joints[1] = JointParams {
+        d_mm: 12.5,
+        r_mm: -300.25,
+        alpha_rad: 1.5,
+        offset_rad: 0.01,
+        gear: 2.0,
+        beta_rad: 0.125,
+    };
     model.joints_sigma[1].d_mm = 0.125;
     model.cameras[1] = CameraParams::pinhole(1280, 720, 910.5);
     model.cameras[1].k1 = -0.125;
@@ -103,6 +110,7 @@ fn a_python_controller_reads_the_published_model() {
         assert_eq!(v["joints"].as_array().unwrap().len(), 2);
         assert_eq!(v["joints"][1]["r_mm"], -300.25);
         assert_eq!(v["joints"][1]["gear"], 2.0);
+        assert_eq!(v["joints"][1]["beta_rad"], 0.125);
         assert_eq!(v["joints_sigma"][1]["d_mm"], 0.125);
         assert_eq!(v["joints_sigma"][1]["r_mm"], Value::Null, "NaN = unknown");
         assert_eq!(v["cameras"][1]["width"], 1280);

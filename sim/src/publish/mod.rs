@@ -5,15 +5,17 @@
 //! What they play comes from a [`Scenario`]: joint readings and detections as functions of
 //! CLOCK_MONOTONIC time. Every process evaluating the same scenario (same seed) at the same
 //! instant gets the same values, so the encoder and camera publishers agree without talking
-//! to each other. [`SineScenario`] is the built-in one; the simulated robot plugs in by
-//! implementing the trait.
+//! to each other. [`SineScenario`] exercises the I/O paths; [`RobotScenario`] plays the simulated
+//! robot (CPA arcs, random poses, a tool grip) for the daemon's end-to-end tests and demo.
 
 mod can;
 mod detections;
+mod robot;
 mod scenario;
 mod schedule;
 
 pub use can::{CanPublishError, CanPublisher, Protocol};
 pub use detections::DetectionStream;
+pub use robot::{RobotScenario, Timing};
 pub use scenario::{Scenario, SineScenario};
 pub use schedule::Schedule;

@@ -1,0 +1,163 @@
+//! One tick of the daemon loop, over the driver traits: the same code runs on real CAN and
+//! iceoryx2 in `ecoselfd`, and on the in-process mocks in tests and the demo. The tick never
+//! waits for estimation; it waits only inside the encoder source's poll (the CAN socket).
+
+use std::time::Duration;
+
+use drivers::can::JointReading;
+use drivers::source::{DetectionSource, EncoderSource, ModelSink};
+use shm_types::{CameraDetections, DaemonStatus, FitStats, InputCounters};
+
+use crate::aligner::{AlignCounters, Aligned, Aligner};
+use crate::config::AlignmentConfig;
+use crate::persist::PersistError;
+use crate::snapshot::snapshot;
+use crate::supervisor::{Event, Supervisor};
+
+/// The loop's I/O ports and state.
+pub struct DaemonLoop<E, D, M> {
+    supervisor: Supervisor,
+    aligner: Aligner,
+    encoders: E,
+    detections: D,
+    sink: M,
+    readings: Vec<JointReading>,
+    frames: Vec<CameraDetections>,
+    aligned: Vec<Aligned>,
+    /// Failed detection polls and model publications (the loop goes on).
+    pub io_errors: u64,
+}
+
+impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
+    pub fn new(
+        supervisor: Supervisor,
+        alignment: AlignmentConfig,
+        joints: usize,
+        cameras: usize,
+        encoders: E,
+        detections: D,
+        sink: M,
+    ) -> Self {
+        Self {
+            supervisor,
+            aligner: Aligner::new(alignment, joints, cameras),
+            encoders,
+            detections,
+            sink,
+            readings: Vec::new(),
+            frames: Vec::new(),
+            aligned: Vec::new(),
+            io_errors: 0,
+        }
+    }
+
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.supervisor
+    }
+
+    pub fn supervisor_mut(&mut self) -> &mut Supervisor {
+        &mut self.supervisor
+    }
+
+    pub fn encoders_mut(&mut self) -> &mut E {
+        &mut self.encoders
+    }
+
+    pub fn detections_mut(&mut self) -> &mut D {
+        &mut self.detections
+    }
+
+    pub fn sink(&self) -> &M {
+        &self.sink
+    }
+
+    pub fn align_counters(&self) -> AlignCounters {
+        self.aligner.counters()
+    }
+
+    /// Encoder and detection counters in one record.
+    pub fn input_counters(&self) -> InputCounters {
+        let mut c = self.encoders.counters();
+        let d = self.detections.counters();
+        c.det_accepted = d.det_accepted;
+        c.det_malformed = d.det_malformed;
+        c.det_non_finite = d.det_non_finite;
+        c.det_out_of_image = d.det_out_of_image;
+        c.det_unknown_camera = d.det_unknown_camera;
+        c.det_time_backwards = d.det_time_backwards;
+        c.det_time_future = d.det_time_future;
+        c
+    }
+
+    /// Reads what arrived (waiting up to `timeout` for encoder input), forms and handles
+    /// samples, collects a finished estimation and publishes a newly active model. Returns
+    /// what happened. Only a failure to persist state is an error: the daemon must not run
+    /// on with models that are not on disk.
+    pub fn tick(&mut self, timeout: Duration) -> Result<Vec<Event>, PersistError> {
+        self.readings.clear();
+        self.encoders.poll(timeout, &mut self.readings);
+        for r in &self.readings {
+            self.aligner.add_reading(r);
+        }
+        self.frames.clear();
+        if let Err(e) = self.detections.poll(&mut self.frames) {
+            self.io_errors += 1;
+            tracing::warn!(error = %e, "detection input");
+        }
+        for f in &self.frames {
+            self.aligner.add_detection(f);
+        }
+        self.aligner.drain(&mut self.aligned);
+        for a in self.aligned.drain(..) {
+            self.supervisor.on_sample(a)?;
+        }
+        self.supervisor.poll_estimator()?;
+        let events = self.supervisor.take_events();
+        if events.iter().any(|e| matches!(e, Event::Activated { .. })) {
+            self.publish_active();
+        }
+        Ok(events)
+    }
+
+    /// Publishes the active model (also at start, for a resumed one).
+    pub fn publish_active(&mut self) {
+        let Some(active) = self.supervisor.active() else { return };
+        let result = snapshot(active, realtime_ns())
+            .map_err(|e| e.to_string())
+            .and_then(|s| self.sink.publish(&s).map_err(|e| e.to_string()));
+        match result {
+            Ok(()) => tracing::info!(version = active.version, "model published"),
+            Err(e) => {
+                self.io_errors += 1;
+                tracing::error!(error = %e, "publishing the model");
+            }
+        }
+    }
+
+    /// The status record at monotonic time `now_ns`.
+    pub fn status(&self, now_ns: u64) -> DaemonStatus {
+        let s = &self.supervisor;
+        let mut st = DaemonStatus::new(s.state().code(), now_ns);
+        st.active_model_version = s.active().map_or(0, |a| a.version);
+        st.samples_total = s.samples_total();
+        st.samples_buffered = s.buffer().len() as u64;
+        st.inputs = self.input_counters();
+        st.last_residuals = FitStats { rms_px: s.recent_rms_px(), ..FitStats::UNKNOWN };
+        st
+    }
+
+    /// Shutdown: waits up to `grace` for an estimation in flight, then persists the buffer.
+    pub fn drain(&mut self, grace: Duration) -> Result<(), PersistError> {
+        if self.supervisor.estimating() {
+            self.supervisor.wait_estimator(grace)?;
+            if self.supervisor.take_events().iter().any(|e| matches!(e, Event::Activated { .. })) {
+                self.publish_active();
+            }
+        }
+        self.supervisor.persist_buffer()
+    }
+}
+
+fn realtime_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}

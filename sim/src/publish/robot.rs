@@ -1,0 +1,194 @@
+//! The simulated robot as a [`Scenario`]: the arm steps through a pose list (the paper's CPA
+//! home and arcs, then random poses) over time, resting at each pose and moving quickly
+//! between them; a tool can be gripped from a given pose on. Cameras see the true
+//! end-effector projected with the rig's pixel noise and outliers, drawn deterministically
+//! from the seed, the time and the camera, so separate publisher processes agree.
+
+use calib::camera::Camera;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use shm_types::{CameraDetections, Marker};
+
+use super::Scenario;
+use crate::robots::Robot;
+use crate::sampling::{Noise, Rig};
+
+/// How long the arm rests at a pose and takes to move to the next one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Timing {
+    pub rest_ns: u64,
+    pub move_ns: u64,
+}
+
+impl Timing {
+    /// 60 ms at rest (a few camera frames with the joints still), 40 ms moving.
+    pub const BRISK: Timing = Timing { rest_ns: 60_000_000, move_ns: 40_000_000 };
+
+    fn period(&self) -> u64 {
+        self.rest_ns + self.move_ns
+    }
+}
+
+/// The scenario.
+pub struct RobotScenario {
+    robot: Robot,
+    tooled: Option<(usize, Robot)>,
+    cameras: Vec<Camera>,
+    noise: Noise,
+    /// Motor readings of each pose, in order.
+    poses: Vec<Vec<f64>>,
+    timing: Timing,
+    start_ns: u64,
+    seed: u64,
+}
+
+impl RobotScenario {
+    /// Plays `poses` (motor readings) on `rig`'s robot and cameras from `start_ns` on.
+    pub fn new(rig: &Rig, poses: Vec<Vec<f64>>, timing: Timing, start_ns: u64, seed: u64) -> Self {
+        assert!(!poses.is_empty(), "a scenario needs a pose");
+        Self {
+            robot: rig.robot.clone(),
+            tooled: None,
+            cameras: rig.cameras.clone(),
+            noise: rig.noise,
+            poses,
+            timing,
+            start_ns,
+            seed,
+        }
+    }
+
+    /// The robot holds `tooled` (e.g. `robot.with_tool(..)`) from pose `from` on.
+    pub fn with_tool_from(mut self, from: usize, tooled: Robot) -> Self {
+        self.tooled = Some((from, tooled));
+        self
+    }
+
+    /// Index of the pose the arm is at or moving to at `t_ns`, and whether it is at rest.
+    pub fn pose_at(&self, t_ns: u64) -> (usize, bool) {
+        let t = t_ns.saturating_sub(self.start_ns);
+        let k = (t / self.timing.period()) as usize;
+        if k >= self.poses.len() {
+            return (self.poses.len() - 1, true);
+        }
+        (k, k == 0 || t % self.timing.period() >= self.timing.move_ns)
+    }
+
+    /// When the arm arrives at pose `k` (monotonic ns).
+    pub fn arrival_ns(&self, k: usize) -> u64 {
+        self.start_ns + k as u64 * self.timing.period() + if k == 0 { 0 } else { self.timing.move_ns }
+    }
+
+    /// When the last pose's rest ends.
+    pub fn end_ns(&self) -> u64 {
+        self.start_ns + self.poses.len() as u64 * self.timing.period()
+    }
+
+    fn robot_at(&self, t_ns: u64) -> &Robot {
+        match &self.tooled {
+            Some((from, tooled)) if self.pose_at(t_ns).0 >= *from => tooled,
+            _ => &self.robot,
+        }
+    }
+}
+
+impl Scenario for RobotScenario {
+    fn joints(&self) -> usize {
+        self.poses[0].len()
+    }
+
+    fn cameras(&self) -> Vec<(u32, u32)> {
+        self.cameras.iter().map(|c| (c.width, c.height)).collect()
+    }
+
+    fn joints_at(&self, t_ns: u64, q: &mut [f64]) {
+        let (k, resting) = self.pose_at(t_ns);
+        if resting {
+            q.copy_from_slice(&self.poses[k]);
+            return;
+        }
+        let phase = (t_ns - self.start_ns) % self.timing.period();
+        let s = phase as f64 / self.timing.move_ns as f64;
+        let w = s * s * (3.0 - 2.0 * s);
+        for ((q, a), b) in q.iter_mut().zip(&self.poses[k - 1]).zip(&self.poses[k]) {
+            *q = a + (b - a) * w;
+        }
+    }
+
+    fn detections_at(&self, t_ns: u64, camera: usize, out: &mut CameraDetections) {
+        let mut q = vec![0.0; self.joints()];
+        self.joints_at(t_ns, &mut q);
+        let x = self.robot_at(t_ns).chain.end_effector(&q);
+        let cam = &self.cameras[camera];
+        let Some(p) = cam.project(&x).filter(|p| cam.in_image(p)) else { return };
+        let mut rng =
+            ChaCha8Rng::seed_from_u64(self.seed ^ t_ns.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ camera as u64);
+        let (mut u, mut v) = (p.x, p.y);
+        if self.noise.pixel_px > 0.0 {
+            let n = Normal::new(0.0, self.noise.pixel_px).expect("positive sigma");
+            u += n.sample(&mut rng);
+            v += n.sample(&mut rng);
+        }
+        if self.noise.outlier_rate > 0.0 && rng.gen_bool(self.noise.outlier_rate) {
+            let b = self.noise.outlier_px;
+            u += rng.gen_range(-b..b);
+            v += rng.gen_range(-b..b);
+        }
+        let (w, h) = (f64::from(cam.width), f64::from(cam.height));
+        out.push(Marker::new(0, u.clamp(0.0, w - 1.0), v.clamp(0.0, h - 1.0)));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robots::{nico_arm, tool_offset};
+    use crate::sampling::Visibility;
+
+    fn rig() -> Rig {
+        Rig {
+            robot: nico_arm(),
+            cameras: crate::cameras::stereo_rig(),
+            noise: Noise::none(),
+            visibility: Visibility::AllCameras,
+        }
+    }
+
+    #[test]
+    fn rests_at_each_pose_and_moves_between_them() {
+        let r = rig();
+        let poses = vec![r.robot.readings(&r.robot.home_angles()), r.robot.readings(&[0.3, 0.2, 0.1, 0.4])];
+        let s = RobotScenario::new(&r, poses.clone(), Timing::BRISK, 1000, 1);
+        let mut q = vec![0.0; 4];
+        s.joints_at(1000, &mut q);
+        assert_eq!(q, poses[0]);
+        let mid = 1000 + Timing::BRISK.period() + Timing::BRISK.move_ns / 2;
+        assert_eq!(s.pose_at(mid), (1, false));
+        s.joints_at(mid, &mut q);
+        for j in 0..4 {
+            assert!((q[j] - 0.5 * (poses[0][j] + poses[1][j])).abs() < 1e-12);
+        }
+        s.joints_at(s.arrival_ns(1), &mut q);
+        assert_eq!(q, poses[1]);
+        assert_eq!(s.pose_at(s.end_ns() + 5), (1, true));
+    }
+
+    #[test]
+    fn detections_are_the_projected_end_effector_and_see_the_tool() {
+        let r = rig();
+        let home = r.robot.readings(&r.robot.home_angles());
+        let tooled = r.robot.with_tool(tool_offset(100.0));
+        let s = RobotScenario::new(&r, vec![home.clone(), home.clone()], Timing::BRISK, 0, 1)
+            .with_tool_from(1, tooled.clone());
+        let mut d = CameraDetections::new(0, 0, 0);
+        s.detections_at(10, 0, &mut d);
+        let want = r.cameras[0].project(&r.robot.chain.end_effector(&home)).unwrap();
+        let m = d.markers().unwrap()[0];
+        assert!((m.u - want.x).abs() < 1e-9 && (m.v - want.y).abs() < 1e-9);
+        let mut d = CameraDetections::new(0, 1, 0);
+        s.detections_at(s.arrival_ns(1), 0, &mut d);
+        let want = r.cameras[0].project(&tooled.chain.end_effector(&home)).unwrap();
+        assert!((d.markers().unwrap()[0].u - want.x).abs() < 1e-9);
+    }
+}
