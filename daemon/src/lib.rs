@@ -9,6 +9,7 @@ pub mod config;
 pub mod estimator;
 pub mod persist;
 pub mod run;
+pub mod service;
 pub mod snapshot;
 pub mod state;
 pub mod supervisor;

@@ -1,0 +1,130 @@
+//! The `ecoselfd` binary: `--check-config`, and a run over real iceoryx2 (an isolated
+//! placement) from a nominal model: the model, status and predictions are served to another
+//! process's ports, and SIGTERM drains, persists and leaves no shared memory behind. The CAN
+//! interface does not exist on the host; the driver keeps retrying and the daemon runs on.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use calib::formats::json::{write_cameras, write_model};
+use calib::model::Model;
+use calib::pipeline::Calibration;
+use drivers::ipc::{IpcNode, LatestSubscriber, ModelWatcher, PredictionClient};
+use drivers::mock::{discard_isolated, isolated_ipc};
+use shm_types::{service_names, DaemonState, DaemonStatus, PredictionRequest, PredictionStatus};
+
+fn dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ecoself-bin-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn nominal() -> Calibration {
+    let model = Model { chain: sim::robots::nico_arm().chain, cameras: sim::cameras::stereo_rig() };
+    let dim = model.dim();
+    Calibration { model, stages: vec![], covariance: None, pinned: vec![false; dim] }
+}
+
+/// A configuration in `d` with `ipc` placement and `extra` lines at the top.
+fn write_config(d: &Path, ipc: &drivers::ipc::IpcConfig, extra: &str) -> PathBuf {
+    std::fs::write(d.join("cameras.json"), write_cameras(&sim::cameras::stereo_rig())).unwrap();
+    std::fs::write(d.join("nominal.json"), write_model(&nominal(), 4, 3)).unwrap();
+    let joints: String =
+        (1..=4).map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n")).collect();
+    let text = format!(
+        "{extra}\nstate_dir = {:?}\ncameras_file = {:?}\nnominal_model = {:?}\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"ecoselfnone0\"\n{joints}",
+        d.join("state"),
+        d.join("cameras.json"),
+        d.join("nominal.json"),
+        ipc.root_path,
+        ipc.prefix,
+    );
+    let path = d.join("ecoselfd.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn ecoselfd() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ecoselfd"))
+}
+
+#[test]
+fn check_config_accepts_a_good_file_and_names_the_bad_key() {
+    let d = dir("check");
+    let ipc = isolated_ipc("check");
+    let good = write_config(&d, &ipc, "");
+    let out = ecoselfd().arg("--config").arg(&good).arg("--check-config").output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout} {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        stdout.contains("ok (4 joints on ecoselfnone0, 2 cameras") && stdout.contains("nominal"),
+        "{stdout}"
+    );
+    assert!(!d.join("state").exists(), "--check-config must not create state");
+
+    let bad = write_config(&d, &ipc, "[promotion]\nholdout_samples = 1\n[buffer]\ncapacity = 500");
+    let text = std::fs::read_to_string(&bad).unwrap();
+    // A TOML table cannot be reopened later, so move the top-level keys first.
+    let (tables, rest) = text.split_at(text.find("state_dir").unwrap());
+    let (top, can) = rest.split_at(rest.find("[ipc]").unwrap());
+    std::fs::write(&bad, format!("{top}{tables}{can}")).unwrap();
+    let out = ecoselfd().arg("--config").arg(&bad).arg("--check-config").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("promotion.holdout_samples: must be ≥ 2, got 1"), "{stderr}");
+
+    let good = write_config(&d, &ipc, "");
+    std::fs::write(d.join("cameras.json"), "[{").unwrap();
+    let out = ecoselfd().arg("--config").arg(&good).arg("--check-config").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr.contains("cameras.json"), "{stderr}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn serves_model_status_and_predictions_then_drains_on_sigterm() {
+    let d = dir("run");
+    let ipc = isolated_ipc("run");
+    let config = write_config(&d, &ipc, "");
+    let mut child = ecoselfd().arg("--config").arg(&config).stderr(Stdio::piped()).spawn().unwrap();
+
+    let node = IpcNode::new(&ipc, "ecoselfd-test").unwrap();
+    let status = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS).unwrap();
+    let watcher = ModelWatcher::new(&node).unwrap();
+    let client = PredictionClient::new(&node).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let (mut st, mut model) = (None, None);
+    while (st.is_none() || model.is_none()) && Instant::now() < deadline {
+        st = st.or(status.latest().unwrap());
+        model = model.or(watcher.latest().unwrap());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let st = st.expect("status published");
+    assert_eq!(st.state, DaemonState::Monitoring as u32);
+    assert_eq!(st.active_model_version, 4, "the nominal model's version");
+    let model = model.expect("model published");
+    assert_eq!((model.model_version, model.parent_version, model.n_joints, model.n_cameras), (4, 3, 4, 2));
+
+    let q = [0.1, -0.2, 0.3, 0.4];
+    let reply =
+        client.request(&PredictionRequest::new(7, &q), Duration::from_secs(5)).unwrap().expect("a reply");
+    assert_eq!(reply.status, PredictionStatus::Ok as u32);
+    assert_eq!((reply.request_id, reply.model_version), (7, 4));
+    assert_eq!(reply.xyz_mm, <[f64; 3]>::from(nominal().model.predict_point(&q)));
+
+    // SAFETY: plain kill(2) on our own child.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
+    let code = child.wait().unwrap();
+    let mut log = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
+    assert!(code.success(), "{log}");
+    assert!(log.contains("draining") && log.contains("ecoselfd ready"), "{log}");
+    assert!(d.join("state/buffer.json").exists(), "the buffer was persisted on SIGTERM");
+    assert!(d.join("state/active.json").exists());
+    drop((status, watcher, client, node));
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    std::fs::remove_dir_all(&d).unwrap();
+}
