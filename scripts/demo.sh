@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The simulated demo: a robot learns its arm and sharpens its stereo calibration from
-# watching its own end-effector, then grips a tool and re-learns. Runs the offline pipeline
-# (`ecoself`) on the simulated Nico arm and prints the errors beside the paper's.
+# watching its own end-effector, then grips a tool and re-learns. First the daemon's loop
+# live on the simulated Nico arm (in-process drivers, no CAN or root needed), then the
+# offline pipeline (`ecoself`), with the errors beside the paper's.
 #   bash scripts/demo.sh [SEED]
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -10,9 +11,14 @@ say() { printf '\n\033[1m%s\033[0m\n' "$*"; }
 
 say "Building ecoself (release)…"
 cargo build --release -q -p ecoself-cli -p sim --bin ecoself --bin paper-results
+cargo build --release -q -p daemon --example demo
 bin=target/release/ecoself
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
+
+say "0. ecoselfd live: calibrating from scratch on the CPA arcs it finds, gripping a tool, detecting the drift, adapting"
+target/release/examples/demo "$seed" target/demo
+echo "(residual plot: target/demo/residuals.svg, table: target/demo/results.md)"
 
 say "1. The robot moves: CPA arcs (one joint at a time) and random poses, seen by both cameras"
 "$bin" simulate --seed "$seed" --out-dir "$work" --tool-mm 100 --tool-samples 20

@@ -1,9 +1,10 @@
 //! The bounded sample buffer. A robot at work repeats the same few poses for hours; keeping
 //! only the newest samples would fill the buffer with one pose and lose what the rest of the
 //! workspace taught. So a new sample always enters (it reflects the robot as it is now) and,
-//! when the buffer is full, it evicts its nearest neighbour in joint space: dense regions are
-//! thinned, rarely visited poses survive. CPA arc and home samples are the only data that
-//! determine a from-scratch calibration and are evicted only by other arc/home samples.
+//! when the buffer is full, a sample of the most numerous kind goes (kinds: home, each
+//! joint's CPA arc, other poses), so no kind a first calibration needs is crowded out: within
+//! the new sample's own kind, its nearest neighbour in joint space (dense regions are thinned,
+//! rarely visited poses survive); within another kind, that kind's oldest sample.
 
 use calib::samples::{Sample, Tag};
 
@@ -46,23 +47,34 @@ impl SampleBuffer {
         let seq = self.next_seq;
         self.next_seq += 1;
         if self.entries.len() == self.capacity {
-            let protected = |t: Tag| t != Tag::Random;
-            let new_protected = protected(sample.tag);
-            let victim = self
-                .entries
-                .iter()
-                .enumerate()
-                .filter(|(_, e)| new_protected || !protected(e.sample.tag))
-                .min_by(|a, b| {
-                    distance2(&a.1.sample.q, &sample.q).total_cmp(&distance2(&b.1.sample.q, &sample.q))
-                })
-                .map(|(i, _)| i)
-                // Only protected samples left: the oldest goes.
-                .unwrap_or(0);
+            let victim = self.victim(&sample);
             self.entries.remove(victim);
         }
         self.entries.push(Entry { seq, time_ns, sample });
         seq
+    }
+
+    /// Index of the entry `new` replaces in a full buffer.
+    fn victim(&self, new: &Sample) -> usize {
+        // Counts per kind in first-seen order (deterministic ties).
+        let mut counts: Vec<(Tag, usize)> = Vec::new();
+        for e in &self.entries {
+            match counts.iter_mut().find(|(t, _)| *t == e.sample.tag) {
+                Some((_, n)) => *n += 1,
+                None => counts.push((e.sample.tag, 1)),
+            }
+        }
+        let (tag, _) =
+            counts.into_iter().max_by_key(|&(t, n)| (n, t == new.tag)).expect("a full buffer has entries");
+        let mut of_kind = self.entries.iter().enumerate().filter(|(_, e)| e.sample.tag == tag);
+        if tag == new.tag {
+            of_kind
+                .min_by(|a, b| distance2(&a.1.sample.q, &new.q).total_cmp(&distance2(&b.1.sample.q, &new.q)))
+                .map(|(i, _)| i)
+                .expect("the kind has entries")
+        } else {
+            of_kind.next().map(|(i, _)| i).expect("the kind has entries")
+        }
     }
 
     /// Entries in sequence order.
@@ -122,20 +134,25 @@ mod tests {
     }
 
     #[test]
-    fn arc_samples_are_evicted_only_by_arc_samples() {
-        let mut b = SampleBuffer::new(5);
+    fn no_kind_a_calibration_needs_is_crowded_out() {
+        let mut b = SampleBuffer::new(10);
+        b.push(0, sample(Tag::Home, 0.0));
         for i in 0..3 {
-            b.push(0, sample(Tag::Arc(0), i as f64));
+            b.push(0, sample(Tag::Arc(0), 0.1 * (i + 1) as f64));
         }
+        // A flood of other poses replaces other poses only.
         for i in 0..100 {
             b.push(0, sample(Tag::Random, 0.5 + i as f64 * 1e-4));
         }
-        assert_eq!(b.entries().iter().filter(|e| e.sample.tag == Tag::Arc(0)).count(), 3);
-        // A home sample may replace the arc sample at the same pose.
-        b.push(0, sample(Tag::Home, 0.0));
-        assert_eq!(b.len(), 5);
-        assert_eq!(b.entries().iter().filter(|e| e.sample.tag == Tag::Arc(0)).count(), 2);
-        assert_eq!(b.entries().iter().filter(|e| e.sample.tag == Tag::Random).count(), 2);
+        let count = |b: &SampleBuffer, t: Tag| b.entries().iter().filter(|e| e.sample.tag == t).count();
+        assert_eq!((count(&b, Tag::Home), count(&b, Tag::Arc(0)), count(&b, Tag::Random)), (1, 3, 6));
+        // Arc samples now take room from the most numerous kind, never the one home sample.
+        for i in 0..20 {
+            b.push(0, sample(Tag::Arc(1), 0.01 * i as f64));
+        }
+        assert_eq!(count(&b, Tag::Home), 1);
+        assert_eq!(count(&b, Tag::Arc(0)), 3);
+        assert!(count(&b, Tag::Arc(1)) >= 3 && count(&b, Tag::Random) >= 3, "{:?}", b.entries());
     }
 
     #[test]

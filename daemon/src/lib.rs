@@ -8,6 +8,8 @@ pub mod buffer;
 pub mod config;
 pub mod estimator;
 pub mod persist;
+#[cfg(feature = "replay")]
+pub mod replay;
 pub mod run;
 pub mod service;
 pub mod snapshot;

@@ -131,8 +131,9 @@ pub struct Supervisor {
     candidate: Option<Versioned>,
     last_version: u64,
     cusum: Cusum,
-    /// Sequence numbers of the samples fed to `cusum`; the front one has index `fed_base`.
-    fed: VecDeque<u64>,
+    /// Sequence numbers and standardised χ² of the samples fed to `cusum`; the front one has
+    /// index `fed_base`.
+    fed: VecDeque<(u64, f64)>,
     fed_base: u64,
     change_seq: u64,
     attempts: usize,
@@ -414,14 +415,21 @@ impl Supervisor {
         else {
             return;
         };
-        self.fed.push_back(seq);
+        self.fed.push_back((seq, (chi2 - dof as f64) / (2.0 * dof as f64).sqrt()));
         if self.fed.len() > CHANGE_POINT_MEMORY {
             self.fed.pop_front();
             self.fed_base += 1;
         }
         if let Some(alarm) = self.cusum.update(chi2, dof) {
+            // The CUSUM run starts where the statistic last left 0, often a few unchanged
+            // samples before an abrupt change; training on those would pull the candidate
+            // back. The change is taken to begin at the run's first sample that alone reaches
+            // the increment clip (an abrupt change makes every later sample do so).
             let index = alarm.change_point.saturating_sub(self.fed_base) as usize;
-            let change_seq = self.fed.get(index).copied().unwrap_or(seq);
+            let clip = self.cusum.config.clip;
+            let run = self.fed.range(index.min(self.fed.len())..);
+            let change_seq =
+                run.clone().find(|(_, z)| *z >= clip).or(run.clone().next()).map_or(seq, |&(s, _)| s);
             self.change_seq = change_seq;
             self.attempts = 0;
             self.events.push(Event::Alarm { seq, change_seq });

@@ -59,6 +59,30 @@ impl RobotScenario {
         }
     }
 
+    /// The paper's protocol played over time: CPA home and arcs (`per_joint` poses per
+    /// joint), `random` random poses, then `tool_poses` random poses holding a tool `tool`
+    /// (mm, in the last frame), from `start_ns` on; the poses drawn from `seed`. Returns the
+    /// scenario and the index of the first pose with the tool.
+    pub fn grip_protocol(
+        rig: &Rig,
+        seed: u64,
+        per_joint: usize,
+        random: usize,
+        tool_poses: usize,
+        tool: nalgebra::Vector3<f64>,
+        start_ns: u64,
+    ) -> (Self, usize) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut poses: Vec<Vec<f64>> =
+            rig.cpa(&mut rng, per_joint, false).samples.into_iter().map(|s| s.q).collect();
+        poses.extend(rig.random(&mut rng, random).samples.into_iter().map(|s| s.q));
+        let grip = poses.len();
+        poses.extend(rig.random(&mut rng, tool_poses).samples.into_iter().map(|s| s.q));
+        let s = Self::new(rig, poses, Timing::BRISK, start_ns, seed)
+            .with_tool_from(grip, rig.robot.with_tool(tool));
+        (s, grip)
+    }
+
     /// The robot holds `tooled` (e.g. `robot.with_tool(..)`) from pose `from` on.
     pub fn with_tool_from(mut self, from: usize, tooled: Robot) -> Self {
         self.tooled = Some((from, tooled));

@@ -1,0 +1,118 @@
+//! `kill -9` at random moments, 50 times: a child process (this test, re-executed with
+//! `ECOSELF_KILL9_STATE` set) runs the daemon loop on the mock drivers over the grip scenario, persisting
+//! the buffer every 5 samples, and prints each model it activates (after it is on disk).
+//! After each kill the state directory must load without a refused file, and its active model
+//! must be the last one the child reported (or the one it was writing when killed); the next
+//! child must resume with exactly that version.
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::Duration;
+
+use common::{grip_scenario, START_NS};
+use daemon::persist::StateDir;
+use daemon::replay::{mock_loop, Pace, Player};
+use daemon::supervisor::Event;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const CHILD_ENV: &str = "ECOSELF_KILL9_STATE";
+const TRIALS: usize = 50;
+
+fn settings() -> &'static str {
+    "[buffer]\ncapacity = 200\npersist_every = 5\n[calibration]\narc_samples = 10\nrandom_samples = 40"
+}
+
+/// Child mode: run until killed (or the scenario ends).
+fn child(dir: &str) {
+    let config = common::config_in(std::path::Path::new(&dir), settings());
+    let (scenario, cameras, _) = grip_scenario(31, 60);
+    let mut l = mock_loop(&config, cameras).unwrap();
+    println!("RESUMED {}", l.supervisor().active().map_or(0, |a| a.version));
+    let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
+    p.play(&mut l, &scenario, START_NS, scenario.end_ns(), None, |l, events| {
+        for e in events {
+            if let Event::Activated { version } = e {
+                assert_eq!(l.supervisor().active().unwrap().version, *version);
+                println!("ACTIVE {version}");
+            }
+        }
+    })
+    .unwrap();
+    println!("END");
+}
+
+#[test]
+fn kill_9_never_corrupts_state_and_restart_resumes_the_last_model() {
+    if let Ok(dir) = std::env::var(CHILD_ENV) {
+        return child(&dir);
+    }
+    let dir = common::temp_state("kill9");
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let mut on_disk = 0;
+    let mut kills_mid_run = 0;
+    for trial in 0..TRIALS {
+        let mut child = Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "kill_9_never_corrupts_state_and_restart_resumes_the_last_model",
+                "--nocapture",
+            ])
+            .env(CHILD_ENV, &dir)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let (tx, rx) = mpsc::channel();
+        let stdout = child.stdout.take().unwrap();
+        let reader = std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        // Wait for the child to start, then kill it at a random moment.
+        // (The test harness prints its own lines first.)
+        let first = loop {
+            let line = rx.recv_timeout(Duration::from_secs(60)).expect("child starts");
+            if line.starts_with("RESUMED") {
+                break line;
+            }
+        };
+        assert_eq!(first, format!("RESUMED {on_disk}"), "trial {trial}: restart resumes the model on disk");
+        std::thread::sleep(Duration::from_millis(rng.gen_range(0..800)));
+        child.kill().unwrap();
+        child.wait().unwrap();
+        reader.join().unwrap();
+        let lines: Vec<String> = rx.try_iter().collect();
+        if !lines.iter().any(|l| l == "END") {
+            kills_mid_run += 1;
+        }
+        let reported = lines
+            .iter()
+            .filter_map(|l| l.strip_prefix("ACTIVE "))
+            .filter_map(|v| v.parse::<u64>().ok())
+            .max();
+
+        let loaded = StateDir::open(&dir).unwrap().load();
+        assert!(loaded.refused.is_empty(), "trial {trial}: {:?}", loaded.refused);
+        let active = loaded.active.as_ref().map_or(0, |a| a.version);
+        let last = reported.unwrap_or(on_disk);
+        assert!(
+            active == last || active == last + 1,
+            "trial {trial}: active {active} on disk, last reported {last}"
+        );
+        // A kill between writing previous.json and active.json during a promotion leaves
+        // both holding the old model (see Supervisor::promote): never a newer previous.
+        if let Some(p) = &loaded.previous {
+            assert!(p.version <= active, "trial {trial}: previous {} > active {active}", p.version);
+        }
+        on_disk = active;
+    }
+    println!("{TRIALS} kills ({kills_mid_run} mid-run), final model version {on_disk}");
+    assert!(kills_mid_run >= TRIALS / 2, "most kills must land while the daemon works");
+    assert!(on_disk >= 1, "the children calibrated");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
