@@ -141,7 +141,7 @@ impl Aligner {
                     match r {
                         Refusal::TooFast => self.counters.too_fast += 1,
                         Refusal::Gap => self.counters.encoder_gap += 1,
-                        Refusal::NotYet => self.counters.no_encoder_data += 1,
+                        Refusal::NotYet | Refusal::Missing => self.counters.no_encoder_data += 1,
                     }
                 }
             }
@@ -158,15 +158,20 @@ impl Aligner {
                 return Err(Refusal::NotYet);
             }
             let after = track.partition_point(|&(ti, _)| ti < t);
-            if after == 0 {
-                return Err(Refusal::NotYet);
-            }
-            let (ta, qa) = track[after - 1];
             let (tb, qb) = track[after];
-            if ta + self.config.max_encoder_gap_ns < tb && tb != t {
-                return Err(Refusal::Gap);
+            if tb == t {
+                q.push(qb);
+            } else if after == 0 {
+                // Every reading is later: an earlier one will never come (start-up, or
+                // history pruned); waiting would hold up every later sample.
+                return Err(Refusal::Missing);
+            } else {
+                let (ta, qa) = track[after - 1];
+                if ta + self.config.max_encoder_gap_ns < tb {
+                    return Err(Refusal::Gap);
+                }
+                q.push(qa + (qb - qa) * (t - ta) as f64 / (tb - ta) as f64);
             }
-            q.push(if tb == t { qb } else { qa + (qb - qa) * (t - ta) as f64 / (tb - ta) as f64 });
             // Speed over the window around t: the readings just outside it on either side.
             let lo = track.partition_point(|&(ti, _)| ti + half <= t).saturating_sub(1);
             let hi = track.partition_point(|&(ti, _)| ti < t + half).min(track.len() - 1);
@@ -186,6 +191,7 @@ impl Aligner {
 
 enum Refusal {
     NotYet,
+    Missing,
     Gap,
     TooFast,
 }
@@ -280,6 +286,21 @@ mod tests {
         assert_eq!(out.len(), 2);
         assert_eq!(out[0].pixels[1], None);
         assert!(out[1].pixels.iter().all(Option::is_some));
+    }
+
+    #[test]
+    fn a_capture_before_the_first_reading_is_refused_at_once_not_waited_for() {
+        let mut a = aligner();
+        readings(&mut a, 10 * MS, 200 * MS, 0.0, 0.0);
+        for t in [5 * MS, 50 * MS] {
+            a.add_detection(&det(0, t, 1.0));
+            a.add_detection(&det(1, t, 1.0));
+        }
+        let mut out = Vec::new();
+        a.drain(&mut out);
+        assert_eq!(out.len(), 1, "the later sample is not held up");
+        assert_eq!(out[0].time_ns, 50 * MS);
+        assert_eq!(a.counters().no_encoder_data, 1);
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! One tick of the daemon loop, over the driver traits: the same code runs on real CAN and
 //! iceoryx2 in `ecoselfd`, and on the in-process mocks in tests and the demo. The tick never
-//! waits for estimation; it waits only inside the encoder source's poll (the CAN socket).
+//! waits for estimation.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use drivers::can::JointReading;
 use drivers::source::{DetectionSource, EncoderSource, ModelSink};
@@ -24,6 +24,7 @@ pub struct DaemonLoop<E, D, M> {
     readings: Vec<JointReading>,
     frames: Vec<CameraDetections>,
     aligned: Vec<Aligned>,
+    last_tick: Option<Instant>,
     /// Failed detection polls and model publications (the loop goes on).
     pub io_errors: u64,
 }
@@ -47,6 +48,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             readings: Vec::new(),
             frames: Vec::new(),
             aligned: Vec::new(),
+            last_tick: None,
             io_errors: 0,
         }
     }
@@ -117,6 +119,21 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             self.publish_active();
         }
         Ok(events)
+    }
+
+    /// One tick at most every `period`: sleeps out the rest of the period since the last
+    /// one, then handles everything that arrived. At 1 kHz CAN input, waking per frame costs
+    /// more CPU in context switches than the work itself; the aligner waits for the encoder
+    /// frames after each capture anyway (half the speed window, 10 ms by default), so a
+    /// period well below that adds no latency that matters.
+    pub fn paced_tick(&mut self, period: Duration) -> Result<Vec<Event>, PersistError> {
+        if let Some(last) = self.last_tick {
+            if let Some(rest) = period.checked_sub(last.elapsed()) {
+                std::thread::sleep(rest);
+            }
+        }
+        self.last_tick = Some(Instant::now());
+        self.tick(Duration::ZERO)
     }
 
     /// Publishes the active model (also at start, for a resumed one).

@@ -23,7 +23,7 @@ use crate::run::DaemonLoop;
 use crate::snapshot::ModelPredictor;
 use crate::supervisor::{Event, Supervisor};
 
-/// Longest wait in one loop tick (inside the CAN poll).
+/// Loop period (`DaemonLoop::paced_tick`).
 const TICK: Duration = Duration::from_millis(5);
 /// Status publication interval.
 const STATUS_EVERY: Duration = Duration::from_millis(100);
@@ -148,7 +148,7 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     tracing::info!(state = ?l.supervisor().state(), watchdog, "ecoselfd ready");
     let mut last_status = Instant::now() - STATUS_EVERY;
     while !stop.load(Ordering::Relaxed) {
-        let events = l.tick(TICK)?;
+        let events = l.paced_tick(TICK)?;
         if events.iter().any(|e| matches!(e, Event::Activated { .. })) {
             server.set_predictor(predictor(l.supervisor()));
         }
