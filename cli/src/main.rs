@@ -1,7 +1,9 @@
-//! `ecoself`: the offline command line of the ecoself calibration system.
+//! `ecoself`: the command line of the ecoself calibration system (offline pipeline, and
+//! `status`/`model`/`query` against the running daemon).
 
 mod commands;
 mod files;
+mod online;
 mod report;
 
 use clap::{Parser, Subcommand};
@@ -29,6 +31,12 @@ enum Command {
     Adapt(commands::AdaptArgs),
     /// Write sample and camera files from the simulated robot.
     Simulate(commands::SimulateArgs),
+    /// The running daemon's state and input counters.
+    Status(online::StatusArgs),
+    /// The running daemon's active model.
+    Model(online::ModelArgs),
+    /// Ask the running daemon where the end-effector is at the given readings.
+    Query(online::QueryArgs),
 }
 
 fn main() {
@@ -39,6 +47,9 @@ fn main() {
         Command::Evaluate(a) => commands::evaluate(a),
         Command::Adapt(a) => commands::adapt(a),
         Command::Simulate(a) => commands::simulate(a),
+        Command::Status(a) => online::status(a),
+        Command::Model(a) => online::model(a),
+        Command::Query(a) => online::query(a),
     };
     if let Err(e) = result {
         eprintln!("ecoself: error: {e:#}");
