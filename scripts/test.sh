@@ -55,11 +55,15 @@ step "building the vcan tests"
 vcan_bin=$(cargo test -p ecoself-tests --features vcan --test vcan --no-run --message-format=json \
   | grep -o '"executable":"[^"]*"' | cut -d'"' -f4 | grep '/vcan-' | tail -1)
 [[ -x "$vcan_bin" ]] || { echo "vcan test binary not found" >&2; exit 1; }
+daemon_vcan_bin=$(cargo test -p ecoself-tests --features vcan --test daemon_vcan --no-run --message-format=json \
+  | grep -o '"executable":"[^"]*"' | cut -d'"' -f4 | grep '/daemon_vcan-' | tail -1)
+[[ -x "$daemon_vcan_bin" ]] || { echo "daemon vcan test binary not found" >&2; exit 1; }
 
 cargo build -p sim --features publish --bin ecoself-sim-can
 
 step "SocketCAN tests (vm/run-tests.sh)"
-bash vm/run-tests.sh --with target/debug/ecoself-sim-can "$vcan_bin --test-threads=1"
+bash vm/run-tests.sh --with target/debug/ecoself-sim-can "$vcan_bin --test-threads=1" \
+  "$daemon_vcan_bin --nocapture"
 
 # --- fuzzing -----------------------------------------------------------------------------
 step "fuzz the CAN decoder and config (drivers/fuzz/run.sh)"
