@@ -20,7 +20,7 @@ use drivers::mock::{discard_isolated, isolated_ipc};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shm_types::{service_names, DaemonStatus, ModelSnapshot};
-use sim::publish::{CanPublisher, DetectionStream, Protocol, RobotScenario, Schedule};
+use sim::publish::{CanPublisher, DetectionStream, Protocol, RobotScenario, Schedule, Timing};
 use sim::robots::{nico_arm, tool_offset};
 use sim::sampling::{Noise, Rig, Visibility};
 
@@ -46,6 +46,8 @@ fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T>
 
 #[test]
 fn calibrates_from_scratch_survives_the_bus_going_down_and_adapts_to_a_tool() {
+    // The daemon's transitions on the VM console, for when it fails there.
+    tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().init();
     let _ = Command::new("ip").args(["link", "del", IFACE]).stderr(std::process::Stdio::null()).status();
     ip(&format!("link add dev {IFACE} type vcan"));
     ip(&format!("link set {IFACE} up"));
@@ -62,11 +64,14 @@ fn calibrates_from_scratch_survives_the_bus_going_down_and_adapts_to_a_tool() {
     };
     let start = monotonic_ns() + 1_000_000_000;
     let (scenario, grip) = RobotScenario::grip_protocol(&rig, 5, 15, 100, 80, tool_offset(100.0), start);
-    let scenario = Arc::new(scenario);
+    // Longer rests and a wider speed window than the mock tests': under the VM's emulated CPU
+    // the CAN publisher's frames reach the socket (and get their receive stamp) up to tens of
+    // ms late, so near a move the readings at a capture time would be of the pose before it.
+    let scenario = Arc::new(scenario.with_timing(Timing { rest_ns: 120_000_000, move_ns: 40_000_000 }));
     let cameras = sim::cameras::imperfect_calibration(&rig.cameras, &mut ChaCha8Rng::seed_from_u64(6));
     std::fs::write(dir.join("cameras.json"), write_cameras(&cameras)).unwrap();
     let text = format!(
-        "state_dir = {:?}\ncameras_file = {:?}\n[calibration]\narc_samples = 10\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"{IFACE}\"\n[[can.joints]]\nprotocol = \"odrive\"\nnode_id = 1\n",
+        "state_dir = {:?}\ncameras_file = {:?}\n[alignment]\nspeed_window_ns = 60000000\n[calibration]\narc_samples = 10\nrandom_samples = 40\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"{IFACE}\"\n[[can.joints]]\nprotocol = \"odrive\"\nnode_id = 1\n",
         dir.join("state"), dir.join("cameras.json"), ipc.root_path, ipc.prefix
     );
     let mut config = Config::parse(&text, std::path::Path::new("vcan.toml")).unwrap();
@@ -107,7 +112,9 @@ fn calibrates_from_scratch_survives_the_bus_going_down_and_adapts_to_a_tool() {
     let v1 = wait_for(Duration::from_nanos(grip_ns - monotonic_ns()), || model(1))
         .expect("calibrated from scratch before the grip");
     assert_eq!((v1.model_version, v1.parent_version, v1.n_joints, v1.n_cameras), (1, 0, 4, 2));
-    assert!(v1.fit.rms_px < 2.0, "model 1 fits to {} px", v1.fit.rms_px);
+    // RMS over all fitted pixels, the simulated 1 % gross outliers (up to 25 px) included; a
+    // wrong model is off by tens of pixels.
+    assert!(v1.fit.rms_px < 5.0, "model 1 fits to {} px", v1.fit.rms_px);
 
     // The bus goes down and comes back; the daemon counts it and samples again.
     let before = wait_for(Duration::from_secs(2), || status.latest().unwrap()).expect("status");

@@ -83,6 +83,12 @@ impl RobotScenario {
         (s, grip)
     }
 
+    /// The same poses at another pace.
+    pub fn with_timing(mut self, timing: Timing) -> Self {
+        self.timing = timing;
+        self
+    }
+
     /// The robot holds `tooled` (e.g. `robot.with_tool(..)`) from pose `from` on.
     pub fn with_tool_from(mut self, from: usize, tooled: Robot) -> Self {
         self.tooled = Some((from, tooled));
