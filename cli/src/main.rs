@@ -1,8 +1,10 @@
-//! `ecoself`: the offline command line of the ecoself calibration system.
+//! `ecoself`: the command line of the ecoself calibration system (offline pipeline, and
+//! `status`/`model`/`query` against the running daemon).
 
 mod camera_io;
 mod commands;
 mod files;
+mod online;
 mod report;
 mod stereo_calibrate;
 
@@ -39,6 +41,12 @@ enum Command {
     ImportCameras(camera_io::ImportArgs),
     /// OpenCV or ROS camera files from a cameras JSON.
     ExportCameras(camera_io::ExportArgs),
+    /// The running daemon's state and input counters.
+    Status(online::StatusArgs),
+    /// The running daemon's active model.
+    Model(online::ModelArgs),
+    /// Ask the running daemon where the end-effector is at the given readings.
+    Query(online::QueryArgs),
 }
 
 fn main() {
@@ -53,6 +61,9 @@ fn main() {
         Command::SimulateBoard(a) => stereo_calibrate::run_simulate_board(a),
         Command::ImportCameras(a) => camera_io::import(a),
         Command::ExportCameras(a) => camera_io::export(a),
+        Command::Status(a) => online::status(a),
+        Command::Model(a) => online::model(a),
+        Command::Query(a) => online::query(a),
     };
     if let Err(e) = result {
         eprintln!("ecoself: error: {e:#}");
