@@ -68,7 +68,8 @@ fn calibrates_from_scratch_survives_the_bus_going_down_and_adapts_to_a_tool() {
     // the CAN publisher's frames reach the socket (and get their receive stamp) up to tens of
     // ms late, so near a move the readings at a capture time would be of the pose before it.
     let scenario = Arc::new(scenario.with_timing(Timing { rest_ns: 120_000_000, move_ns: 40_000_000 }));
-    let cameras = sim::cameras::imperfect_calibration(&rig.cameras, &mut ChaCha8Rng::seed_from_u64(6));
+    let cameras =
+        sim::cameras::chessboard_calibration(&rig.cameras, &mut ChaCha8Rng::seed_from_u64(6)).cameras;
     std::fs::write(dir.join("cameras.json"), write_cameras(&cameras)).unwrap();
     let text = format!(
         "state_dir = {:?}\ncameras_file = {:?}\n[alignment]\nspeed_window_ns = 60000000\n[calibration]\narc_samples = 10\nrandom_samples = 40\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"{IFACE}\"\n[[can.joints]]\nprotocol = \"odrive\"\nnode_id = 1\n",
