@@ -62,14 +62,16 @@ fn calibrates_from_scratch_survives_the_bus_going_down_and_adapts_to_a_tool() {
         noise: Noise::realistic(),
         visibility: Visibility::AllCameras,
     };
+    // Calibrate the cameras before the scenario's clock starts: under the VM's emulated CPU
+    // the bundle adjustment takes seconds.
+    let cameras =
+        sim::cameras::chessboard_calibration(&rig.cameras, &mut ChaCha8Rng::seed_from_u64(6)).cameras;
     let start = monotonic_ns() + 1_000_000_000;
     let (scenario, grip) = RobotScenario::grip_protocol(&rig, 5, 15, 100, 80, tool_offset(100.0), start);
     // Longer rests and a wider speed window than the mock tests': under the VM's emulated CPU
     // the CAN publisher's frames reach the socket (and get their receive stamp) up to tens of
     // ms late, so near a move the readings at a capture time would be of the pose before it.
     let scenario = Arc::new(scenario.with_timing(Timing { rest_ns: 120_000_000, move_ns: 40_000_000 }));
-    let cameras =
-        sim::cameras::chessboard_calibration(&rig.cameras, &mut ChaCha8Rng::seed_from_u64(6)).cameras;
     std::fs::write(dir.join("cameras.json"), write_cameras(&cameras)).unwrap();
     let text = format!(
         "state_dir = {:?}\ncameras_file = {:?}\n[alignment]\nspeed_window_ns = 60000000\n[calibration]\narc_samples = 10\nrandom_samples = 40\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"{IFACE}\"\n[[can.joints]]\nprotocol = \"odrive\"\nnode_id = 1\n",
