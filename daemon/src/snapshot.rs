@@ -1,12 +1,13 @@
 //! The active model as the controllers see it: a `ModelSnapshot` for the model service and a
 //! [`Predictor`] answering prediction requests with `calib::uncertainty::predict`.
 
+use calib::formats::json::row_major;
 use calib::kinematics::{Chain, ALPHA, BETA, D, GEAR, OFFSET, R};
 use calib::model::Model;
 use calib::pipeline::Calibration;
 use calib::uncertainty::predict;
 use drivers::ipc::Predictor;
-use nalgebra::{DMatrix, Matrix3};
+use nalgebra::DMatrix;
 use shm_types::{
     model_flags, BaseTransform, CameraParams, FitStats, JointParams, ModelSnapshot, PixelPrediction,
     PredictionReply, PredictionStatus, MAX_CAMERAS, MAX_JOINTS,
@@ -19,10 +20,6 @@ use crate::supervisor::Versioned;
 pub enum SnapshotError {
     #[error("model has {found} {what}; the snapshot holds at most {max}")]
     TooLarge { what: &'static str, found: usize, max: usize },
-}
-
-fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
-    std::array::from_fn(|i| m[(i / 3, i % 3)])
 }
 
 /// The snapshot of `m`, created at `realtime_ns` (CLOCK_REALTIME, for humans).

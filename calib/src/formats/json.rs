@@ -61,14 +61,9 @@ fn rotation_from(place: &str, r: &[f64; 9]) -> Result<Matrix3<f64>, JsonError> {
     Ok(m)
 }
 
-fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
-    let mut out = [0.0; 9];
-    for r in 0..3 {
-        for c in 0..3 {
-            out[3 * r + c] = m[(r, c)];
-        }
-    }
-    out
+/// A rotation as the row-major 9 numbers every file and payload of the project uses.
+pub fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
+    std::array::from_fn(|i| m[(i / 3, i % 3)])
 }
 
 impl CameraJson {
