@@ -129,14 +129,19 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
 #[derive(Args)]
 pub struct PredictArgs {
     /// Model JSON.
-    #[arg(long)]
-    model: PathBuf,
+    #[arg(long, required_unless_present = "q", requires_all = ["samples", "out"])]
+    model: Option<PathBuf>,
     /// Samples CSV (only the q columns are used).
-    #[arg(long)]
-    samples: PathBuf,
+    #[arg(long, requires = "model")]
+    samples: Option<PathBuf>,
     /// Output CSV: x,y,z,u1,v1,… per input row (pixels empty when out of view).
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, requires = "model")]
+    out: Option<PathBuf>,
+    /// Ask the running daemon instead: motor readings (rad), one per joint, comma separated.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, conflicts_with = "model")]
+    q: Option<Vec<f64>>,
+    #[command(flatten)]
+    at: crate::online::Placement,
 }
 
 /// A model and samples for it, refused when their joint counts differ.
@@ -158,7 +163,10 @@ fn model_and_samples(
 }
 
 pub fn predict(a: PredictArgs) -> Result<()> {
-    let (model, file) = model_and_samples(&a.model, &a.samples)?;
+    let (Some(model), Some(samples), Some(out_path)) = (&a.model, &a.samples, &a.out) else {
+        return crate::online::query(&a.q.unwrap_or_default(), &a.at);
+    };
+    let (model, file) = model_and_samples(model, samples)?;
     let mut out = String::from("x,y,z");
     (1..=model.cameras.len()).for_each(|c| write!(out, ",u{c},v{c}").unwrap());
     out.push('\n');
@@ -173,8 +181,8 @@ pub fn predict(a: PredictArgs) -> Result<()> {
         }
         out.push('\n');
     }
-    files::write_atomic(&a.out, &out)?;
-    eprintln!("wrote {} predictions to {}", file.samples.len(), a.out.display());
+    files::write_atomic(out_path, &out)?;
+    eprintln!("wrote {} predictions to {}", file.samples.len(), out_path.display());
     Ok(())
 }
 

@@ -1,5 +1,5 @@
 //! `ecoself`: the command line of the ecoself calibration system (offline pipeline, and
-//! `status`/`model`/`query` against the running daemon).
+//! `status`/`model`/`predict --q`/`approve`/`rollback` against the running daemon).
 
 mod camera_io;
 mod commands;
@@ -25,7 +25,8 @@ struct Cli {
 enum Command {
     /// Calibrate from no prior model: CPA, offset/gear, 3D and full-model refinement.
     Calibrate(commands::CalibrateArgs),
-    /// Predict end-effector position and pixels for the joint readings of a samples file.
+    /// Predict end-effector position and pixels: for the joint readings of a samples file
+    /// under a model file, or (`--q`) asking the running daemon.
     Predict(commands::PredictArgs),
     /// Prediction errors of a model on held-out samples (3D where x,y,z are given; pixels).
     Evaluate(commands::EvaluateArgs),
@@ -41,12 +42,14 @@ enum Command {
     ImportCameras(camera_io::ImportArgs),
     /// OpenCV or ROS camera files from a cameras JSON.
     ExportCameras(camera_io::ExportArgs),
-    /// The running daemon's state and input counters.
+    /// The running daemon's state, input counters and what a first calibration still needs.
     Status(online::StatusArgs),
     /// The running daemon's active model.
     Model(online::ModelArgs),
-    /// Ask the running daemon where the end-effector is at the given readings.
-    Query(online::QueryArgs),
+    /// Promote the candidate the running daemon holds for approval.
+    Approve(online::CommandArgs),
+    /// Return the running daemon to its previous model.
+    Rollback(online::CommandArgs),
 }
 
 fn main() {
@@ -63,7 +66,8 @@ fn main() {
         Command::ExportCameras(a) => camera_io::export(a),
         Command::Status(a) => online::status(a),
         Command::Model(a) => online::model(a),
-        Command::Query(a) => online::query(a),
+        Command::Approve(a) => online::command(shm_types::CommandKind::Approve, a),
+        Command::Rollback(a) => online::command(shm_types::CommandKind::Rollback, a),
     };
     if let Err(e) = result {
         eprintln!("ecoself: error: {e:#}");

@@ -1,14 +1,17 @@
-//! The daemon-facing subcommands: read the running `ecoselfd`'s status and model and ask it
-//! for predictions over iceoryx2 (the placement must match the daemon's `[ipc]` settings).
-//! `approve` and `rollback` are not here yet: shm-types has no command service to carry them.
+//! The daemon-facing subcommands: read the running `ecoselfd`'s status, calibration needs and
+//! model, ask it for predictions, and approve or roll back models, over iceoryx2 (the
+//! placement must match the daemon's `[ipc]` settings).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use drivers::ipc::{IpcConfig, IpcNode, LatestSubscriber, ModelWatcher, PredictionClient};
-use shm_types::{service_names, DaemonState, DaemonStatus, PredictionRequest, PredictionStatus};
+use drivers::ipc::{CommandClient, IpcConfig, IpcNode, LatestSubscriber, ModelWatcher, PredictionClient};
+use shm_types::{
+    service_names, CalibrationNeeds, CommandKind, CommandRequest, CommandStatus, DaemonState, DaemonStatus,
+    NextPose, PredictionRequest, PredictionStatus,
+};
 
 /// Where the daemon's iceoryx2 services live.
 #[derive(Args)]
@@ -70,9 +73,34 @@ fn state_name(code: u32) -> &'static str {
 pub fn status(a: StatusArgs) -> Result<()> {
     let node = a.at.node()?;
     let sub = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS)?;
+    let needs = LatestSubscriber::<CalibrationNeeds>::new(&node, service_names::NEEDS)?;
     let s = a.at.wait("status", || Ok(sub.latest()?))?;
     let i = &s.inputs;
-    println!("state {}  model {}", state_name(s.state), s.active_model_version);
+    let version = |v: u64| if v == 0 { "none".to_string() } else { v.to_string() };
+    println!(
+        "state {}  model {}  previous {}  candidate {}",
+        state_name(s.state),
+        version(s.active_model_version),
+        version(s.previous_model_version),
+        version(s.candidate_model_version)
+    );
+    if s.candidate_model_version != 0 {
+        println!(
+            "candidate {} waits: ecoself approve --version {}",
+            s.candidate_model_version, s.candidate_model_version
+        );
+    }
+    let latency = if s.camera_latency_sigma_ns.is_nan() {
+        "configured".to_string()
+    } else {
+        format!("estimated, σ {:.2} ms", s.camera_latency_sigma_ns * 1e-6)
+    };
+    println!(
+        "drift alarms {} (last detected {} samples after the change); camera latency {:.2} ms ({latency})",
+        s.alarms,
+        s.last_alarm_delay_samples,
+        s.camera_latency_ns as f64 * 1e-6
+    );
     println!(
         "samples {} formed, {} buffered; recent residual {:.2} px",
         s.samples_total, s.samples_buffered, s.last_residuals.rms_px
@@ -85,7 +113,34 @@ pub fn status(a: StatusArgs) -> Result<()> {
         "detections: {} accepted, {} malformed, {} non-finite, {} out of image, {} unknown camera, {} time backwards, {} time future",
         i.det_accepted, i.det_malformed, i.det_non_finite, i.det_out_of_image, i.det_unknown_camera, i.det_time_backwards, i.det_time_future
     );
+    if s.active_model_version == 0 {
+        print_needs(&a.at.wait("calibration needs", || Ok(needs.latest()?))?);
+    }
     Ok(())
+}
+
+/// What a first calibration still needs, and the pose to drive next.
+fn print_needs(n: &CalibrationNeeds) {
+    let joints = n.n_joints as usize;
+    let arcs: Vec<String> = n.arc_needed[..joints]
+        .iter()
+        .enumerate()
+        .filter(|(_, m)| **m > 0)
+        .map(|(j, m)| format!("joint {} ×{m}", j + 1))
+        .collect();
+    println!(
+        "needs: home {}, arcs [{}], {} samples elsewhere",
+        if n.home_needed == 1 { "yes" } else { "no" },
+        arcs.join(", "),
+        n.random_needed
+    );
+    let q = |v: &[f64]| v[..joints].iter().map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(",");
+    match NextPose::from_code(n.next_kind) {
+        Some(NextPose::Home) => println!("next pose: home q {}", q(&n.next_q)),
+        Some(NextPose::Arc) => println!("next pose: joint {} alone, q {}", n.next_joint + 1, q(&n.next_q)),
+        Some(NextPose::Anywhere) => println!("next pose: anywhere away from home, several joints moved"),
+        Some(NextPose::None) | None => println!("next pose: none (calibrating)"),
+    }
 }
 
 #[derive(Args)]
@@ -119,24 +174,15 @@ pub fn model(a: ModelArgs) -> Result<()> {
     Ok(())
 }
 
-#[derive(Args)]
-pub struct QueryArgs {
-    #[command(flatten)]
-    at: Placement,
-    /// Motor readings (rad), one per joint, comma separated.
-    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, required = true)]
-    q: Vec<f64>,
-}
-
-pub fn query(a: QueryArgs) -> Result<()> {
-    if a.q.len() > shm_types::MAX_JOINTS {
-        bail!("--q: at most {} readings, got {}", shm_types::MAX_JOINTS, a.q.len());
+pub fn query(q: &[f64], at: &Placement) -> Result<()> {
+    if q.len() > shm_types::MAX_JOINTS {
+        bail!("--q: at most {} readings, got {}", shm_types::MAX_JOINTS, q.len());
     }
-    let node = a.at.node()?;
+    let node = at.node()?;
     let client = PredictionClient::new(&node)?;
     let reply = client
-        .request(&PredictionRequest::new(1, &a.q), Duration::from_millis(a.at.timeout_ms))?
-        .with_context(|| format!("no reply from ecoselfd within {} ms", a.at.timeout_ms))?;
+        .request(&PredictionRequest::new(1, q), Duration::from_millis(at.timeout_ms))?
+        .with_context(|| format!("no reply from ecoselfd within {} ms", at.timeout_ms))?;
     match PredictionStatus::from_code(reply.status) {
         Some(PredictionStatus::Ok) => {}
         Some(s) => bail!("ecoselfd refused the query: {s:?}"),
@@ -156,4 +202,47 @@ pub fn query(a: QueryArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[derive(Args)]
+pub struct CommandArgs {
+    #[command(flatten)]
+    at: Placement,
+    /// Act only if this is the version concerned (approve: the candidate; rollback: the
+    /// active model), as `ecoself status` showed it.
+    #[arg(long)]
+    version: Option<u64>,
+}
+
+pub fn command(kind: CommandKind, a: CommandArgs) -> Result<()> {
+    let node = a.at.node()?;
+    let client = CommandClient::new(&node)?;
+    let request = CommandRequest::new(std::process::id().into(), kind, a.version.unwrap_or(0));
+    let reply = client
+        .request(&request, Duration::from_millis(a.at.timeout_ms))?
+        .with_context(|| format!("no reply from ecoselfd within {} ms", a.at.timeout_ms))?;
+    let (active, candidate) = (reply.active_model_version, reply.candidate_model_version);
+    match CommandStatus::from_code(reply.status) {
+        Some(CommandStatus::Ok) => {
+            println!("model {active} is active");
+            Ok(())
+        }
+        Some(CommandStatus::NoCandidate) => {
+            bail!("no candidate waits for approval (model {active} is active)")
+        }
+        Some(CommandStatus::NoPrevious) => {
+            bail!("there is no previous model to return to (model {active} is active)")
+        }
+        Some(CommandStatus::VersionMismatch) => bail!(
+            "refused: --version {} is not the {} (active model {active}, candidate {})",
+            a.version.unwrap_or(0),
+            if kind == CommandKind::Approve { "candidate" } else { "active model" },
+            if candidate == 0 { "none".to_string() } else { candidate.to_string() }
+        ),
+        Some(CommandStatus::PersistFailed) => {
+            bail!("ecoselfd could not write its state directory; nothing changed (see its journal)")
+        }
+        Some(s) => bail!("ecoselfd refused the command: {s:?}"),
+        None => bail!("ecoselfd answered with unknown status {}", reply.status),
+    }
 }

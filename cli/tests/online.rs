@@ -1,70 +1,157 @@
-//! `ecoself status`, `model` and `query` against a running daemon: the service
-//! (`daemon::service::run`) in a thread of this test on an isolated iceoryx2 placement,
-//! started from a nominal model; the CLI binary as another process.
+//! `ecoself status`, `model`, `predict --q`, `approve` and `rollback` against a running
+//! daemon: the service (`daemon::service::run`) in a thread of this test on an isolated
+//! iceoryx2 placement; the CLI binary as another process.
 
+use std::path::PathBuf;
 use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::thread::JoinHandle;
 
-use calib::formats::json::{write_cameras, write_model};
+use calib::formats::json::write_cameras;
 use calib::model::Model;
 use calib::pipeline::Calibration;
-use daemon::service::{run, Startup};
+use daemon::persist::{Loaded, Slot, StateDir};
+use daemon::service::{run, ServiceError, Startup};
+use drivers::ipc::IpcConfig;
 use drivers::mock::{discard_isolated, isolated_ipc};
 
-#[test]
-fn status_model_and_query_talk_to_the_running_daemon() {
-    let d = std::env::temp_dir().join(format!("ecoself-cli-online-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    let ipc = isolated_ipc("cli");
-    let model = Model { chain: sim::robots::nico_arm().chain, cameras: sim::cameras::stereo_rig() };
-    let dim = model.dim();
-    let cal =
-        Calibration { model: model.clone(), stages: vec![], covariance: None, pinned: vec![false; dim] };
-    std::fs::write(d.join("cameras.json"), write_cameras(&model.cameras)).unwrap();
-    std::fs::write(d.join("nominal.json"), write_model(&cal, 9, 8)).unwrap();
-    let joints: String =
-        (1..=4).map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n")).collect();
-    let config = format!(
-        "state_dir = {:?}\ncameras_file = {:?}\nnominal_model = {:?}\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"ecoselfnone0\"\n{joints}",
-        d.join("state"), d.join("cameras.json"), d.join("nominal.json"), ipc.root_path, ipc.prefix
-    );
-    std::fs::write(d.join("ecoselfd.toml"), config).unwrap();
-    let startup = Startup::load(&d.join("ecoselfd.toml")).unwrap();
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let service = std::thread::spawn(move || run(startup, &flag));
+/// A service running on an isolated placement, with its state directory in a temp dir.
+struct Daemon {
+    dir: PathBuf,
+    ipc: IpcConfig,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<(), ServiceError>>>,
+}
 
-    let cli = |args: &[&str]| {
+impl Daemon {
+    /// Writes a configuration (`extra` sections at the end) for 4 ODrive joints and a cameras file,
+    /// lets `seed` fill the state directory, and starts the service.
+    fn start(tag: &str, extra: &str, seed: impl FnOnce(&StateDir)) -> Daemon {
+        let dir = std::env::temp_dir().join(format!("ecoself-cli-online-{}-{tag}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let ipc = isolated_ipc(tag);
+        std::fs::write(dir.join("cameras.json"), write_cameras(&sim::cameras::stereo_rig())).unwrap();
+        seed(&StateDir::open(&dir.join("state")).unwrap());
+        let joints: String =
+            (1..=4).map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n")).collect();
+        let config = format!(
+            "state_dir = {:?}\ncameras_file = {:?}\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"ecoselfnone0\"\n{joints}{extra}\n",
+            dir.join("state"), dir.join("cameras.json"), ipc.root_path, ipc.prefix
+        );
+        std::fs::write(dir.join("ecoselfd.toml"), config).unwrap();
+        let startup = Startup::load(&dir.join("ecoselfd.toml")).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = Some(std::thread::spawn(move || run(startup, &flag)));
+        Daemon { dir, ipc, stop, thread }
+    }
+
+    /// Runs the CLI against this daemon: (success, stdout + stderr).
+    fn cli(&self, args: &[&str]) -> (bool, String) {
         let out = Command::new(env!("CARGO_BIN_EXE_ecoself"))
             .args(args)
-            .args([
-                "--ipc-root",
-                ipc.root_path.to_str().unwrap(),
-                "--ipc-prefix",
-                &ipc.prefix,
-                "--timeout-ms",
-                "10000",
-            ])
+            .args(["--ipc-root", self.ipc.root_path.to_str().unwrap(), "--ipc-prefix", &self.ipc.prefix])
+            .args(["--timeout-ms", "10000"])
             .output()
             .unwrap();
         let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
         (out.status.success(), text)
-    };
-    let (ok, text) = cli(&["status"]);
-    assert!(ok && text.contains("state monitoring  model 9"), "{text}");
-    let (ok, text) = cli(&["model"]);
-    assert!(ok && text.contains("model 9 (from 8), 4 joints, 2 cameras"), "{text}");
+    }
+
+    /// Stops the service (which must leave no shared memory behind); returns what it left
+    /// in its state directory.
+    fn stop(mut self) -> Loaded {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap().unwrap();
+        assert_eq!(discard_isolated(&self.ipc), Vec::<String>::new());
+        StateDir::open(&self.dir.join("state")).unwrap().load()
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn calibration(tool_mm: f64) -> Calibration {
+    let robot = sim::robots::nico_arm().with_tool(sim::robots::tool_offset(tool_mm));
+    let model = Model { chain: robot.chain, cameras: sim::cameras::stereo_rig() };
+    let dim = model.dim();
+    Calibration { model, stages: vec![], covariance: None, pinned: vec![false; dim] }
+}
+
+/// The `predict --q` line the CLI prints for `cal` at `q`.
+fn predicted(cal: &Calibration, version: u64, q: &[f64]) -> String {
+    let p = cal.model.predict_point(q);
+    format!("model {version}: x {:.3} y {:.3} z {:.3} mm", p.x, p.y, p.z)
+}
+
+#[test]
+fn status_model_predict_approve_and_rollback_talk_to_the_running_daemon() {
+    let (v1, v2, v3) = (calibration(0.0), calibration(40.0), calibration(100.0));
+    // A daemon that stopped with model 2 active (previous 1) and candidate 3 held for approval.
+    let d = Daemon::start("cmd", "[promotion]\nrequire_approval = true", |s| {
+        s.write_model(Slot::Previous, &v1, 1, 0).unwrap();
+        s.write_model(Slot::Active, &v2, 2, 1).unwrap();
+        s.write_model(Slot::Candidate, &v3, 3, 2).unwrap();
+    });
     let q = [0.1, -0.2, 0.3, 0.4];
-    let p = model.predict_point(&q);
-    let (ok, text) = cli(&["query", "--q", "0.1,-0.2,0.3,0.4"]);
-    assert!(ok && text.contains(&format!("model 9: x {:.3} y {:.3} z {:.3} mm", p.x, p.y, p.z)), "{text}");
-    let (ok, text) = cli(&["query", "--q", "0.1,0.2"]);
+    let (ok, text) = d.cli(&["status"]);
+    assert!(ok && text.contains("state adapting  model 2  previous 1  candidate 3"), "{text}");
+    assert!(text.contains("ecoself approve --version 3") && !text.contains("needs:"), "{text}");
+    let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
+    assert!(ok && text.contains(&predicted(&v2, 2, &q)), "{text}");
+
+    // An approval of a version that is not the candidate changes nothing.
+    let (ok, text) = d.cli(&["approve", "--version", "2"]);
+    assert!(!ok && text.contains("refused: --version 2 is not the candidate"), "{text}");
+    let (ok, text) = d.cli(&["approve", "--version", "3"]);
+    assert!(ok && text.contains("model 3 is active"), "{text}");
+    let (ok, text) = d.cli(&["model"]);
+    assert!(ok && text.contains("model 3 (from 2), 4 joints, 2 cameras"), "{text}");
+    let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
+    assert!(ok && text.contains(&predicted(&v3, 3, &q)), "{text}");
+    let (ok, text) = d.cli(&["approve"]);
+    assert!(!ok && text.contains("no candidate waits for approval (model 3 is active)"), "{text}");
+
+    // Rollback restores model 2 as version 4.
+    let (ok, text) = d.cli(&["rollback", "--version", "2"]);
+    assert!(!ok && text.contains("is not the active model"), "{text}");
+    let (ok, text) = d.cli(&["rollback"]);
+    assert!(ok && text.contains("model 4 is active"), "{text}");
+    let (ok, text) = d.cli(&["model"]);
+    assert!(ok && text.contains("model 4 (from 2)"), "{text}");
+    let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
+    assert!(ok && text.contains(&predicted(&v2, 4, &q)), "{text}");
+    // The status is published every 100 ms: the one a new subscriber gets first may predate
+    // the rollback.
+    let fresh =
+        (0..20).map(|_| d.cli(&["status"])).find(|(_, t)| t.contains("model 4  previous 3  candidate none"));
+    assert!(fresh.is_some_and(|(ok, _)| ok), "{:?}", d.cli(&["status"]));
+    let (ok, text) = d.cli(&["predict", "--q", "0.1,0.2"]);
     assert!(!ok && text.contains("WrongJointCount"), "{text}");
 
-    stop.store(true, Ordering::Relaxed);
-    service.join().unwrap().unwrap();
-    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
-    std::fs::remove_dir_all(&d).unwrap();
+    // The commands were carried out on disk, not only in memory.
+    let dir = d.stop();
+    assert_eq!(dir.active.map(|m| (m.version, m.parent_version)), Some((4, 2)));
+    assert_eq!(dir.previous.map(|m| m.version), Some(3));
+    assert!(dir.candidate.is_none());
+}
+
+#[test]
+fn status_shows_what_a_first_calibration_needs_and_the_pose_to_drive_next() {
+    let d = Daemon::start("needs", "[calibration]\nhome_q = [0.0, 0.5, -0.25, 1.0]", |_| {});
+    let (ok, text) = d.cli(&["status"]);
+    assert!(ok && text.contains("state uninitialised  model none"), "{text}");
+    assert!(
+        text.contains("needs: home yes, arcs [joint 1 ×15, joint 2 ×15, joint 3 ×15, joint 4 ×15], 100 samples elsewhere"),
+        "{text}"
+    );
+    assert!(text.contains("next pose: home q 0.0000,0.5000,-0.2500,1.0000"), "{text}");
+    let (ok, text) = d.cli(&["rollback"]);
+    assert!(!ok && text.contains("no previous model"), "{text}");
+    d.stop();
 }

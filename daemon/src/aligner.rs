@@ -72,6 +72,15 @@ impl Aligner {
         self.counters
     }
 
+    /// The camera-to-encoder latency subtracted from capture times (ns).
+    pub fn latency_ns(&self) -> i64 {
+        self.config.camera_latency_ns
+    }
+
+    pub fn joints(&self) -> usize {
+        self.tracks.len()
+    }
+
     /// Adds a joint reading (readings of one joint must come in time order; an older one is
     /// ignored).
     pub fn add_reading(&mut self, r: &JointReading) {

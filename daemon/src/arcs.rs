@@ -74,6 +74,53 @@ impl Needs {
     pub fn satisfied(&self) -> bool {
         !self.home && self.arcs.is_empty() && self.random == 0
     }
+
+    /// The pose a controller should drive next to fill these needs soonest: home first, then
+    /// the first short arc, at the one of `per_arc` evenly spread targets in that joint's
+    /// `range` farthest from every reading already on the arc (`visited[j]`), then anywhere.
+    pub fn next_pose(
+        &self,
+        home: Option<&[f64]>,
+        visited: &[Vec<f64>],
+        ranges: &[(f64, f64)],
+        per_arc: usize,
+    ) -> Pose {
+        if self.home {
+            return Pose::Home(home.map(<[f64]>::to_vec));
+        }
+        if let (Some(&(joint, _)), Some(home)) = (self.arcs.first(), home) {
+            let (lo, hi) = ranges[joint];
+            let seen = visited.get(joint).map_or(&[][..], Vec::as_slice);
+            let clearance = |a: f64| seen.iter().map(|v| (v - a).abs()).fold(f64::INFINITY, f64::min);
+            let steps = per_arc.max(2) - 1;
+            let target = (0..=steps)
+                .map(|k| lo + (hi - lo) * k as f64 / steps as f64)
+                .max_by(|a, b| clearance(*a).total_cmp(&clearance(*b)))
+                .expect("at least two targets");
+            let mut q = home.to_vec();
+            q[joint] = target;
+            return Pose::Arc { joint, q };
+        }
+        if self.random > 0 {
+            return Pose::Anywhere;
+        }
+        Pose::Nothing
+    }
+}
+
+/// The next pose wanted for a first calibration.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Pose {
+    Nothing,
+    /// The home pose (its readings, if configured or seen).
+    Home(Option<Vec<f64>>),
+    /// `joint` alone moved to `q[joint]`, the others at home.
+    Arc {
+        joint: usize,
+        q: Vec<f64>,
+    },
+    /// Any pose with several joints away from home.
+    Anywhere,
 }
 
 #[cfg(test)]
@@ -97,5 +144,28 @@ mod tests {
         assert_eq!(n, Needs { home: false, arcs: vec![(1, 1), (2, 2)], random: 2 });
         assert!(!n.satisfied());
         assert!(Needs::of(tags.iter(), 1, 2, 1).satisfied());
+    }
+
+    #[test]
+    fn the_next_pose_is_home_then_the_widest_gap_on_the_first_short_arc_then_anywhere() {
+        let ranges = [(-1.0, 1.0), (0.0, 2.0)];
+        let all = Needs { home: true, arcs: vec![(0, 5), (1, 5)], random: 3 };
+        assert_eq!(all.next_pose(None, &[], &ranges, 5), Pose::Home(None));
+        let home = [0.0, 1.0];
+        let arcs = Needs { home: false, ..all.clone() };
+        // Targets on joint 0: -1, -0.5, 0, 0.5, 1; readings near -1 and 0 were seen.
+        let visited = vec![vec![-0.98, 0.01, 0.02], vec![]];
+        assert_eq!(
+            arcs.next_pose(Some(&home), &visited, &ranges, 5),
+            Pose::Arc { joint: 0, q: vec![1.0, 1.0] }
+        );
+        let second = Needs { arcs: vec![(1, 2)], ..arcs.clone() };
+        let Pose::Arc { joint: 1, q } = second.next_pose(Some(&home), &visited, &ranges, 5) else {
+            panic!("joint 2's arc")
+        };
+        assert_eq!(q[0], 0.0, "the other joints stay home");
+        let random = Needs { arcs: vec![], ..arcs };
+        assert_eq!(random.next_pose(Some(&home), &visited, &ranges, 5), Pose::Anywhere);
+        assert_eq!(Needs::default().next_pose(Some(&home), &visited, &ranges, 5), Pose::Nothing);
     }
 }

@@ -98,6 +98,9 @@ pub struct CalibrationConfig {
     pub still_tolerance_rad: f64,
     /// Arc samples needed per joint before calibrating.
     pub arc_samples: usize,
+    /// `[low, high]` motor readings (rad) each joint's arc should sweep, for the poses the
+    /// daemon asks a controller to drive (`ecoself/needs`); `None`: home ± 0.5 rad.
+    pub arc_limits_rad: Option<Vec<[f64; 2]>>,
     /// Samples off the arcs (several joints moved) needed as well.
     pub random_samples: usize,
     /// Detection noise (px) assumed by the drift test and the promotion gate.
@@ -116,6 +119,7 @@ impl Default for CalibrationConfig {
             home_q: None,
             still_tolerance_rad: 1e-3,
             arc_samples: 15,
+            arc_limits_rad: None,
             random_samples: 100,
             pixel_sigma_px: 0.5,
             camera_prior: true,
@@ -249,6 +253,19 @@ impl Config {
                 format!("a circle needs ≥ 3 points, got {}", c.arc_samples),
             );
         }
+        if let Some(l) = &c.arc_limits_rad {
+            if l.len() != joints {
+                return bad("calibration.arc_limits_rad", format!("{} ranges for {joints} joints", l.len()));
+            }
+            if let Some((j, [lo, hi])) =
+                l.iter().enumerate().find(|(_, [lo, hi])| !(lo < hi && lo.is_finite() && hi.is_finite()))
+            {
+                return bad(
+                    "calibration.arc_limits_rad",
+                    format!("joint {}: [{lo}, {hi}] is not a finite range with low < high", j + 1),
+                );
+            }
+        }
         if c.arc_samples * joints + c.random_samples > b.capacity {
             return bad(
                 "calibration.random_samples",
@@ -327,6 +344,8 @@ node_id = 2
             ("[alignment]\nmax_joint_speed_rad_s = -1.0", "alignment.max_joint_speed_rad_s"),
             ("[calibration]\nhome_q = [0.0]", "calibration.home_q"),
             ("[calibration]\narc_samples = 2", "calibration.arc_samples"),
+            ("[calibration]\narc_limits_rad = [[0.0, 1.0]]", "calibration.arc_limits_rad"),
+            ("[calibration]\narc_limits_rad = [[0.0, 1.0], [2.0, -2.0]]", "calibration.arc_limits_rad"),
             ("[drift]\nfalse_alarm_interval = 10.0", "drift.false_alarm_interval"),
             ("[promotion]\nmax_holdout_ratio = 0.5", "promotion.max_holdout_ratio"),
         ] {

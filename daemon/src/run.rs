@@ -5,14 +5,19 @@
 use std::time::{Duration, Instant};
 
 use drivers::can::JointReading;
+use drivers::ipc::CommandOutcome;
 use drivers::source::{DetectionSource, EncoderSource, ModelSink};
-use shm_types::{CameraDetections, DaemonStatus, FitStats, InputCounters};
+use shm_types::{
+    CalibrationNeeds, CameraDetections, CommandKind, CommandStatus, DaemonStatus, FitStats, InputCounters,
+    NextPose, MAX_JOINTS,
+};
 
 use crate::aligner::{AlignCounters, Aligned, Aligner};
+use crate::arcs::Pose;
 use crate::config::AlignmentConfig;
 use crate::persist::PersistError;
 use crate::snapshot::snapshot;
-use crate::supervisor::{Event, Supervisor};
+use crate::supervisor::{CommandError, Event, Supervisor};
 
 /// The loop's I/O ports and state.
 pub struct DaemonLoop<E, D, M> {
@@ -25,6 +30,8 @@ pub struct DaemonLoop<E, D, M> {
     frames: Vec<CameraDetections>,
     aligned: Vec<Aligned>,
     last_tick: Option<Instant>,
+    /// Events of operator commands, returned with the next tick's.
+    carried: Vec<Event>,
     /// Failed detection polls and model publications (the loop goes on).
     pub io_errors: u64,
 }
@@ -49,6 +56,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             frames: Vec::new(),
             aligned: Vec::new(),
             last_tick: None,
+            carried: Vec::new(),
             io_errors: 0,
         }
     }
@@ -114,11 +122,18 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             self.supervisor.on_sample(a)?;
         }
         self.supervisor.poll_estimator()?;
+        let mut events = std::mem::take(&mut self.carried);
+        events.extend(self.publish_events());
+        Ok(events)
+    }
+
+    /// The supervisor's new events, the active model published if one of them activated it.
+    fn publish_events(&mut self) -> Vec<Event> {
         let events = self.supervisor.take_events();
         if events.iter().any(|e| matches!(e, Event::Activated { .. })) {
             self.publish_active();
         }
-        Ok(events)
+        events
     }
 
     /// One tick at most every `period`: sleeps out the rest of the period since the last
@@ -160,16 +175,88 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         st.samples_buffered = s.buffer().len() as u64;
         st.inputs = self.input_counters();
         st.last_residuals = FitStats { rms_px: s.recent_rms_px(), ..FitStats::UNKNOWN };
+        st.previous_model_version = s.previous().map_or(0, |m| m.version);
+        st.candidate_model_version = s.candidate().map_or(0, |m| m.version);
+        (st.alarms, st.last_alarm_delay_samples) = s.alarms();
+        st.camera_latency_ns = self.aligner.latency_ns();
         st
+    }
+
+    /// What a first calibration still needs, and the pose to drive next.
+    pub fn needs(&self) -> CalibrationNeeds {
+        let s = self.supervisor();
+        let n = s.needs();
+        let mut out = CalibrationNeeds::none(self.aligner.joints());
+        out.home_needed = u32::from(n.home);
+        out.random_needed = n.random as u32;
+        for &(j, missing) in n.arcs.iter().filter(|(j, _)| *j < MAX_JOINTS) {
+            out.arc_needed[j] = missing as u32;
+        }
+        let put = |dst: &mut [f64; MAX_JOINTS], q: &[f64]| {
+            for (d, v) in dst.iter_mut().zip(q) {
+                *d = *v;
+            }
+        };
+        if let Some(h) = s.home() {
+            put(&mut out.home_q, h);
+        }
+        match s.next_pose() {
+            Pose::Nothing => {}
+            Pose::Home(q) => {
+                out.next_kind = NextPose::Home as u32;
+                if let Some(q) = q {
+                    put(&mut out.next_q, &q);
+                }
+            }
+            Pose::Arc { joint, q } => {
+                out.next_kind = NextPose::Arc as u32;
+                out.next_joint = joint as u32;
+                put(&mut out.next_q, &q);
+            }
+            Pose::Anywhere => out.next_kind = NextPose::Anywhere as u32,
+        }
+        out
+    }
+
+    /// Carries out an operator command. A promoted or restored model is published before
+    /// this returns, so whoever reads the model after the reply sees it; the command's
+    /// events come with the next tick's.
+    pub fn execute(&mut self, kind: CommandKind, expected: u64) -> CommandOutcome {
+        let s = &mut self.supervisor;
+        let result = match kind {
+            CommandKind::Approve => s.approve(expected),
+            CommandKind::Rollback => s.rollback(expected),
+        };
+        let status = match &result {
+            Ok(version) => {
+                tracing::info!(?kind, version, "operator command done");
+                CommandStatus::Ok
+            }
+            Err(e) => {
+                tracing::warn!(?kind, expected, error = %e, "operator command refused");
+                match e {
+                    CommandError::NoCandidate => CommandStatus::NoCandidate,
+                    CommandError::NoPrevious => CommandStatus::NoPrevious,
+                    CommandError::VersionMismatch { .. } => CommandStatus::VersionMismatch,
+                    CommandError::Persist(_) => CommandStatus::PersistFailed,
+                }
+            }
+        };
+        let outcome = CommandOutcome {
+            status,
+            active_version: s.active().map_or(0, |m| m.version),
+            candidate_version: s.candidate().map_or(0, |m| m.version),
+        };
+        let events = self.publish_events();
+        self.carried.extend(events);
+        outcome
     }
 
     /// Shutdown: waits up to `grace` for an estimation in flight, then persists the buffer.
     pub fn drain(&mut self, grace: Duration) -> Result<(), PersistError> {
         if self.supervisor.estimating() {
             self.supervisor.wait_estimator(grace)?;
-            if self.supervisor.take_events().iter().any(|e| matches!(e, Event::Activated { .. })) {
-                self.publish_active();
-            }
+            self.publish_events();
         }
         self.supervisor.persist_buffer()
     }

@@ -1,6 +1,6 @@
 //! `ecoselfd` as a service: the configuration's files checked at start, the real drivers
-//! (SocketCAN encoders, iceoryx2 detections, model/status publishers, prediction server)
-//! opened, and the loop run until SIGTERM, with systemd notified of readiness, status and
+//! (SocketCAN encoders, iceoryx2 detections, model/status/needs publishers, prediction and
+//! command servers) opened, and the loop run until SIGTERM, with systemd notified of readiness, status and
 //! liveness (`sd_notify`: READY, STATUS, WATCHDOG, STOPPING).
 
 use std::path::{Path, PathBuf};
@@ -12,11 +12,13 @@ use calib::formats::json::{parse_cameras, parse_model, ModelFile};
 use drivers::can::CanEncoderDriver;
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{
-    DetectionSubscriber, DetectionValidator, ImageSize, IpcNode, LatestPublisher, ModelPublisher,
-    PredictionServer, Predictor,
+    CommandServer, DetectionSubscriber, DetectionValidator, ImageSize, IpcNode, LatestPublisher,
+    ModelPublisher, PredictionServer, Predictor,
 };
 use sd_notify::NotifyState;
-use shm_types::{service_names, DaemonStatus, PredictionReply, PredictionStatus, MAX_CAMERAS};
+use shm_types::{
+    service_names, CalibrationNeeds, DaemonStatus, PredictionReply, PredictionStatus, MAX_CAMERAS,
+};
 
 use crate::config::{Config, ConfigError};
 use crate::run::DaemonLoop;
@@ -25,7 +27,7 @@ use crate::supervisor::{Event, Supervisor};
 
 /// Loop period (`DaemonLoop::paced_tick`).
 const TICK: Duration = Duration::from_millis(5);
-/// Status publication interval.
+/// Status (and calibration needs) publication interval.
 const STATUS_EVERY: Duration = Duration::from_millis(100);
 /// Detections may lead the host clock by this much.
 const MAX_FUTURE_NS: u64 = 50_000_000;
@@ -138,7 +140,9 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     let detections = DetectionSubscriber::new(&node, DetectionValidator::new(&sizes, MAX_FUTURE_NS))?;
     let model_pub = ModelPublisher::new(&node)?;
     let status_pub = LatestPublisher::<DaemonStatus>::new(&node, service_names::STATUS)?;
+    let needs_pub = LatestPublisher::<CalibrationNeeds>::new(&node, service_names::NEEDS)?;
     let mut server = PredictionServer::new(&node, predictor(&supervisor))?;
+    let commands = CommandServer::new(&node)?;
     let mut l =
         DaemonLoop::new(supervisor, config.alignment, joints, sizes.len(), encoders, detections, model_pub);
     l.publish_active();
@@ -159,11 +163,21 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
             l.io_errors += 1;
             tracing::warn!(error = %e, "prediction server");
         }
-        let ticks = [l.sink().tick(), status_pub.tick()];
+        let served = commands.serve_pending(|kind, expected| {
+            let o = l.execute(kind, expected);
+            // The reply says which model is active: from now on predictions come from it.
+            server.set_predictor(predictor(l.supervisor()));
+            o
+        });
+        if let Err(e) = served {
+            l.io_errors += 1;
+            tracing::warn!(error = %e, "command server");
+        }
+        let ticks = [l.sink().tick(), status_pub.tick(), needs_pub.tick()];
         if last_status.elapsed() >= STATUS_EVERY {
             last_status = Instant::now();
-            let published = status_pub.publish(&l.status(monotonic_ns()));
-            for r in ticks.into_iter().chain([published]) {
+            let published = [status_pub.publish(&l.status(monotonic_ns())), needs_pub.publish(&l.needs())];
+            for r in ticks.into_iter().chain(published) {
                 if let Err(e) = r {
                     l.io_errors += 1;
                     tracing::warn!(error = %e, "publishing");

@@ -18,7 +18,7 @@ use calib::samples::{Sample, Tag};
 use calib::uncertainty::{pixel_chi2, predict};
 
 use crate::aligner::Aligned;
-use crate::arcs::{ArcTagger, Needs};
+use crate::arcs::{ArcTagger, Needs, Pose};
 use crate::buffer::SampleBuffer;
 use crate::config::Config;
 use crate::estimator::{Estimator, Job, Outcome};
@@ -33,6 +33,10 @@ const CALIBRATION_RETRY_SAMPLES: u64 = 20;
 const MAX_ATTEMPTS: usize = 3;
 /// Pixel errors kept for the status's recent-residual figure.
 const RESIDUAL_WINDOW: usize = 200;
+/// Half the arc a joint is asked to sweep around home when `calibration.arc_limits_rad` is
+/// not configured (motor rad): wide enough for a well-conditioned circle fit on any joint,
+/// small enough to stay clear of typical limits.
+const DEFAULT_ARC_HALF_SPAN_RAD: f64 = 0.5;
 
 /// The samples a model was fitted on.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -112,6 +116,8 @@ pub enum CommandError {
     NoCandidate,
     #[error("there is no previous model to return to")]
     NoPrevious,
+    #[error("the command expected model {expected}, but the {what} is model {found}")]
+    VersionMismatch { expected: u64, found: u64, what: &'static str },
     #[error(transparent)]
     Persist(#[from] PersistError),
 }
@@ -136,6 +142,8 @@ pub struct Supervisor {
     fed: VecDeque<(u64, f64)>,
     fed_base: u64,
     change_seq: u64,
+    alarms: u64,
+    last_alarm_delay: u64,
     attempts: usize,
     holdout: Vec<Sample>,
     calibrate_after: u64,
@@ -195,6 +203,8 @@ impl Supervisor {
             fed: VecDeque::new(),
             fed_base: 0,
             change_seq: 0,
+            alarms: 0,
+            last_alarm_delay: 0,
             attempts: 0,
             holdout: Vec::new(),
             calibrate_after: 0,
@@ -283,6 +293,37 @@ impl Supervisor {
         )
     }
 
+    /// The home readings (configured, or the first sample's).
+    pub fn home(&self) -> Option<&[f64]> {
+        self.tagger.home()
+    }
+
+    /// The pose a controller should drive next for a first calibration.
+    pub fn next_pose(&self) -> Pose {
+        let c = &self.config.calibration;
+        let mut visited = vec![Vec::new(); self.joints];
+        for e in self.buffer.entries() {
+            if let Tag::Arc(j) = e.sample.tag {
+                visited[j].push(e.sample.q[j]);
+            }
+        }
+        let home = self.tagger.home();
+        let ranges: Vec<(f64, f64)> = match (&c.arc_limits_rad, home) {
+            (Some(l), _) => l.iter().map(|&[lo, hi]| (lo, hi)).collect(),
+            (None, Some(h)) => {
+                h.iter().map(|&q| (q - DEFAULT_ARC_HALF_SPAN_RAD, q + DEFAULT_ARC_HALF_SPAN_RAD)).collect()
+            }
+            (None, None) => vec![(0.0, 0.0); self.joints],
+        };
+        self.needs().next_pose(home, &visited, &ranges, c.arc_samples)
+    }
+
+    /// Drift alarms since start, and the detection delay of the last one (samples from the
+    /// estimated change point to the alarm, both counted; 0 before any alarm).
+    pub fn alarms(&self) -> (u64, u64) {
+        (self.alarms, self.last_alarm_delay)
+    }
+
     /// RMS pixel error of the recent samples against the active model (NaN before any).
     pub fn recent_rms_px(&self) -> f64 {
         let n = self.residuals.len() as f64;
@@ -349,17 +390,29 @@ impl Supervisor {
         self.store.write_buffer(self.buffer.entries(), self.buffer.next_seq())
     }
 
-    /// Promotes the candidate held for approval; returns its version.
-    pub fn approve(&mut self) -> Result<u64, CommandError> {
-        let c = self.candidate.take().ok_or(CommandError::NoCandidate)?;
-        let version = c.version;
+    /// Promotes the candidate held for approval; returns its version. `expected` (0: any) is
+    /// the candidate version the operator approves.
+    pub fn approve(&mut self, expected: u64) -> Result<u64, CommandError> {
+        let found = self.candidate.as_ref().ok_or(CommandError::NoCandidate)?.version;
+        if expected != 0 && expected != found {
+            return Err(CommandError::VersionMismatch { expected, found, what: "candidate" });
+        }
+        let c = self.candidate.take().expect("checked above");
         self.promote(c, "approved by the operator")?;
-        Ok(version)
+        Ok(found)
     }
 
-    /// Makes the previous model active again, as a new version; returns it.
-    pub fn rollback(&mut self) -> Result<u64, CommandError> {
-        let back = self.previous.take().ok_or(CommandError::NoPrevious)?;
+    /// Makes the previous model active again, as a new version; returns it. `expected` (0:
+    /// any) is the active version the operator means to leave.
+    pub fn rollback(&mut self, expected: u64) -> Result<u64, CommandError> {
+        if self.previous.is_none() {
+            return Err(CommandError::NoPrevious);
+        }
+        let found = self.active.as_ref().map_or(0, |a| a.version);
+        if expected != 0 && expected != found {
+            return Err(CommandError::VersionMismatch { expected, found, what: "active model" });
+        }
+        let back = self.previous.take().expect("checked above");
         self.last_version += 1;
         let restored = Versioned { version: self.last_version, parent: back.version, ..back.clone() };
         let old = self.active.take().expect("a previous model implies an active one");
@@ -431,6 +484,8 @@ impl Supervisor {
             let change_seq =
                 run.clone().find(|(_, z)| *z >= clip).or(run.clone().next()).map_or(seq, |&(s, _)| s);
             self.change_seq = change_seq;
+            self.alarms += 1;
+            self.last_alarm_delay = seq - change_seq + 1;
             self.attempts = 0;
             self.events.push(Event::Alarm { seq, change_seq });
             self.transition(

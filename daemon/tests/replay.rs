@@ -10,7 +10,9 @@ use calib::camera::Camera;
 use calib::model::Model;
 use calib::pipeline::{self, Options};
 use calib::samples::Sample;
+use calib::samples::Tag;
 use daemon::aligner::Aligned;
+use daemon::arcs::Pose;
 use daemon::config::Config;
 use daemon::state::State;
 use daemon::supervisor::{Event, Supervisor};
@@ -37,12 +39,14 @@ fn state_dir(tag: &str) -> PathBuf {
     d
 }
 
-fn config(dir: &std::path::Path, extra: &str) -> Config {
+/// A configuration for 4 ODrive joints: `extra` sections first, then `calibration` lines
+/// (after `arc_samples = 10`) in the calibration section.
+fn config(dir: &std::path::Path, extra: &str, calibration: &str) -> Config {
     let joints = (1..=4)
         .map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n"))
         .collect::<String>();
     let text = format!(
-        "state_dir = {dir:?}\ncameras_file = \"unused.json\"\n{extra}\n[calibration]\narc_samples = 10\n[can]\ninterface = \"vcan0\"\n{joints}"
+        "state_dir = {dir:?}\ncameras_file = \"unused.json\"\n{extra}\n[calibration]\narc_samples = 10\n{calibration}\n[can]\ninterface = \"vcan0\"\n{joints}"
     );
     Config::parse(&text, std::path::Path::new("replay.toml")).unwrap()
 }
@@ -89,7 +93,7 @@ fn errors(model: &Model, test: &sim::sampling::Dataset) -> Errors {
 fn calibrated(tag: &str, seed: u64, extra: &str) -> (Replay, sim::sampling::Dataset, Config) {
     let rig = rig();
     let (train, test, calibration) = stereo_data(&rig, seed);
-    let config = config(&state_dir(tag), extra);
+    let config = config(&state_dir(tag), extra, "");
     let mut r = Replay::open(&config, calibration.cameras);
     for s in &train.samples {
         r.feed(s);
@@ -125,6 +129,66 @@ fn calibrates_from_scratch_within_the_oracle() {
 }
 
 #[test]
+fn a_controller_that_drives_the_requested_poses_gets_a_calibration_as_good_as_the_oracle() {
+    // The controller knows nothing of CPA: it drives whatever `next_pose` asks for, and a
+    // random pose when any will do. Arcs span the middle 40 % of each joint's range (motor
+    // readings), where the rig sees the end-effector.
+    let rig = rig();
+    let robot = &rig.robot;
+    let home = robot.readings(&robot.home_angles());
+    let limits: Vec<String> = robot
+        .limits
+        .iter()
+        .zip(&robot.chain.joints)
+        .map(|(&(lo, hi), j)| {
+            let (a, b) = (j.reading(lo + 0.3 * (hi - lo)), j.reading(hi - 0.3 * (hi - lo)));
+            format!("[{}, {}]", a.min(b), a.max(b))
+        })
+        .collect();
+    let calibration = format!("home_q = {home:?}\narc_limits_rad = [{}]", limits.join(", "));
+    let config = config(&state_dir("driven"), "", &calibration);
+    let cams = stereo_data(&rig, 3).2.cameras;
+    let mut r = Replay::open(&config, cams.clone());
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let angles = |q: &[f64]| q.iter().zip(&robot.chain.joints).map(|(q, j)| j.angle(*q)).collect::<Vec<_>>();
+    let mut requested = Vec::new();
+    while r.sup.active().is_none() && r.fed.len() < 400 {
+        let pose = r.sup.next_pose();
+        let s = match &pose {
+            Pose::Home(Some(q)) | Pose::Arc { q, .. } => rig.observe(&mut rng, Tag::Random, &angles(q)),
+            Pose::Anywhere => rig.random(&mut rng, 1).samples.pop().map(|s| (s, Default::default())),
+            Pose::Home(None) | Pose::Nothing => panic!("{pose:?} with home configured and no model"),
+        };
+        let (s, _) = s.unwrap_or_else(|| panic!("the rig cannot see the requested {pose:?}"));
+        requested.push(pose);
+        r.feed(&s);
+    }
+    let n = r.fed.len();
+    assert_eq!(r.sup.active().map(|a| a.version), Some(1), "not calibrated after {n} poses");
+    // Every request was useful: home once, 10 per arc, 100 elsewhere, nothing more.
+    assert_eq!(n, 1 + 4 * 10 + 100, "{requested:?}");
+    assert!(matches!(requested[0], Pose::Home(_)));
+    let per_joint: Vec<usize> = (0..4)
+        .map(|j| requested.iter().filter(|p| matches!(p, Pose::Arc { joint, .. } if *joint == j)).count())
+        .collect();
+    assert_eq!(per_joint, vec![10; 4]);
+    let test = rig.random(&mut rng, 100);
+    let ours = errors(&r.sup.active().unwrap().calibration.model, &test);
+    let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
+    let oracle = errors(&oracle_full_prior(&rig.robot, &cams, &r.fed, &opts), &test);
+    println!(
+        "driven: {:.3} px {:.3} mm; oracle {:.3} px {:.3} mm",
+        ours.px().mean,
+        ours.mm().mean,
+        oracle.px().mean,
+        oracle.mm().mean
+    );
+    assert!(ours.px().mean <= 1.2 * oracle.px().mean, "{} vs {}", ours.px(), oracle.px());
+    assert!(ours.mm().mean <= 1.2 * oracle.mm().mean, "{} vs {}", ours.mm(), oracle.mm());
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}
+
+#[test]
 fn a_tool_grip_is_detected_adapted_and_promoted() {
     let (mut r, _, config) = calibrated("tool", 1, "");
     let rig = rig();
@@ -146,6 +210,15 @@ fn a_tool_grip_is_detected_adapted_and_promoted() {
     println!("alarm after {} samples, promoted after {}", alarm_at - grip, promoted_at - grip);
     assert!(alarm_at - grip <= 10, "alarm after {} samples", alarm_at - grip);
     assert!(promoted_at - grip <= 30, "promoted after {} samples", promoted_at - grip);
+    // The published delay counts from the estimated change point: the grip (or within a
+    // sample or two of it, whose pixels happen to agree with either robot).
+    let (alarms, delay) = r.sup.alarms();
+    assert_eq!(alarms, 1);
+    assert!(
+        delay.abs_diff((alarm_at - grip + 1) as u64) <= 2,
+        "delay {delay}, alarm at +{}",
+        alarm_at - grip
+    );
     let active = r.sup.active().unwrap();
     assert_eq!((active.version, active.parent), (2, 1));
     assert_eq!(r.sup.previous().unwrap().version, 1);
@@ -267,12 +340,16 @@ fn approval_holds_the_candidate_then_rollback_restores_the_previous_model() {
     assert_eq!(r.sup.candidate().map(|c| c.version), Some(2));
     assert_eq!(r.sup.state(), State::Adapting);
 
-    assert_eq!(r.sup.approve().unwrap(), 2);
+    let stale = r.sup.approve(1).unwrap_err().to_string();
+    assert!(stale.contains("expected model 1") && stale.contains("candidate is model 2"), "{stale}");
+    assert_eq!(r.sup.active().unwrap().version, 1, "a mismatched approval changes nothing");
+    assert_eq!(r.sup.approve(2).unwrap(), 2);
     assert_eq!(r.sup.active().unwrap().version, 2);
     assert!(!config.state_dir.join("candidate.json").exists());
-    assert!(r.sup.approve().is_err());
+    assert!(matches!(r.sup.approve(0), Err(daemon::supervisor::CommandError::NoCandidate)));
     let v1 = r.sup.previous().unwrap().calibration.model.clone();
-    assert_eq!(r.sup.rollback().unwrap(), 3);
+    assert!(r.sup.rollback(1).is_err(), "model 2 is active, not 1");
+    assert_eq!(r.sup.rollback(0).unwrap(), 3);
     let a = r.sup.active().unwrap();
     assert_eq!((a.version, a.parent), (3, 1));
     assert_eq!(a.calibration.model.chain, v1.chain);

@@ -5,9 +5,9 @@ use std::time::Duration;
 
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{
-    DetectionPublisher, DetectionRejection, DetectionSubscriber, DetectionValidator, ImageSize, IpcConfig,
-    IpcNode, LatestPublisher, LatestSubscriber, ModelPublisher, ModelWatcher, PredictionClient,
-    PredictionServer, Predictor,
+    CommandClient, CommandOutcome, CommandServer, DetectionPublisher, DetectionRejection,
+    DetectionSubscriber, DetectionValidator, ImageSize, IpcConfig, IpcNode, LatestPublisher,
+    LatestSubscriber, ModelPublisher, ModelWatcher, PredictionClient, PredictionServer, Predictor,
 };
 use drivers::mock::{discard_isolated, isolated_ipc};
 use shm_types::*;
@@ -223,6 +223,76 @@ fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
         drop(node);
         stop_tx.send(()).unwrap();
         server.join().unwrap();
+    });
+}
+
+#[test]
+fn commands_reach_the_handler_with_the_expected_version_and_bad_ones_are_refused() {
+    isolated("command", |config| {
+        let server_config = config.clone();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (stop_tx, stop_rx) = std::sync::mpsc::channel::<()>();
+        let server = std::thread::spawn(move || {
+            let node = IpcNode::new(&server_config, "daemon").unwrap();
+            let server = CommandServer::new(&node).unwrap();
+            ready_tx.send(()).unwrap();
+            // A daemon with model 5 active and candidate 6 waiting.
+            let (mut active, mut candidate) = (5, 6);
+            let mut seen = Vec::new();
+            while stop_rx.try_recv().is_err() {
+                server
+                    .serve_pending(|kind, expected| {
+                        seen.push((kind, expected));
+                        let status = match kind {
+                            _ if expected != 0 && expected != candidate => CommandStatus::VersionMismatch,
+                            CommandKind::Approve if candidate == 0 => CommandStatus::NoCandidate,
+                            CommandKind::Approve => {
+                                (active, candidate) = (candidate, 0);
+                                CommandStatus::Ok
+                            }
+                            CommandKind::Rollback => CommandStatus::NoPrevious,
+                        };
+                        CommandOutcome { status, active_version: active, candidate_version: candidate }
+                    })
+                    .unwrap();
+                std::thread::sleep(Duration::from_micros(200));
+            }
+            seen
+        });
+        ready_rx.recv().unwrap();
+        let node = IpcNode::new(config, "operator").unwrap();
+        let client = CommandClient::new(&node).unwrap();
+        let ask = |req: CommandRequest| client.request(&req, Duration::from_secs(5)).unwrap().expect("reply");
+        let status = |r: &CommandReply| CommandStatus::from_code(r.status);
+
+        let r = ask(CommandRequest::new(1, CommandKind::Approve, 7));
+        assert_eq!(
+            (r.request_id, status(&r), r.active_model_version),
+            (1, Some(CommandStatus::VersionMismatch), 5)
+        );
+        let r = ask(CommandRequest::new(2, CommandKind::Approve, 6));
+        assert_eq!(
+            (r.request_id, status(&r), r.active_model_version, r.candidate_model_version),
+            (2, Some(CommandStatus::Ok), 6, 0)
+        );
+        let r = ask(CommandRequest::new(3, CommandKind::Approve, 0));
+        assert_eq!(status(&r), Some(CommandStatus::NoCandidate));
+        let mut unknown = CommandRequest::new(4, CommandKind::Rollback, 0);
+        unknown.command = 99;
+        assert_eq!(status(&ask(unknown)), Some(CommandStatus::UnknownCommand));
+        let mut old = CommandRequest::new(5, CommandKind::Rollback, 0);
+        old.format_version = 1;
+        assert_eq!(status(&ask(old)), Some(CommandStatus::WrongFormatVersion));
+
+        drop(client);
+        drop(node);
+        stop_tx.send(()).unwrap();
+        let seen = server.join().unwrap();
+        // The refused requests never reached the handler.
+        assert_eq!(
+            seen,
+            vec![(CommandKind::Approve, 7), (CommandKind::Approve, 6), (CommandKind::Approve, 0)]
+        );
     });
 }
 

@@ -1,5 +1,5 @@
 /*
- * ecoself shared-memory payloads (iceoryx2), format version 1.
+ * ecoself shared-memory payloads (iceoryx2), format version 2.
  *
  * Mirrors shm-types/src (Rust, #[repr(C)]); tests/c_header.rs in that crate compiles this
  * header and compares every sizeof/offsetof with the Rust definitions. All padding is
@@ -23,7 +23,7 @@
 
 #include <stdint.h>
 
-#define ECOSELF_FORMAT_VERSION 1u
+#define ECOSELF_FORMAT_VERSION 2u
 #define ECOSELF_MAX_JOINTS 16
 #define ECOSELF_MAX_CAMERAS 4
 #define ECOSELF_MAX_MARKERS 64
@@ -33,6 +33,8 @@
 #define ECOSELF_SERVICE_MODEL_CHANGED "ecoself/model/changed"
 #define ECOSELF_SERVICE_PREDICT "ecoself/predict"
 #define ECOSELF_SERVICE_STATUS "ecoself/status"
+#define ECOSELF_SERVICE_COMMAND "ecoself/command"
+#define ECOSELF_SERVICE_NEEDS "ecoself/needs"
 
 /* ecoself_model_snapshot.flags bits */
 #define ECOSELF_MODEL_FLAG_FITTED (1u << 0)
@@ -57,6 +59,31 @@ enum ecoself_daemon_state {
     ECOSELF_STATE_DRIFT = 4,
     ECOSELF_STATE_ADAPTING = 5,
     ECOSELF_STATE_PROMOTED = 6
+};
+
+/* ecoself_command_request.command */
+enum ecoself_command_kind {
+    ECOSELF_COMMAND_APPROVE = 1,
+    ECOSELF_COMMAND_ROLLBACK = 2
+};
+
+/* ecoself_command_reply.status */
+enum ecoself_command_status {
+    ECOSELF_COMMAND_OK = 0,
+    ECOSELF_COMMAND_NO_CANDIDATE = 1,
+    ECOSELF_COMMAND_NO_PREVIOUS = 2,
+    ECOSELF_COMMAND_VERSION_MISMATCH = 3,
+    ECOSELF_COMMAND_PERSIST_FAILED = 4,
+    ECOSELF_COMMAND_UNKNOWN_COMMAND = 5,
+    ECOSELF_COMMAND_WRONG_FORMAT_VERSION = 6
+};
+
+/* ecoself_calibration_needs.next_kind */
+enum ecoself_next_pose {
+    ECOSELF_NEXT_POSE_NONE = 0,
+    ECOSELF_NEXT_POSE_HOME = 1,
+    ECOSELF_NEXT_POSE_ARC = 2,
+    ECOSELF_NEXT_POSE_ANYWHERE = 3
 };
 
 /* type name "ecoself::Marker" */
@@ -198,6 +225,42 @@ typedef struct ecoself_daemon_status {
     uint64_t samples_buffered;
     ecoself_input_counters inputs;
     ecoself_fit_stats last_residuals;
+    uint64_t previous_model_version;
+    uint64_t candidate_model_version;
+    uint64_t alarms;
+    uint64_t last_alarm_delay_samples;
+    int64_t camera_latency_ns;
+    double camera_latency_sigma_ns; /* NaN when configured, not estimated */
 } ecoself_daemon_status;
+
+/* type name "ecoself::CommandRequest" */
+typedef struct ecoself_command_request {
+    uint32_t format_version;
+    uint32_t command; /* enum ecoself_command_kind */
+    uint64_t request_id;
+    uint64_t expected_version; /* approve: candidate, rollback: active; 0 = any */
+} ecoself_command_request;
+
+/* type name "ecoself::CommandReply" */
+typedef struct ecoself_command_reply {
+    uint32_t format_version;
+    uint32_t status; /* enum ecoself_command_status */
+    uint64_t request_id;
+    uint64_t active_model_version;
+    uint64_t candidate_model_version;
+} ecoself_command_reply;
+
+/* type name "ecoself::CalibrationNeeds" */
+typedef struct ecoself_calibration_needs {
+    uint32_t format_version;
+    uint32_t n_joints;
+    uint32_t home_needed;
+    uint32_t random_needed;
+    uint32_t arc_needed[ECOSELF_MAX_JOINTS];
+    uint32_t next_kind; /* enum ecoself_next_pose */
+    uint32_t next_joint;
+    double home_q[ECOSELF_MAX_JOINTS]; /* NaN until known */
+    double next_q[ECOSELF_MAX_JOINTS]; /* NaN where any reading will do */
+} ecoself_calibration_needs;
 
 #endif /* ECOSELF_SHM_H */

@@ -7,7 +7,7 @@ except ModelSnapshot.created_realtime_ns. Unknown floats are NaN.
 
 import ctypes
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 MAX_JOINTS = 16
 MAX_CAMERAS = 4
 MAX_MARKERS = 64
@@ -17,10 +17,13 @@ SERVICE_MODEL = "ecoself/model"
 SERVICE_MODEL_CHANGED = "ecoself/model/changed"
 SERVICE_PREDICT = "ecoself/predict"
 SERVICE_STATUS = "ecoself/status"
+SERVICE_COMMAND = "ecoself/command"
+SERVICE_NEEDS = "ecoself/needs"
 
 f64 = ctypes.c_double
 u32 = ctypes.c_uint32
 u64 = ctypes.c_uint64
+i64 = ctypes.c_int64
 
 
 class _Payload(ctypes.Structure):
@@ -173,6 +176,43 @@ class DaemonStatus(_Payload):
         ("samples_buffered", u64),
         ("inputs", InputCounters),
         ("last_residuals", FitStats),
+        ("previous_model_version", u64),
+        ("candidate_model_version", u64),
+        ("alarms", u64),
+        ("last_alarm_delay_samples", u64),
+        ("camera_latency_ns", i64),
+        ("camera_latency_sigma_ns", f64),
+    ]
+
+
+class CommandRequest(_Payload):
+    _type_name_ = "ecoself::CommandRequest"
+    _fields_ = [("format_version", u32), ("command", u32), ("request_id", u64), ("expected_version", u64)]
+
+
+class CommandReply(_Payload):
+    _type_name_ = "ecoself::CommandReply"
+    _fields_ = [
+        ("format_version", u32),
+        ("status", u32),
+        ("request_id", u64),
+        ("active_model_version", u64),
+        ("candidate_model_version", u64),
+    ]
+
+
+class CalibrationNeeds(_Payload):
+    _type_name_ = "ecoself::CalibrationNeeds"
+    _fields_ = [
+        ("format_version", u32),
+        ("n_joints", u32),
+        ("home_needed", u32),
+        ("random_needed", u32),
+        ("arc_needed", u32 * MAX_JOINTS),
+        ("next_kind", u32),
+        ("next_joint", u32),
+        ("home_q", f64 * MAX_JOINTS),
+        ("next_q", f64 * MAX_JOINTS),
     ]
 
 
@@ -189,4 +229,7 @@ PAYLOADS = [
     PredictionReply,
     InputCounters,
     DaemonStatus,
+    CommandRequest,
+    CommandReply,
+    CalibrationNeeds,
 ]

@@ -19,14 +19,18 @@
 //!
 //! The layout is documented in `docs/io.md`.
 
+mod command;
 mod detections;
 mod model;
+mod needs;
 mod prediction;
 mod services;
 mod status;
 
+pub use command::{CommandKind, CommandReply, CommandRequest, CommandStatus};
 pub use detections::{CameraDetections, Marker};
 pub use model::{model_flags, BaseTransform, CameraParams, FitStats, JointParams, ModelSnapshot};
+pub use needs::{CalibrationNeeds, NextPose};
 pub use prediction::{PixelPrediction, PredictionReply, PredictionRequest, PredictionStatus};
 pub use services::service_names;
 pub use status::{DaemonState, DaemonStatus, InputCounters};
@@ -68,11 +72,14 @@ payloads!(
     PixelPrediction,
     PredictionReply,
     InputCounters,
-    DaemonStatus
+    DaemonStatus,
+    CommandRequest,
+    CommandReply,
+    CalibrationNeeds
 );
 
 /// Layout version carried in every payload; bump it on any layout change.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// Most revolute joints a kinematic chain may have.
 pub const MAX_JOINTS: usize = 16;
 /// Most cameras a model may have.

@@ -15,4 +15,9 @@ pub mod service_names {
     pub const PREDICT: &str = "ecoself/predict";
     /// Publish-subscribe of [`crate::DaemonStatus`] with history 1.
     pub const STATUS: &str = "ecoself/status";
+    /// Request-response: [`crate::CommandRequest`] → [`crate::CommandReply`] (approve,
+    /// rollback).
+    pub const COMMAND: &str = "ecoself/command";
+    /// Publish-subscribe of [`crate::CalibrationNeeds`] with history 1.
+    pub const NEEDS: &str = "ecoself/needs";
 }

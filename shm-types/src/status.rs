@@ -115,6 +115,19 @@ pub struct DaemonStatus {
     pub inputs: InputCounters,
     /// Residuals of recent samples against the active model.
     pub last_residuals: FitStats,
+    /// Version of the model a rollback returns to (0 when none).
+    pub previous_model_version: u64,
+    /// Version of the candidate waiting for `ecoself approve` (0 when none).
+    pub candidate_model_version: u64,
+    /// Drift alarms raised since start.
+    pub alarms: u64,
+    /// Samples from the estimated change point to the last alarm, both counted (0 before any
+    /// alarm): the detection delay.
+    pub last_alarm_delay_samples: u64,
+    /// Camera-to-encoder latency in use (ns, subtracted from capture times).
+    pub camera_latency_ns: i64,
+    /// Standard deviation of an estimated latency (ns); NaN when it is configured.
+    pub camera_latency_sigma_ns: f64,
 }
 
 impl DaemonStatus {
@@ -129,6 +142,12 @@ impl DaemonStatus {
             samples_buffered: 0,
             inputs: InputCounters::default(),
             last_residuals: FitStats::UNKNOWN,
+            previous_model_version: 0,
+            candidate_model_version: 0,
+            alarms: 0,
+            last_alarm_delay_samples: 0,
+            camera_latency_ns: 0,
+            camera_latency_sigma_ns: f64::NAN,
         }
     }
 }

@@ -124,7 +124,38 @@ fn layouts() -> Vec<Layout> {
                 samples_total,
                 samples_buffered,
                 inputs,
-                last_residuals
+                last_residuals,
+                previous_model_version,
+                candidate_model_version,
+                alarms,
+                last_alarm_delay_samples,
+                camera_latency_ns,
+                camera_latency_sigma_ns
+            ]
+        ),
+        layout!(
+            CommandRequest,
+            "ecoself_command_request",
+            [format_version, command, request_id, expected_version]
+        ),
+        layout!(
+            CommandReply,
+            "ecoself_command_reply",
+            [format_version, status, request_id, active_model_version, candidate_model_version]
+        ),
+        layout!(
+            CalibrationNeeds,
+            "ecoself_calibration_needs",
+            [
+                format_version,
+                n_joints,
+                home_needed,
+                random_needed,
+                arc_needed,
+                next_kind,
+                next_joint,
+                home_q,
+                next_q
             ]
         ),
     ]
@@ -156,6 +187,19 @@ fn constants() -> (IntConstants, StrConstants) {
         ("ECOSELF_STATE_DRIFT", DaemonState::Drift as u64),
         ("ECOSELF_STATE_ADAPTING", DaemonState::Adapting as u64),
         ("ECOSELF_STATE_PROMOTED", DaemonState::Promoted as u64),
+        ("ECOSELF_COMMAND_APPROVE", CommandKind::Approve as u64),
+        ("ECOSELF_COMMAND_ROLLBACK", CommandKind::Rollback as u64),
+        ("ECOSELF_COMMAND_OK", CommandStatus::Ok as u64),
+        ("ECOSELF_COMMAND_NO_CANDIDATE", CommandStatus::NoCandidate as u64),
+        ("ECOSELF_COMMAND_NO_PREVIOUS", CommandStatus::NoPrevious as u64),
+        ("ECOSELF_COMMAND_VERSION_MISMATCH", CommandStatus::VersionMismatch as u64),
+        ("ECOSELF_COMMAND_PERSIST_FAILED", CommandStatus::PersistFailed as u64),
+        ("ECOSELF_COMMAND_UNKNOWN_COMMAND", CommandStatus::UnknownCommand as u64),
+        ("ECOSELF_COMMAND_WRONG_FORMAT_VERSION", CommandStatus::WrongFormatVersion as u64),
+        ("ECOSELF_NEXT_POSE_NONE", NextPose::None as u64),
+        ("ECOSELF_NEXT_POSE_HOME", NextPose::Home as u64),
+        ("ECOSELF_NEXT_POSE_ARC", NextPose::Arc as u64),
+        ("ECOSELF_NEXT_POSE_ANYWHERE", NextPose::Anywhere as u64),
     ];
     let strings = vec![
         ("ECOSELF_SERVICE_DETECTIONS", service_names::DETECTIONS),
@@ -163,6 +207,8 @@ fn constants() -> (IntConstants, StrConstants) {
         ("ECOSELF_SERVICE_MODEL_CHANGED", service_names::MODEL_CHANGED),
         ("ECOSELF_SERVICE_PREDICT", service_names::PREDICT),
         ("ECOSELF_SERVICE_STATUS", service_names::STATUS),
+        ("ECOSELF_SERVICE_COMMAND", service_names::COMMAND),
+        ("ECOSELF_SERVICE_NEEDS", service_names::NEEDS),
     ];
     (ints, strings)
 }

@@ -30,6 +30,9 @@ fn rust_payloads() -> Vec<(&'static str, usize)> {
         PredictionReply => "ecoself::PredictionReply",
         InputCounters => "ecoself::InputCounters",
         DaemonStatus => "ecoself::DaemonStatus",
+        CommandRequest => "ecoself::CommandRequest",
+        CommandReply => "ecoself::CommandReply",
+        CalibrationNeeds => "ecoself::CalibrationNeeds",
     )
 }
 

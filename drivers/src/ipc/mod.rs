@@ -1,4 +1,5 @@
-//! iceoryx2 input and output: detections in, model / status / predictions out.
+//! iceoryx2 input and output: detections and operator commands in, model / status / needs /
+//! predictions out.
 //!
 //! Every service is opened through one function in `services.rs`, so creators and openers
 //! always agree on its settings. Publishers of "latest value" services (model, status) keep
@@ -6,12 +7,15 @@
 //! that delivery happens when the publisher runs `update_connections()`, which the owner
 //! does on every loop tick ([`LatestPublisher::tick`]).
 
+mod command;
 mod config;
 mod detections;
 mod latest;
 mod predict;
+mod request;
 mod services;
 
+pub use command::{CommandClient, CommandOutcome, CommandServer};
 pub use config::{IpcConfig, IpcError, IpcNode};
 pub use detections::{
     DetectionPublisher, DetectionRejection, DetectionSubscriber, DetectionValidator, ImageSize,

@@ -2,7 +2,7 @@
 
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
-use shm_types::{service_names, CameraDetections, PredictionReply, PredictionRequest};
+use shm_types::{service_names, CameraDetections};
 
 use super::config::{ipc_err, IpcError, IpcNode};
 
@@ -56,16 +56,20 @@ pub(crate) fn model_changed(node: &IpcNode) -> Result<event::PortFactory<ipc::Se
         .map_err(ipc_err(format!("open service {}", service_names::MODEL_CHANGED)))
 }
 
-/// Prediction queries.
-pub(crate) fn predict(
+/// A request-response service (predictions, commands): one server (the daemon), any client.
+pub(crate) fn request_response<Req, Resp>(
     node: &IpcNode,
-) -> Result<request_response::PortFactory<ipc::Service, PredictionRequest, (), PredictionReply, ()>, IpcError>
+    service: &str,
+) -> Result<request_response::PortFactory<ipc::Service, Req, (), Resp, ()>, IpcError>
+where
+    Req: ZeroCopySend + std::fmt::Debug + 'static,
+    Resp: ZeroCopySend + std::fmt::Debug + 'static,
 {
     node.node
-        .service_builder(&name(service_names::PREDICT)?)
-        .request_response::<PredictionRequest, PredictionReply>()
+        .service_builder(&name(service)?)
+        .request_response::<Req, Resp>()
         .max_clients(16)
         .max_servers(1)
         .open_or_create()
-        .map_err(ipc_err(format!("open service {}", service_names::PREDICT)))
+        .map_err(ipc_err(format!("open service {service}")))
 }
