@@ -148,6 +148,9 @@ pub struct StageReport {
     pub final_rms: f64,
     pub iterations: usize,
     pub termination: Termination,
+    /// Parameters this stage held at their starting values because its data could not
+    /// determine them (adaptation only; see [`adapt`]).
+    pub held: Vec<String>,
 }
 
 /// A fitted model, its uncertainty and how it was obtained.
@@ -231,41 +234,74 @@ pub fn adapt(
         .filter_map(|s| s.point.map(|point| PointObservation { q: s.q.clone(), point }))
         .collect();
     let (readings, pixel_data) = pixel_observations(samples);
+    let names = model.parameter_names();
     let mut stages = Vec::new();
-    let cov;
+    let (cov, final_pins);
     if !tracked.is_empty() {
         let cdim = model.chain.dim();
-        let (chain, stage, _) =
-            refine_points(&model.chain, &tracked, &only_tool[..cdim], opts.loss_3d, "tool")?;
+        let (chain, stage, _, _) = holding_unidentifiable(&only_tool[..cdim], &names, |pins| {
+            refine_points(&model.chain, &tracked, pins, opts.loss_3d, "tool")
+        })?;
         model.chain = chain;
         stages.push(stage);
         let chain_prior = prior.as_ref().map(|s| s.columns(0, cdim).into_owned());
-        let (chain, stage, report) =
-            refine_points_with_prior(&model.chain, &tracked, &pinned[..cdim], opts.loss_3d, chain_prior)?;
+        let (chain, stage, report, pins) = holding_unidentifiable(&pinned[..cdim], &names, |pins| {
+            refine_points_with_prior(&model.chain, &tracked, pins, opts.loss_3d, chain_prior.clone())
+        })?;
         model.chain = chain;
         stages.push(stage);
         cov = report.full_covariance(cdim).map(|c| embed(&c, model.dim()));
+        final_pins = pins.into_iter().chain(pinned[cdim..].iter().copied()).collect();
     } else if !pixel_data.is_empty() && !model.cameras.is_empty() {
-        let (m, stage, _) =
-            refine_pixels(&model, &readings, &pixel_data, &only_tool, opts.loss_2d, None, "tool")?;
+        let (m, stage, _, _) = holding_unidentifiable(&only_tool, &names, |pins| {
+            refine_pixels(&model, &readings, &pixel_data, pins, opts.loss_2d, None, "tool")
+        })?;
         model = m;
         stages.push(stage);
-        let (m, stage, report) = refine_pixels(
-            &model,
-            &readings,
-            &pixel_data,
-            &pinned,
-            opts.loss_2d,
-            prior,
-            "all parameters (with prior)",
-        )?;
+        let (m, stage, report, pins) = holding_unidentifiable(&pinned, &names, |pins| {
+            let all = "all parameters (with prior)";
+            refine_pixels(&model, &readings, &pixel_data, pins, opts.loss_2d, prior.clone(), all)
+        })?;
         model = m;
         stages.push(stage);
         cov = report.full_covariance(model.dim());
+        final_pins = pins;
     } else {
         return Err(CalibError::NoPoints);
     }
-    Ok(Calibration { model, stages, covariance: cov, pinned })
+    Ok(Calibration { model, stages, covariance: cov, pinned: final_pins })
+}
+
+/// Runs an adaptation stage with `pinned`; while the stage finds a parameter its data cannot
+/// determine, holds that parameter at its starting value (the earlier model's, the best
+/// there is) and runs again, recording it in the stage's `held`. A tool gripped along the
+/// wrist axis, for example, makes the last joint's offset invisible; refusing the whole
+/// adaptation for it would leave the robot with a model that ignores the tool.
+fn holding_unidentifiable<X>(
+    pinned: &[bool],
+    names: &[String],
+    mut stage: impl FnMut(&[bool]) -> Result<(X, StageReport, Report), CalibError>,
+) -> Result<(X, StageReport, Report, Vec<bool>), CalibError> {
+    let mut pins = pinned.to_vec();
+    let mut held = Vec::new();
+    loop {
+        match stage(&pins) {
+            Ok((x, mut report, lm)) => {
+                report.held = held;
+                return Ok((x, report, lm, pins));
+            }
+            Err(CalibError::Unidentifiable { stage, parameters, reason }) => {
+                match parameters.first().and_then(|p| names.iter().position(|n| n == p)) {
+                    Some(i) if !pins[i] => {
+                        pins[i] = true;
+                        held.push(names[i].clone());
+                    }
+                    _ => return Err(CalibError::Unidentifiable { stage, parameters, reason }),
+                }
+            }
+            Err(e) => return Err(e),
+        }
+    }
 }
 
 /// LM of the chain against 3D points.
@@ -361,6 +397,7 @@ fn run_stage<P: Problem>(
         final_rms: rms(&r),
         iterations: report.iterations,
         termination: report.termination,
+        held: Vec::new(),
     };
     Ok((problem, st, report))
 }

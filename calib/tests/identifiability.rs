@@ -124,3 +124,51 @@ fn an_arc_that_moves_another_joint_names_the_sample() {
         other => panic!("expected the sample to be named, got {other:?}"),
     }
 }
+
+#[test]
+fn a_tool_is_learnt_with_what_the_new_data_cannot_separate_held_at_the_earlier_value() {
+    // With the last twist at 90°, turning the last joint's encoder offset moves the
+    // end-effector exactly as the tool's x and z do together: the tool samples cannot tell
+    // them apart. The adaptation holds one of them at the earlier model's value and learns
+    // the tool, rather than refusing the whole adaptation.
+    let mut rig = stereo_rig();
+    rig.noise = Noise::realistic();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut train = rig.cpa(&mut rng, 10, false);
+    train.extend(rig.random(&mut rng, 60));
+    let mut cal = calibrate(&train.samples, 4, Some(&rig.cameras), &Options::default()).unwrap();
+    // The arm and the earlier model get the twist exactly (a calibration estimates it only
+    // to within its noise, and a near dependence is for the prior and the damping to
+    // handle). The earlier model is then a few pixels off the arm itself, its errors in the
+    // last link now pointing elsewhere.
+    let twist = std::f64::consts::FRAC_PI_2;
+    rig.robot.chain.joints[3].alpha = twist;
+    cal.model.chain.joints[3].alpha = twist;
+    let tooled = Rig { robot: rig.robot.with_tool(sim::robots::tool_offset(100.0)), ..rig.clone() };
+    let new = tooled.random(&mut rng, 30);
+    let adapted =
+        calib::pipeline::adapt(&cal.model, cal.covariance.as_ref(), &new.samples, &Options::default())
+            .expect("adapts despite what the data cannot separate");
+    let names = cal.model.parameter_names();
+    let held: Vec<&String> = adapted.stages.iter().flat_map(|s| &s.held).collect();
+    assert!(!held.is_empty(), "{:?}", adapted.stages);
+    for p in &held {
+        assert!(["joint4.offset", "tool.x", "tool.z"].contains(&p.as_str()), "{p} held");
+        let i = names.iter().position(|n| n == *p).unwrap();
+        let value = |m: &calib::model::Model| match p.as_str() {
+            "joint4.offset" => m.chain.joints[3].offset,
+            "tool.x" => m.chain.tool.x,
+            _ => m.chain.tool.z,
+        };
+        assert_eq!(value(&adapted.model), value(&cal.model), "{p} keeps its earlier value");
+        assert!(adapted.pinned[i], "{p} is reported pinned");
+    }
+    // The grip costs nothing: with the tool the adapted model predicts at least as well as
+    // the earlier model did without it.
+    let errors = |m, test| sim::experiments::Errors::of(m, test).px().mean;
+    let (with_tool, without) = (tooled.random(&mut rng, 50), rig.random(&mut rng, 50));
+    let (before, after, earlier) =
+        (errors(&cal.model, &with_tool), errors(&adapted.model, &with_tool), errors(&cal.model, &without));
+    println!("tool: {before:.2} px before, {after:.3} px adapted; earlier model without it {earlier:.3} px");
+    assert!(after <= earlier, "the tool is learnt: {after} px vs {earlier} px without it");
+}
