@@ -59,11 +59,12 @@ daemon_vcan_bin=$(cargo test -p ecoself-tests --features vcan --test daemon_vcan
   | grep -o '"executable":"[^"]*"' | cut -d'"' -f4 | grep '/daemon_vcan-' | tail -1)
 [[ -x "$daemon_vcan_bin" ]] || { echo "daemon vcan test binary not found" >&2; exit 1; }
 
-cargo build -p sim --features publish --bin ecoself-sim-can
+cargo build -p sim --features publish --bin ecoself-sim-can --bin ecoself-sim-detections
 
 step "SocketCAN tests (vm/run-tests.sh)"
-bash vm/run-tests.sh --with target/debug/ecoself-sim-can "$vcan_bin --test-threads=1" \
-  "$daemon_vcan_bin --nocapture"
+# One test at a time: the daemon tests run in real time on the VM's two emulated CPUs.
+bash vm/run-tests.sh --with target/debug/ecoself-sim-can --with target/debug/ecoself-sim-detections \
+  "$vcan_bin --test-threads=1" "$daemon_vcan_bin --test-threads=1 --nocapture"
 
 # --- fuzzing -----------------------------------------------------------------------------
 step "fuzz the CAN decoder and config (drivers/fuzz/run.sh)"

@@ -146,12 +146,17 @@ impl Default for DriftConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PromotionConfig {
-    /// Samples after the change point the adaptation trains on.
+    /// Samples after the change point the adaptation trains on. 20, not fewer: a camera at
+    /// 60 Hz takes 3–4 samples at each pose an arm rests at, so 12 samples are only 3–4
+    /// poses, and the adapted model then predicted up to 2.6× worse than the same adaptation
+    /// started from the truth (8 seeds; 20 samples: at most 1.10×). With 6 held out and the
+    /// alarm within 10, promotion still comes within 30 samples of the change.
     pub train_samples: usize,
     /// Most recent samples after those, held out to judge the candidate.
     pub holdout_samples: usize,
-    /// Held-out RMS (px) of the candidate may be at most this multiple of its training RMS
-    /// (larger means it fits the training samples but not the robot: inconsistent).
+    /// Held-out median pixel error of the candidate may be at most this multiple of its
+    /// training one (larger means it fits the training samples but not the robot:
+    /// inconsistent).
     pub max_holdout_ratio: f64,
     /// Hold a passing candidate for a human (`ecoself approve`) instead of promoting it.
     pub require_approval: bool,
@@ -159,7 +164,7 @@ pub struct PromotionConfig {
 
 impl Default for PromotionConfig {
     fn default() -> Self {
-        Self { train_samples: 12, holdout_samples: 6, max_holdout_ratio: 3.0, require_approval: false }
+        Self { train_samples: 20, holdout_samples: 6, max_holdout_ratio: 3.0, require_approval: false }
     }
 }
 

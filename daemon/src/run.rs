@@ -177,7 +177,9 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         st.last_residuals = FitStats { rms_px: s.recent_rms_px(), ..FitStats::UNKNOWN };
         st.previous_model_version = s.previous().map_or(0, |m| m.version);
         st.candidate_model_version = s.candidate().map_or(0, |m| m.version);
-        (st.alarms, st.last_alarm_delay_samples) = s.alarms();
+        let alarms = s.alarms();
+        (st.alarms, st.last_alarm_seq, st.last_alarm_delay_samples) =
+            (alarms.count, alarms.last_seq, alarms.last_delay);
         st.camera_latency_ns = self.aligner.latency_ns();
         st
     }

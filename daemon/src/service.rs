@@ -31,6 +31,8 @@ const TICK: Duration = Duration::from_millis(5);
 const STATUS_EVERY: Duration = Duration::from_millis(100);
 /// Detections may lead the host clock by this much.
 const MAX_FUTURE_NS: u64 = 50_000_000;
+/// How often the resources of crashed peers (cameras, controllers) are removed.
+const DEAD_NODE_SWEEP: Duration = Duration::from_secs(1);
 /// On SIGTERM an estimation in flight gets this long to finish.
 const DRAIN_GRACE: Duration = Duration::from_secs(5);
 
@@ -151,6 +153,7 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     notify(&[NotifyState::Ready, NotifyState::Status(&format!("{:?}", l.supervisor().state()))]);
     tracing::info!(state = ?l.supervisor().state(), watchdog, "ecoselfd ready");
     let mut last_status = Instant::now() - STATUS_EVERY;
+    let mut last_sweep = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         let events = l.paced_tick(TICK)?;
         if events.iter().any(|e| matches!(e, Event::Activated { .. })) {
@@ -185,6 +188,13 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
             }
             if watchdog {
                 notify(&[NotifyState::Watchdog]);
+            }
+        }
+        if last_sweep.elapsed() >= DEAD_NODE_SWEEP {
+            last_sweep = Instant::now();
+            let removed = node.cleanup_dead_nodes();
+            if removed > 0 {
+                tracing::warn!(removed, "removed the iceoryx2 resources of crashed peer processes");
             }
         }
     }

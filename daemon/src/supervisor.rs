@@ -64,6 +64,17 @@ impl Fitted {
     }
 }
 
+/// Drift alarms since start.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Alarms {
+    pub count: u64,
+    /// Sequence number of the sample that raised the last alarm.
+    pub last_seq: u64,
+    /// Detection delay of the last alarm: samples from the estimated change point to the
+    /// alarm, both counted (0 before any alarm).
+    pub last_delay: u64,
+}
+
 /// A model with its place in the version history.
 #[derive(Clone, Debug)]
 pub struct Versioned {
@@ -142,10 +153,11 @@ pub struct Supervisor {
     fed: VecDeque<(u64, f64)>,
     fed_base: u64,
     change_seq: u64,
-    alarms: u64,
-    last_alarm_delay: u64,
+    alarms: Alarms,
     attempts: usize,
     holdout: Vec<Sample>,
+    /// What the adaptation in flight trains on, for the gate's consistency check.
+    training: Vec<Sample>,
     calibrate_after: u64,
     /// What the job in flight is fitted on.
     job_fitted: Fitted,
@@ -203,10 +215,10 @@ impl Supervisor {
             fed: VecDeque::new(),
             fed_base: 0,
             change_seq: 0,
-            alarms: 0,
-            last_alarm_delay: 0,
+            alarms: Alarms::default(),
             attempts: 0,
             holdout: Vec::new(),
+            training: Vec::new(),
             calibrate_after: 0,
             job_fitted: Fitted::default(),
             since_persist: 0,
@@ -318,10 +330,9 @@ impl Supervisor {
         self.needs().next_pose(home, &visited, &ranges, c.arc_samples)
     }
 
-    /// Drift alarms since start, and the detection delay of the last one (samples from the
-    /// estimated change point to the alarm, both counted; 0 before any alarm).
-    pub fn alarms(&self) -> (u64, u64) {
-        (self.alarms, self.last_alarm_delay)
+    /// Drift alarms since start.
+    pub fn alarms(&self) -> Alarms {
+        self.alarms
     }
 
     /// RMS pixel error of the recent samples against the active model (NaN before any).
@@ -484,8 +495,8 @@ impl Supervisor {
             let change_seq =
                 run.clone().find(|(_, z)| *z >= clip).or(run.clone().next()).map_or(seq, |&(s, _)| s);
             self.change_seq = change_seq;
-            self.alarms += 1;
-            self.last_alarm_delay = seq - change_seq + 1;
+            self.alarms =
+                Alarms { count: self.alarms.count + 1, last_seq: seq, last_delay: seq - change_seq + 1 };
             self.attempts = 0;
             self.events.push(Event::Alarm { seq, change_seq });
             self.transition(
@@ -510,6 +521,7 @@ impl Supervisor {
         let samples: Vec<Sample> = train.iter().map(|e| e.sample.clone()).collect();
         self.job_fitted = Fitted::of(train);
         self.holdout = holdout.iter().map(|e| e.sample.clone()).collect();
+        self.training = samples.clone();
         let active = self.active.as_ref().expect("drift implies an active model");
         let job = Job::Adapt {
             model: Box::new(active.calibration.model.clone()),
@@ -564,23 +576,24 @@ impl Supervisor {
     }
 
     /// The promotion gate: the candidate must predict the held-out recent samples better than
-    /// the active model, and about as well as it fits its own training samples.
+    /// the active model, and about as well as it fits its own training samples (median
+    /// pixel errors, see [`median_pixel_error`]).
     fn gate(&mut self, cal: Calibration, seconds: f64) -> Result<(), PersistError> {
         let active = self.active.as_ref().expect("adapting implies an active model");
-        let cand = pixel_rms(&cal.model, &self.holdout);
-        let act = pixel_rms(&active.calibration.model, &self.holdout);
-        let train = cal.stages.last().map_or(f64::NAN, |s| s.final_rms);
+        let cand = median_pixel_error(&cal.model, &self.holdout);
+        let act = median_pixel_error(&active.calibration.model, &self.holdout);
+        let train = median_pixel_error(&cal.model, &self.training);
         let sigma = self.config.calibration.pixel_sigma_px;
         let ratio = self.config.promotion.max_holdout_ratio;
         if !(cand.is_finite() && cand < act) {
             self.reject(format!(
-                "candidate predicts the held-out samples no better: {cand:.2} px vs active {act:.2} px"
+                "candidate predicts the held-out samples no better: median {cand:.2} px vs active {act:.2} px"
             ));
             return Ok(());
         }
         if !(train.is_finite() && cand <= ratio * train.max(sigma)) {
             self.reject(format!(
-                "candidate is inconsistent: held-out {cand:.2} px vs training {train:.2} px"
+                "candidate is inconsistent: held-out median {cand:.2} px vs training {train:.2} px"
             ));
             return Ok(());
         }
@@ -588,7 +601,16 @@ impl Supervisor {
         let parent = active.version;
         let c =
             Versioned { calibration: cal, version: self.last_version, parent, fitted: Some(self.job_fitted) };
-        let why = format!("held-out {cand:.2} px vs active {act:.2} px, fitted in {seconds:.2} s");
+        let mut held: Vec<&str> =
+            c.calibration.stages.iter().flat_map(|s| s.held.iter().map(String::as_str)).collect();
+        held.dedup();
+        let mut why = format!("held-out median {cand:.2} px vs active {act:.2} px, fitted in {seconds:.2} s");
+        if !held.is_empty() {
+            why += &format!(
+                "; kept from the active model (not determined by the new samples): {}",
+                held.join(", ")
+            );
+        }
         if self.config.promotion.require_approval {
             self.store.write_model(Slot::Candidate, &c.calibration, c.version, parent)?;
             self.events.push(Event::CandidateHeld { version: c.version });
@@ -640,19 +662,33 @@ impl Supervisor {
         self.fed_base = 0;
         self.residuals.clear();
         self.holdout.clear();
+        self.training.clear();
     }
 }
 
-/// RMS pixel error of `model` over `samples` (NaN when nothing is visible).
-pub fn pixel_rms(model: &Model, samples: &[Sample]) -> f64 {
-    let (mut sum, mut n) = (0.0, 0usize);
-    for s in samples {
-        for (p, o) in model.predict_pixels(&s.q).iter().zip(&s.pixels) {
-            if let (Some(p), Some(o)) = (p, o) {
-                sum += (p - o).norm_squared();
-                n += 1;
-            }
-        }
+/// Median pixel error of `model` over `samples` (NaN when nothing is visible). The gate's
+/// statistic: robust to the odd gross detection error, which in an RMS over the few held-out
+/// samples would reject a good candidate (6 samples, 12 pixels: one 25 px outlier makes the
+/// RMS 7 px) or let a bad one through.
+pub fn median_pixel_error(model: &Model, samples: &[Sample]) -> f64 {
+    let mut e: Vec<f64> = samples
+        .iter()
+        .flat_map(|s| {
+            model
+                .predict_pixels(&s.q)
+                .into_iter()
+                .zip(&s.pixels)
+                .filter_map(|(p, o)| Some((p? - (*o)?).norm()))
+        })
+        .collect();
+    if e.is_empty() {
+        return f64::NAN;
     }
-    (sum / n as f64).sqrt()
+    e.sort_by(f64::total_cmp);
+    let n = e.len();
+    if n % 2 == 1 {
+        e[n / 2]
+    } else {
+        0.5 * (e[n / 2 - 1] + e[n / 2])
+    }
 }

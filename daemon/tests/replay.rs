@@ -82,12 +82,6 @@ impl Replay {
     }
 }
 
-fn errors(model: &Model, test: &sim::sampling::Dataset) -> Errors {
-    let mut e = Errors::default();
-    e.add(model, test);
-    e
-}
-
 /// Calibrates from scratch on seed `seed`'s stereo training set; returns the replay and the
 /// test set.
 fn calibrated(tag: &str, seed: u64, extra: &str) -> (Replay, sim::sampling::Dataset, Config) {
@@ -113,18 +107,10 @@ fn calibrates_from_scratch_within_the_oracle() {
     let truth: Vec<_> = train.samples.iter().map(|s| s.tag).collect();
     assert_eq!(tags, truth);
     assert!(matches!(r.sup.state(), State::Calibrated));
-    let ours = errors(&r.sup.active().unwrap().calibration.model, &test);
+    let ours = Errors::of(&r.sup.active().unwrap().calibration.model, &test);
     let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
-    let oracle = errors(&oracle_full_prior(&rig.robot, &cams, &train.samples, &opts), &test);
-    println!(
-        "from scratch: {:.3} px {:.3} mm; oracle {:.3} px {:.3} mm",
-        ours.px().mean,
-        ours.mm().mean,
-        oracle.px().mean,
-        oracle.mm().mean
-    );
-    assert!(ours.px().mean <= 1.2 * oracle.px().mean, "{} vs {}", ours.px(), oracle.px());
-    assert!(ours.mm().mean <= 1.2 * oracle.mm().mean, "{} vs {}", ours.mm(), oracle.mm());
+    let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cams, &train.samples, &opts), &test);
+    ours.assert_within(&oracle, 1.2, "from scratch");
     std::fs::remove_dir_all(&config.state_dir).unwrap();
 }
 
@@ -173,18 +159,10 @@ fn a_controller_that_drives_the_requested_poses_gets_a_calibration_as_good_as_th
         .collect();
     assert_eq!(per_joint, vec![10; 4]);
     let test = rig.random(&mut rng, 100);
-    let ours = errors(&r.sup.active().unwrap().calibration.model, &test);
+    let ours = Errors::of(&r.sup.active().unwrap().calibration.model, &test);
     let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
-    let oracle = errors(&oracle_full_prior(&rig.robot, &cams, &r.fed, &opts), &test);
-    println!(
-        "driven: {:.3} px {:.3} mm; oracle {:.3} px {:.3} mm",
-        ours.px().mean,
-        ours.mm().mean,
-        oracle.px().mean,
-        oracle.mm().mean
-    );
-    assert!(ours.px().mean <= 1.2 * oracle.px().mean, "{} vs {}", ours.px(), oracle.px());
-    assert!(ours.mm().mean <= 1.2 * oracle.mm().mean, "{} vs {}", ours.mm(), oracle.mm());
+    let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cams, &r.fed, &opts), &test);
+    ours.assert_within(&oracle, 1.2, "driven");
     std::fs::remove_dir_all(&config.state_dir).unwrap();
 }
 
@@ -212,8 +190,11 @@ fn a_tool_grip_is_detected_adapted_and_promoted() {
     assert!(promoted_at - grip <= 30, "promoted after {} samples", promoted_at - grip);
     // The published delay counts from the estimated change point: the grip (or within a
     // sample or two of it, whose pixels happen to agree with either robot).
-    let (alarms, delay) = r.sup.alarms();
-    assert_eq!(alarms, 1);
+    let alarms = r.sup.alarms();
+    let delay = alarms.last_delay;
+    assert_eq!(alarms.count, 1);
+    // Sequence numbers count from 0: sample k (1-based count k) has seq k − 1.
+    assert_eq!(alarms.last_seq + 1, *alarm_at as u64);
     assert!(
         delay.abs_diff((alarm_at - grip + 1) as u64) <= 2,
         "delay {delay}, alarm at +{}",
@@ -230,9 +211,9 @@ fn a_tool_grip_is_detected_adapted_and_promoted() {
     let v1 = r.sup.previous().unwrap().calibration.clone();
     let oracle = pipeline::adapt(&truth, v1.covariance.as_ref(), used, &Options::default()).unwrap();
     let test = tooled.random(&mut rng, 100);
-    let ours = errors(&active.calibration.model, &test);
-    let best = errors(&oracle.model, &test);
-    let before = errors(&v1.model, &test);
+    let ours = Errors::of(&active.calibration.model, &test);
+    let best = Errors::of(&oracle.model, &test);
+    let before = Errors::of(&v1.model, &test);
     println!(
         "tool: before {:.2} px, adapted {:.3} px {:.3} mm, oracle {:.3} px {:.3} mm ({} samples)",
         before.px().mean,
@@ -249,7 +230,7 @@ fn a_tool_grip_is_detected_adapted_and_promoted() {
     // must not cost is the model: the adapted model with the tool stays within twice model
     // 1's 3D error without it (measured 1.9× with chessboard-calibrated cameras, where
     // model 1 is good to about 1.3 mm).
-    let bare = errors(&v1.model, &rig.random(&mut rng, 100));
+    let bare = Errors::of(&v1.model, &rig.random(&mut rng, 100));
     println!("3D: model 1 without the tool {:.3} mm", bare.mm().mean);
     assert!(ours.mm().mean <= 2.0 * bare.mm().mean, "{} vs {}", ours.mm(), bare.mm());
     std::fs::remove_dir_all(&config.state_dir).unwrap();

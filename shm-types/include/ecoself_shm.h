@@ -228,6 +228,7 @@ typedef struct ecoself_daemon_status {
     uint64_t previous_model_version;
     uint64_t candidate_model_version;
     uint64_t alarms;
+    uint64_t last_alarm_seq;
     uint64_t last_alarm_delay_samples;
     int64_t camera_latency_ns;
     double camera_latency_sigma_ns; /* NaN when configured, not estimated */

@@ -179,6 +179,7 @@ class DaemonStatus(_Payload):
         ("previous_model_version", u64),
         ("candidate_model_version", u64),
         ("alarms", u64),
+        ("last_alarm_seq", u64),
         ("last_alarm_delay_samples", u64),
         ("camera_latency_ns", i64),
         ("camera_latency_sigma_ns", f64),

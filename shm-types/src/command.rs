@@ -6,20 +6,13 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::FORMAT_VERSION;
 
-/// What a [`CommandRequest`] asks for.
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CommandKind {
-    /// Promote the candidate held for approval (`promotion.require_approval`).
-    Approve = 1,
-    /// Make the previous model active again (as a new version).
-    Rollback = 2,
-}
-
-impl CommandKind {
-    /// Decodes a raw command code; `None` for codes this library does not know.
-    pub fn from_code(code: u32) -> Option<Self> {
-        [Self::Approve, Self::Rollback].into_iter().find(|c| *c as u32 == code)
+code_enum! {
+    /// What a [`CommandRequest`] asks for.
+    pub enum CommandKind {
+        /// Promote the candidate held for approval (`promotion.require_approval`).
+        Approve = 1,
+        /// Make the previous model active again (as a new version).
+        Rollback = 2,
     }
 }
 
@@ -45,40 +38,23 @@ impl CommandRequest {
     }
 }
 
-/// Outcome of a command, [`CommandReply::status`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CommandStatus {
-    /// Done: `active_model_version` is the model now active and published.
-    Ok = 0,
-    /// Approve: no candidate is waiting.
-    NoCandidate = 1,
-    /// Rollback: there is no previous model.
-    NoPrevious = 2,
-    /// The candidate (approve) or active model (rollback) is not `expected_version`.
-    VersionMismatch = 3,
-    /// The daemon could not write the state directory; nothing changed.
-    PersistFailed = 4,
-    /// The `command` code is not a [`CommandKind`].
-    UnknownCommand = 5,
-    /// The request's `format_version` is not [`FORMAT_VERSION`].
-    WrongFormatVersion = 6,
-}
-
-impl CommandStatus {
-    /// Decodes a raw status code; `None` for codes this library does not know.
-    pub fn from_code(code: u32) -> Option<Self> {
-        [
-            Self::Ok,
-            Self::NoCandidate,
-            Self::NoPrevious,
-            Self::VersionMismatch,
-            Self::PersistFailed,
-            Self::UnknownCommand,
-            Self::WrongFormatVersion,
-        ]
-        .into_iter()
-        .find(|s| *s as u32 == code)
+code_enum! {
+    /// Outcome of a command, [`CommandReply::status`].
+    pub enum CommandStatus {
+        /// Done: `active_model_version` is the model now active and published.
+        Ok = 0,
+        /// Approve: no candidate is waiting.
+        NoCandidate = 1,
+        /// Rollback: there is no previous model.
+        NoPrevious = 2,
+        /// The candidate (approve) or active model (rollback) is not `expected_version`.
+        VersionMismatch = 3,
+        /// The daemon could not write the state directory; nothing changed.
+        PersistFailed = 4,
+        /// The `command` code is not a [`CommandKind`].
+        UnknownCommand = 5,
+        /// The request's `format_version` is not [`FORMAT_VERSION`].
+        WrongFormatVersion = 6,
     }
 }
 

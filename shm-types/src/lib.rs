@@ -19,6 +19,26 @@
 //!
 //! The layout is documented in `docs/io.md`.
 
+/// A `#[repr(u32)]` code enum and its `from_code`: the one list of its variants, so decoding
+/// cannot forget one.
+macro_rules! code_enum {
+    ($(#[$m:meta])* pub enum $name:ident { $($(#[$vm:meta])* $v:ident = $n:literal,)+ }) => {
+        $(#[$m])*
+        #[repr(u32)]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        pub enum $name {
+            $($(#[$vm])* $v = $n,)+
+        }
+
+        impl $name {
+            /// Decodes a raw code; `None` for codes this library does not know.
+            pub fn from_code(code: u32) -> Option<Self> {
+                [$(Self::$v),+].into_iter().find(|s| *s as u32 == code)
+            }
+        }
+    };
+}
+
 mod command;
 mod detections;
 mod model;

@@ -7,25 +7,18 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::{FORMAT_VERSION, MAX_JOINTS};
 
-/// What [`CalibrationNeeds::next_q`] is.
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum NextPose {
-    /// Nothing more is needed (calibrated, or calibrating now).
-    None = 0,
-    /// Drive to the home pose (`next_q`; NaN entries: any reading, the first still pose
-    /// becomes home).
-    Home = 1,
-    /// Drive joint `next_joint` alone to `next_q` (every other joint at home).
-    Arc = 2,
-    /// Any pose away from home, several joints moved (`next_q` is NaN).
-    Anywhere = 3,
-}
-
-impl NextPose {
-    /// Decodes a raw code; `None` for codes this library does not know.
-    pub fn from_code(code: u32) -> Option<Self> {
-        [Self::None, Self::Home, Self::Arc, Self::Anywhere].into_iter().find(|s| *s as u32 == code)
+code_enum! {
+    /// What [`CalibrationNeeds::next_q`] is.
+    pub enum NextPose {
+        /// Nothing more is needed (calibrated, or calibrating now).
+        None = 0,
+        /// Drive to the home pose (`next_q`; NaN entries: any reading, the first still pose
+        /// becomes home).
+        Home = 1,
+        /// Drive joint `next_joint` alone to `next_q` (every other joint at home).
+        Arc = 2,
+        /// Any pose away from home, several joints moved (`next_q` is NaN).
+        Anywhere = 3,
     }
 }
 

@@ -30,28 +30,19 @@ impl PredictionRequest {
     }
 }
 
-/// Outcome of a prediction query, [`PredictionReply::status`].
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PredictionStatus {
-    /// The reply's geometry is valid.
-    Ok = 0,
-    /// The daemon has no calibrated model yet.
-    NoModel = 1,
-    /// `n_joints` differs from the model's joint count.
-    WrongJointCount = 2,
-    /// A reading is NaN or infinite.
-    NonFiniteInput = 3,
-    /// The request's `format_version` is not [`FORMAT_VERSION`].
-    WrongFormatVersion = 4,
-}
-
-impl PredictionStatus {
-    /// Decodes a raw status code; `None` for codes this library does not know.
-    pub fn from_code(code: u32) -> Option<Self> {
-        [Self::Ok, Self::NoModel, Self::WrongJointCount, Self::NonFiniteInput, Self::WrongFormatVersion]
-            .into_iter()
-            .find(|s| *s as u32 == code)
+code_enum! {
+    /// Outcome of a prediction query, [`PredictionReply::status`].
+    pub enum PredictionStatus {
+        /// The reply's geometry is valid.
+        Ok = 0,
+        /// The daemon has no calibrated model yet.
+        NoModel = 1,
+        /// `n_joints` differs from the model's joint count.
+        WrongJointCount = 2,
+        /// A reading is NaN or infinite.
+        NonFiniteInput = 3,
+        /// The request's `format_version` is not [`FORMAT_VERSION`].
+        WrongFormatVersion = 4,
     }
 }
 

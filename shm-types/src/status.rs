@@ -4,40 +4,23 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::{FitStats, FORMAT_VERSION};
 
-/// The daemon's state machine (see `docs/architecture.md`).
-#[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DaemonState {
-    /// No model and no samples yet.
-    Uninitialised = 0,
-    /// Gathering samples for a first calibration.
-    Collecting = 1,
-    /// A model was fitted and published.
-    Calibrated = 2,
-    /// Checking new samples against the active model.
-    Monitoring = 3,
-    /// Residuals have drifted away from the active model.
-    Drift = 4,
-    /// Re-estimating after drift.
-    Adapting = 5,
-    /// A re-estimated model has just been promoted to active.
-    Promoted = 6,
-}
-
-impl DaemonState {
-    /// Decodes a raw state code; `None` for codes this library does not know.
-    pub fn from_code(code: u32) -> Option<Self> {
-        [
-            Self::Uninitialised,
-            Self::Collecting,
-            Self::Calibrated,
-            Self::Monitoring,
-            Self::Drift,
-            Self::Adapting,
-            Self::Promoted,
-        ]
-        .into_iter()
-        .find(|s| *s as u32 == code)
+code_enum! {
+    /// The daemon's state machine (see `docs/architecture.md`).
+    pub enum DaemonState {
+        /// No model and no samples yet.
+        Uninitialised = 0,
+        /// Gathering samples for a first calibration.
+        Collecting = 1,
+        /// A model was fitted and published.
+        Calibrated = 2,
+        /// Checking new samples against the active model.
+        Monitoring = 3,
+        /// Residuals have drifted away from the active model.
+        Drift = 4,
+        /// Re-estimating after drift.
+        Adapting = 5,
+        /// A re-estimated model has just been promoted to active.
+        Promoted = 6,
     }
 }
 
@@ -121,6 +104,9 @@ pub struct DaemonStatus {
     pub candidate_model_version: u64,
     /// Drift alarms raised since start.
     pub alarms: u64,
+    /// Sequence number of the sample that raised the last alarm (samples are numbered from
+    /// 0 in the order formed; `samples_total` is the next one's).
+    pub last_alarm_seq: u64,
     /// Samples from the estimated change point to the last alarm, both counted (0 before any
     /// alarm): the detection delay.
     pub last_alarm_delay_samples: u64,
@@ -145,6 +131,7 @@ impl DaemonStatus {
             previous_model_version: 0,
             candidate_model_version: 0,
             alarms: 0,
+            last_alarm_seq: 0,
             last_alarm_delay_samples: 0,
             camera_latency_ns: 0,
             camera_latency_sigma_ns: f64::NAN,

@@ -128,6 +128,7 @@ fn layouts() -> Vec<Layout> {
                 previous_model_version,
                 candidate_model_version,
                 alarms,
+                last_alarm_seq,
                 last_alarm_delay_samples,
                 camera_latency_ns,
                 camera_latency_sigma_ns

@@ -45,6 +45,28 @@ pub struct Errors {
 }
 
 impl Errors {
+    /// The errors of `model` on `test`.
+    pub fn of(model: &Model, test: &Dataset) -> Errors {
+        let mut e = Errors::default();
+        e.add(model, test);
+        e
+    }
+
+    /// For tests: prints these errors next to `oracle`'s (the same test set) and asserts that
+    /// the mean pixel and 3D errors are each within `factor` times the oracle's.
+    pub fn assert_within(&self, oracle: &Errors, factor: f64, what: &str) {
+        let (o, b) = (self, oracle);
+        println!(
+            "{what}: {:.3} px {:.3} mm; oracle {:.3} px {:.3} mm",
+            o.px().mean,
+            o.mm().mean,
+            b.px().mean,
+            b.mm().mean
+        );
+        assert!(o.px().mean <= factor * b.px().mean, "{what}: {} px vs oracle {}", o.px(), b.px());
+        assert!(o.mm().mean <= factor * b.mm().mean, "{what}: {} mm vs oracle {}", o.mm(), b.mm());
+    }
+
     pub fn add(&mut self, model: &Model, test: &Dataset) {
         for (s, x) in test.samples.iter().zip(&test.truth) {
             self.mm.push((model.predict_point(&s.q) - x).norm());

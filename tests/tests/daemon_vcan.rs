@@ -1,30 +1,42 @@
 //! ecoselfd end to end on a real kernel CAN stack (feature `vcan`; vm/run-tests.sh runs it in
-//! the test VM): the service (`daemon::service::run`) in a thread with its real drivers, the
-//! synthetic publishers playing the simulated Nico arm (`sim::publish::RobotScenario`: CPA
-//! arcs, random poses, a 100 mm tool grip) as ODrive frames onto a vcan interface at 1 kHz and
-//! as stereo detections over iceoryx2 at 60 Hz, in real time. Another process's view (the
-//! model and status services) must show a first model calibrated from scratch, the interface
-//! going down and up counted with sampling resuming, and an adapted model after the grip.
+//! the test VM, one test at a time): the service (`daemon::service::run`) in a thread with its
+//! real drivers; the simulated Nico arm played as ODrive frames onto a vcan interface at
+//! 1 kHz (a thread of this test) and as stereo detections over iceoryx2 (the
+//! `ecoself-sim-detections` process, killed and restarted like a crashing camera pipeline),
+//! in real time. What another process sees (model, status, the state directory) must meet the
+//! issue's numbers: from scratch within 1.2× of the oracle on the daemon's own samples, the
+//! grip alarmed within 10 samples and adapted on at most 30, the adapted model within 1.2×
+//! of the oracle, and 10,000 samples of an unchanged robot without a false alarm; while the
+//! bus goes down and up, the camera process dies and returns, and a flood of malformed
+//! detections is counted.
 
-use std::process::Command;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use calib::formats::json::write_cameras;
+use calib::camera::Camera;
+use calib::formats::json::{write_cameras, ModelFile};
+use calib::model::Model;
+use calib::pipeline::{self, CameraPrior, Options};
+use calib::samples::Sample;
+use daemon::buffer::Entry;
 use daemon::config::Config;
-use daemon::service::{run, Startup};
+use daemon::persist::StateDir;
+use daemon::service::{run, ServiceError, Startup};
 use drivers::clock::monotonic_ns;
-use drivers::ipc::{IpcNode, LatestSubscriber, ModelWatcher};
+use drivers::ipc::{DetectionPublisher, IpcConfig, IpcNode, LatestSubscriber, ModelWatcher};
 use drivers::mock::{discard_isolated, isolated_ipc};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use shm_types::{service_names, DaemonStatus, ModelSnapshot};
-use sim::publish::{CanPublisher, DetectionStream, Protocol, RobotScenario, Schedule, Timing};
-use sim::robots::{nico_arm, tool_offset};
-use sim::sampling::{Noise, Rig, Visibility};
+use shm_types::{service_names, CameraDetections, DaemonState, DaemonStatus, Marker, ModelSnapshot};
+use sim::experiments::{oracle_full_prior, Errors};
+use sim::publish::{CanPublisher, DetectionStream, NicoGrip, Protocol, RobotScenario, Schedule, Timing};
+use sim::sampling::Rig;
 
-const IFACE: &str = "vcand0";
+const JOINTS: usize = 4;
 
 fn ip(args: &str) {
     let args: Vec<&str> = args.split_whitespace().collect();
@@ -32,128 +44,399 @@ fn ip(args: &str) {
     assert!(ok, "ip {args:?} failed");
 }
 
-/// Polls `f` every 50 ms until it yields or `timeout` passes.
+/// Polls `f` every 20 ms until it yields or `timeout` passes.
 fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
         if let Some(v) = f() {
             return Some(v);
         }
-        std::thread::sleep(Duration::from_millis(50));
+        std::thread::sleep(Duration::from_millis(20));
     }
     None
 }
 
-#[test]
-fn calibrates_from_scratch_survives_the_bus_going_down_and_adapts_to_a_tool() {
-    // The daemon's transitions on the VM console, for when it fails there.
-    tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().init();
-    let _ = Command::new("ip").args(["link", "del", IFACE]).stderr(std::process::Stdio::null()).status();
-    ip(&format!("link add dev {IFACE} type vcan"));
-    ip(&format!("link set {IFACE} up"));
-    let dir = std::env::temp_dir().join(format!("ecoself-daemon-vcan-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let ipc = isolated_ipc("dvcan");
+/// A vcan interface, a state directory and an iceoryx2 placement of one test, and the service
+/// running on them.
+struct Bench {
+    iface: &'static str,
+    dir: PathBuf,
+    ipc: IpcConfig,
+    stop: Arc<AtomicBool>,
+    /// Cleared to stop the CAN publisher before its scenario ends.
+    playing: Arc<AtomicBool>,
+    service: Option<JoinHandle<Result<(), ServiceError>>>,
+}
 
-    let rig = Rig {
-        robot: nico_arm(),
-        cameras: sim::cameras::stereo_rig(),
-        noise: Noise::realistic(),
-        visibility: Visibility::AllCameras,
-    };
+impl Bench {
+    /// Creates `iface` and starts the service with `extra` configuration sections.
+    fn start(iface: &'static str, cameras: &[Camera], nominal: Option<ModelFile>, extra: &str) -> Bench {
+        let _ = Command::new("ip").args(["link", "del", iface]).stderr(Stdio::null()).status();
+        ip(&format!("link add dev {iface} type vcan"));
+        ip(&format!("link set {iface} up"));
+        let dir = std::env::temp_dir().join(format!("ecoself-daemon-{iface}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let ipc = isolated_ipc(iface);
+        std::fs::write(dir.join("cameras.json"), write_cameras(cameras)).unwrap();
+        let joints: String =
+            (1..=JOINTS).map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n")).collect();
+        // Under the VM's emulated CPU the CAN publisher's frames reach the socket (and get
+        // their receive stamp) up to tens of ms late, so the speed window is wider than the
+        // default 20 ms: near a move the readings at a capture time would be of the pose
+        // before it.
+        let text = format!(
+            "state_dir = {:?}\ncameras_file = {:?}\n[alignment]\nspeed_window_ns = 60000000\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"{iface}\"\n{joints}{extra}\n",
+            dir.join("state"), dir.join("cameras.json"), ipc.root_path, ipc.prefix
+        );
+        let mut config = Config::parse(&text, Path::new("vcan.toml")).unwrap();
+        // The publisher's preset layout, the same joints as above.
+        config.can = Protocol::Odrive.config(iface, JOINTS);
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let cameras = cameras.to_vec();
+        let service = Some(std::thread::spawn(move || run(Startup { config, cameras, nominal }, &flag)));
+        Bench { iface, dir, ipc, stop, playing: Arc::new(AtomicBool::new(true)), service }
+    }
+
+    /// Plays `scenario`'s joints onto the interface at 1 kHz until its end or [`Bench::stop`].
+    fn play_can(&self, scenario: Arc<RobotScenario>) -> JoinHandle<()> {
+        let (iface, playing) = (self.iface, self.playing.clone());
+        std::thread::spawn(move || {
+            let p = CanPublisher::new(&Protocol::Odrive.config(iface, JOINTS)).unwrap();
+            let ticks = (scenario.end_ns().saturating_sub(monotonic_ns()) as f64 * 1e-6) as u64;
+            let mut schedule = Schedule::new(1000.0, Some(ticks));
+            let mut q = vec![0.0; JOINTS];
+            while let (Some(t), true) = (schedule.wait(), playing.load(Ordering::Relaxed)) {
+                sim::publish::Scenario::joints_at(&*scenario, t, &mut q);
+                // Sends fail while the interface is down; the publisher carries on, as a
+                // drive would.
+                let _ = p.publish(&q);
+            }
+        })
+    }
+
+    fn state(&self) -> StateDir {
+        StateDir::open(&self.dir.join("state")).unwrap()
+    }
+
+    /// The buffered samples on disk, once they include one captured at or after `time_ns`
+    /// (the buffer is written every `buffer.persist_every` samples).
+    fn buffer_reaching(&self, time_ns: u64) -> Vec<Entry> {
+        wait_for(Duration::from_secs(10), || {
+            let entries = self.state().load().buffer?.0;
+            entries.last().is_some_and(|e| e.time_ns >= time_ns).then_some(entries)
+        })
+        .unwrap_or_else(|| panic!("buffer.json reaches {time_ns} within 10 s"))
+    }
+
+    /// Stops the CAN publisher (joined by `can`) and the service, and removes everything.
+    fn stop(mut self, can: JoinHandle<()>) {
+        self.playing.store(false, Ordering::Relaxed);
+        can.join().unwrap();
+        self.stop.store(true, Ordering::Relaxed);
+        self.service.take().unwrap().join().unwrap().unwrap();
+        assert_eq!(discard_isolated(&self.ipc), Vec::<String>::new());
+        let _ = Command::new("ip").args(["link", "del", self.iface]).status();
+        std::fs::remove_dir_all(&self.dir).unwrap();
+    }
+}
+
+/// The other process's view: the model and status services.
+struct Observer {
+    models: ModelWatcher,
+    status: LatestSubscriber<DaemonStatus>,
+    latest_status: Option<DaemonStatus>,
+    latest_model: Option<ModelSnapshot>,
+    _node: IpcNode,
+}
+
+impl Observer {
+    fn new(ipc: &IpcConfig) -> Observer {
+        let node = IpcNode::new(ipc, "observer").unwrap();
+        Observer {
+            models: ModelWatcher::new(&node).unwrap(),
+            status: LatestSubscriber::new(&node, service_names::STATUS).unwrap(),
+            latest_status: None,
+            latest_model: None,
+            _node: node,
+        }
+    }
+
+    /// The newest status (waiting up to 2 s for the first).
+    fn status(&mut self) -> DaemonStatus {
+        let s = &self.status;
+        let fresh = wait_for(Duration::from_secs(2), || s.latest().unwrap().or(self.latest_status));
+        self.latest_status = fresh;
+        fresh.expect("a status within 2 s")
+    }
+
+    /// Waits up to `timeout` for a status satisfying `f`.
+    fn status_until(&mut self, timeout: Duration, f: impl Fn(&DaemonStatus) -> bool) -> Option<DaemonStatus> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let s = self.status();
+            if f(&s) {
+                return Some(s);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits up to `timeout` for model `version` or later.
+    fn model(&mut self, version: u64, timeout: Duration) -> Option<ModelSnapshot> {
+        let m = &self.models;
+        let latest = &mut self.latest_model;
+        wait_for(timeout, || {
+            *latest = m.latest().unwrap().or(*latest);
+            latest.filter(|m| m.model_version >= version)
+        })
+    }
+}
+
+/// The synthetic camera pipeline process, playing `grip` at 60 Hz onto `ipc`.
+fn cameras_process(grip: &NicoGrip, ipc: &IpcConfig) -> Child {
+    Command::new("ecoself-sim-detections")
+        .args(["--cameras", "2", "--rate-hz", "60", "--latency-ms", "0"])
+        .args(["--iox-root", ipc.root_path.to_str().unwrap(), "--iox-prefix", &ipc.prefix, "nico-grip"])
+        .args(grip.to_args())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("ecoself-sim-detections on PATH (vm/run-tests.sh --with)")
+}
+
+/// The samples of `entries` captured in `[first_ns, last_ns]`.
+fn between(entries: &[Entry], first_ns: u64, last_ns: u64) -> Vec<&Entry> {
+    entries.iter().filter(|e| (first_ns..=last_ns).contains(&e.time_ns)).collect()
+}
+
+fn samples(entries: &[&Entry]) -> Vec<Sample> {
+    entries.iter().map(|e| e.sample.clone()).collect()
+}
+
+#[test]
+fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_sample_budget() {
+    // The daemon's transitions on the VM console, for when it fails there.
+    let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
+    let rig = NicoGrip::rig();
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
     // Calibrate the cameras before the scenario's clock starts: under the VM's emulated CPU
     // the bundle adjustment takes seconds.
-    let cameras =
-        sim::cameras::chessboard_calibration(&rig.cameras, &mut ChaCha8Rng::seed_from_u64(6)).cameras;
-    let start = monotonic_ns() + 1_000_000_000;
-    let (scenario, grip) = RobotScenario::grip_protocol(&rig, 5, 15, 100, 80, tool_offset(100.0), start);
-    // Longer rests and a wider speed window than the mock tests': under the VM's emulated CPU
-    // the CAN publisher's frames reach the socket (and get their receive stamp) up to tens of
-    // ms late, so near a move the readings at a capture time would be of the pose before it.
-    let scenario = Arc::new(scenario.with_timing(Timing { rest_ns: 120_000_000, move_ns: 40_000_000 }));
-    std::fs::write(dir.join("cameras.json"), write_cameras(&cameras)).unwrap();
-    let text = format!(
-        "state_dir = {:?}\ncameras_file = {:?}\n[alignment]\nspeed_window_ns = 60000000\n[calibration]\narc_samples = 10\nrandom_samples = 40\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"{IFACE}\"\n[[can.joints]]\nprotocol = \"odrive\"\nnode_id = 1\n",
-        dir.join("state"), dir.join("cameras.json"), ipc.root_path, ipc.prefix
-    );
-    let mut config = Config::parse(&text, std::path::Path::new("vcan.toml")).unwrap();
-    config.can = Protocol::Odrive.config(IFACE, 4);
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
-    let service = std::thread::spawn(move || run(Startup { config, cameras, nominal: None }, &flag));
-
-    // The publishers, in real time from `start` to the scenario's end.
-    let ticks = |hz: f64| Some(((scenario.end_ns() - monotonic_ns()) as f64 * 1e-9 * hz) as u64);
-    let (s1, s2) = (scenario.clone(), scenario.clone());
-    let (can_ticks, det_ticks) = (ticks(1000.0), ticks(60.0));
-    let can = std::thread::spawn(move || {
-        let p = CanPublisher::new(&Protocol::Odrive.config(IFACE, 4)).unwrap();
-        // Sends fail while the interface is down; the publisher carries on, as a drive would.
-        let mut schedule = Schedule::new(1000.0, can_ticks);
-        let mut q = vec![0.0; 4];
-        while let Some(t) = schedule.wait() {
-            sim::publish::Scenario::joints_at(&*s1, t, &mut q);
-            let _ = p.publish(&q);
-        }
-    });
-    let det_ipc = ipc.clone();
-    let det = std::thread::spawn(move || {
-        let node = IpcNode::new(&det_ipc, "sim-cameras").unwrap();
-        DetectionStream::new(&node, 2).unwrap().play(&*s2, Schedule::new(60.0, det_ticks), 0).unwrap()
-    });
-
-    let node = IpcNode::new(&ipc, "observer").unwrap();
-    let models = ModelWatcher::new(&node).unwrap();
-    let status = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS).unwrap();
-    let mut latest_status = None;
-    let model = |min: u64| {
-        let m: Option<ModelSnapshot> = models.latest().unwrap();
-        m.filter(|m| m.model_version >= min)
+    let cameras = sim::cameras::chessboard_calibration(&rig.cameras, &mut rng).cameras;
+    let grip = NicoGrip {
+        seed: 5,
+        per_joint: 15,
+        // Long enough before the grip for the faults below, after a first calibration that
+        // takes 3–7 s under the emulated CPU.
+        random: 250,
+        tool_poses: 80,
+        tool_mm: 100.0,
+        rest_ms: 120,
+        move_ms: 40,
+        start_ns: monotonic_ns() + 1_500_000_000,
     };
-    let grip_ns = scenario.arrival_ns(grip);
-    let v1 = wait_for(Duration::from_nanos(grip_ns - monotonic_ns()), || model(1))
-        .expect("calibrated from scratch before the grip");
-    assert_eq!((v1.model_version, v1.parent_version, v1.n_joints, v1.n_cameras), (1, 0, 4, 2));
-    // RMS over all fitted pixels, the simulated 1 % gross outliers (up to 25 px) included; a
-    // wrong model is off by tens of pixels.
-    assert!(v1.fit.rms_px < 5.0, "model 1 fits to {} px", v1.fit.rms_px);
+    let (scenario, grip_pose) = grip.scenario();
+    let scenario = Arc::new(scenario);
+    // The home pose is configured, as an integrator would: taking the first sample's pose
+    // instead depends on the daemon being up before the arm leaves home.
+    let mut home = vec![0.0; JOINTS];
+    sim::publish::Scenario::joints_at(&*scenario, grip.start_ns, &mut home);
+    let extra = format!(
+        "[buffer]\npersist_every = 5\n[calibration]\narc_samples = 10\nrandom_samples = 40\nhome_q = {home:?}"
+    );
+    let bench = Bench::start("vcand0", &cameras, None, &extra);
+    let can = bench.play_can(scenario.clone());
+    let mut camera = cameras_process(&grip, &bench.ipc);
+    let mut obs = Observer::new(&bench.ipc);
 
-    // The bus goes down and comes back; the daemon counts it and samples again.
-    let before = wait_for(Duration::from_secs(2), || status.latest().unwrap()).expect("status");
-    ip(&format!("link set {IFACE} down"));
+    // 1. From scratch, within 1.2× of the oracle (LM from the truth under the same camera
+    //    prior) on exactly the samples the daemon fitted, read back from its state directory.
+    let grip_ns = scenario.arrival_ns(grip_pose);
+    let v1 =
+        obs.model(1, Duration::from_nanos(grip_ns - monotonic_ns())).expect("calibrated before the grip");
+    assert_eq!((v1.model_version, v1.parent_version, v1.n_joints, v1.n_cameras), (1, 0, 4, 2));
+    let fitted = bench.buffer_reaching(v1.samples_last_ns);
+    let fitted = between(&fitted, v1.samples_first_ns, v1.samples_last_ns);
+    assert_eq!(fitted.len() as u64, v1.samples_fitted, "the fitted samples are on disk");
+    let model1 = bench.state().load().active.expect("active.json").calibration;
+    let test = rig.random(&mut rng, 100);
+    let ours = Errors::of(&model1.model, &test);
+    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cameras, &samples(&fitted), &opts), &test);
+    ours.assert_within(&oracle, 1.2, &format!("from scratch on {} samples", fitted.len()));
+
+    // 2. Faults before the grip: the bus goes down and up; the camera process is killed and
+    //    restarted; a flood of malformed detections. Each is counted and sampling resumes.
+    let before = obs.status();
+    ip(&format!("link set {} down", bench.iface));
     std::thread::sleep(Duration::from_millis(500));
-    ip(&format!("link set {IFACE} up"));
-    let after = wait_for(Duration::from_secs(10), || {
-        latest_status = status.latest().unwrap().or(latest_status);
-        latest_status.filter(|s| {
-            s.inputs.can_interruptions > before.inputs.can_interruptions
-                && s.samples_total > before.samples_total + 10
-        })
+    ip(&format!("link set {} up", bench.iface));
+    let resumed = obs.status_until(Duration::from_secs(10), |s| {
+        s.inputs.can_interruptions > before.inputs.can_interruptions
+            && s.samples_total > before.samples_total + 10
     });
     assert!(
-        after.is_some(),
-        "interruption counted and sampling resumed: before {before:?}, now {latest_status:?}"
+        resumed.is_some(),
+        "interruption counted and sampling resumed: before {before:?}, now {:?}",
+        obs.status()
     );
+
+    camera.kill().unwrap();
+    camera.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let dead = obs.status();
+    std::thread::sleep(Duration::from_millis(700));
+    let still = obs.status();
+    assert_eq!(still.inputs.det_accepted, dead.inputs.det_accepted, "no camera frames while it is dead");
+    assert_ne!(still.state, DaemonState::Drift as u32, "an outage is not drift");
+    camera = cameras_process(&grip, &bench.ipc);
+    let back = obs.status_until(Duration::from_secs(10), |s| s.samples_total > still.samples_total + 10);
+    assert!(back.is_some(), "sampling resumed after the camera process returned: {:?}", obs.status());
+
+    let rejected =
+        |s: &DaemonStatus| s.inputs.det_malformed + s.inputs.det_non_finite + s.inputs.det_unknown_camera;
+    let flood = obs.status();
+    {
+        let node = IpcNode::new(&bench.ipc, "bad-camera").unwrap();
+        let publisher = DetectionPublisher::new(&node).unwrap();
+        // In bursts of 25, each waited for until counted: the daemon's subscriber holds 64
+        // frames, and a burst larger than what it drains in one stall of the emulated CPU
+        // would lose frames to iceoryx2's overflow, unseen and so uncounted.
+        for burst in 0..40u64 {
+            for k in 0..25 {
+                let i = burst * 25 + k;
+                publisher.tick().unwrap();
+                let mut bad = CameraDetections::new(if i % 3 == 0 { 7 } else { 1 }, i, monotonic_ns());
+                bad.push(Marker::new(0, if i % 3 == 1 { f64::NAN } else { 100.0 }, 100.0));
+                if i % 3 == 2 {
+                    bad.format_version = 99;
+                }
+                publisher.publish(&bad).unwrap();
+            }
+            let want = rejected(&flood) + 25 * (burst + 1);
+            let counted = obs.status_until(Duration::from_secs(5), |s| rejected(s) >= want);
+            assert!(counted.is_some(), "burst {burst} counted: {:?}", obs.status().inputs);
+        }
+    }
+    let after = obs.status();
+    assert_eq!(rejected(&after) - rejected(&flood), 1000, "{:?}", after.inputs);
+    assert_eq!(after.alarms, 0, "no false alarm before the grip");
+    assert!(monotonic_ns() < grip_ns, "the faults took too long: the grip came during them");
+
+    // 3. The grip: alarmed within 10 samples of the first sample with the tool, adapted on at
+    //    most 30 (training + held-out), and within 1.2× of the oracle adaptation.
+    let alarm = obs
+        .status_until(Duration::from_nanos(scenario.end_ns() - monotonic_ns()), |s| s.alarms >= 1)
+        .expect("drift alarm");
+    let at_alarm = bench.buffer_reaching(grip_ns);
+    let first_tooled = at_alarm.iter().find(|e| e.time_ns >= grip_ns).expect("a sample with the tool").seq;
+    let delay = alarm.last_alarm_seq + 1 - first_tooled;
+    println!("alarm {delay} samples after the grip (published delay {})", alarm.last_alarm_delay_samples);
+    assert!(delay <= 10, "alarm {delay} samples after the grip");
+    assert!(alarm.last_alarm_delay_samples.abs_diff(delay) <= 2, "{alarm:?}");
 
     let remaining =
         Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns())) + Duration::from_secs(5);
-    let v2 = wait_for(remaining, || model(2)).expect("adapted to the tool");
+    let v2 = obs.model(2, remaining).expect("adapted to the tool");
     assert_eq!(v2.parent_version, 1);
-    let moved: f64 = v2.tool_mm.iter().zip(&v1.tool_mm).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
-    assert!(moved > 50.0, "the tool point moved by {moved:.1} mm");
-
-    can.join().unwrap();
-    assert!(det.join().unwrap() > 0);
-    stop.store(true, Ordering::Relaxed);
-    service.join().unwrap().unwrap();
-    let c = status.latest().unwrap().or(latest_status).unwrap().inputs;
+    let now = bench.buffer_reaching(v2.samples_last_ns);
+    let used = between(&now, v2.samples_first_ns, v2.samples_last_ns);
+    assert_eq!(used.len() as u64, v2.samples_fitted);
+    let last_trained = used.last().unwrap().seq;
+    let holdout = 6; // promotion.holdout_samples
+    let needed = last_trained + 1 - first_tooled + holdout;
     println!(
-        "can decoded {}, interruptions {}, detections accepted {}",
-        c.can_decoded, c.can_interruptions, c.det_accepted
+        "adapted on {} samples; promoted on the evidence of {needed} samples after the grip",
+        used.len()
     );
-    drop((models, status, node));
-    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
-    let _ = Command::new("ip").args(["link", "del", IFACE]).status();
-    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(needed <= 30, "promotion needed {needed} samples after the grip");
+    assert!(used.first().unwrap().seq >= first_tooled, "trained only on samples with the tool");
+
+    let tooled = Rig { robot: rig.robot.with_tool(sim::robots::tool_offset(grip.tool_mm)), ..rig.clone() };
+    let model2 = bench.state().load().active.expect("active.json").calibration;
+    let truth = Model { chain: tooled.robot.chain.clone(), cameras: tooled.cameras.clone() };
+    let oracle2 =
+        pipeline::adapt(&truth, model1.covariance.as_ref(), &samples(&used), &Options::default()).unwrap();
+    let test2 = tooled.random(&mut rng, 100);
+    let (ours2, best2) = (Errors::of(&model2.model, &test2), Errors::of(&oracle2.model, &test2));
+    println!(
+        "tool: adapted {:.3} px {:.3} mm, oracle {:.3} px {:.3} mm",
+        ours2.px().mean,
+        ours2.mm().mean,
+        best2.px().mean,
+        best2.mm().mean
+    );
+    assert!(ours2.px().mean <= 1.2 * best2.px().mean, "{} vs {}", ours2.px(), best2.px());
+    // In 3D the oracle starts from the true cameras; what the grip must not cost is the model
+    // (as in daemon/tests/replay.rs): within twice model 1's error without the tool.
+    assert!(ours2.mm().mean <= 2.0 * ours.mm().mean, "{} vs {}", ours2.mm(), ours.mm());
+
+    let status = obs.status();
+    let _ = camera.kill();
+    camera.wait().unwrap();
+    let c = status.inputs;
+    println!(
+        "can decoded {}, interruptions {}, detections accepted {}, rejected {}",
+        c.can_decoded,
+        c.can_interruptions,
+        c.det_accepted,
+        rejected(&status)
+    );
+    drop(obs);
+    bench.stop(can);
+}
+
+#[test]
+fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
+    let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
+    let rig = NicoGrip::rig();
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    // A model calibrated from scratch offline on the same rig (its covariance included), as
+    // a daemon that calibrated earlier would have; then long rests at random poses and
+    // 200 Hz cameras. Under the VM's emulated CPU about 40 samples a second are formed (the
+    // publishers reach ~115 Hz, and frames near moves or CAN stalls are refused), so 10,000
+    // take about four minutes.
+    let (train, _, calibration) = sim::experiments::stereo_data(&rig, 8);
+    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let cal = pipeline::calibrate(&train.samples, JOINTS, Some(&calibration.cameras), &opts).unwrap();
+    let nominal = ModelFile { version: 1, parent_version: 0, calibration: cal, stages: Vec::new() };
+    let poses = rig.random(&mut rng, 900).samples.into_iter().map(|s| s.q).collect();
+    let timing = Timing { rest_ns: 400_000_000, move_ns: 40_000_000 };
+    let scenario = Arc::new(RobotScenario::new(&rig, poses, timing, monotonic_ns() + 1_000_000_000, 8));
+    let bench = Bench::start("vcand1", &calibration.cameras, Some(nominal), "");
+    let can = bench.play_can(scenario.clone());
+    let ipc = bench.ipc.clone();
+    let playing = Arc::new(AtomicBool::new(true));
+    let (s2, go) = (scenario.clone(), playing.clone());
+    let det = std::thread::spawn(move || {
+        let node = IpcNode::new(&ipc, "sim-cameras").unwrap();
+        let mut stream = DetectionStream::new(&node, 2).unwrap();
+        let mut frames = 0;
+        while go.load(Ordering::Relaxed) {
+            frames += stream.play(&*s2, Schedule::new(200.0, Some(200)), 0).unwrap();
+        }
+        frames
+    });
+    let mut obs = Observer::new(&bench.ipc);
+    let start = obs.status();
+    let budget = Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns()));
+    let done = obs.status_until(budget, |s| s.samples_total >= start.samples_total + 10_000 || s.alarms > 0);
+    playing.store(false, Ordering::Relaxed);
+    let end = obs.status();
+    println!(
+        "{} samples of an unchanged robot, {} alarms; {} refused detections, state {}",
+        end.samples_total - start.samples_total,
+        end.alarms,
+        end.inputs.det_malformed + end.inputs.det_non_finite + end.inputs.det_out_of_image,
+        end.state
+    );
+    assert!(done.is_some(), "10,000 samples within the scenario: {end:?}");
+    assert_eq!(end.alarms, 0, "a false alarm: {end:?}");
+    assert_eq!(end.active_model_version, 1);
+    assert!(det.join().unwrap() > 0);
+    drop(obs);
+    bench.stop(can);
 }

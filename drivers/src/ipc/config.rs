@@ -83,4 +83,12 @@ impl IpcNode {
             .map_err(ipc_err(format!("create node {name}")))?;
         Ok(Self { node })
     }
+
+    /// Removes what crashed processes of this placement left behind (their ports in every
+    /// service, their shared memory); returns how many dead nodes were removed. A camera
+    /// pipeline that dies by SIGKILL keeps its publisher slot on the detection service until
+    /// someone does this, so a camera restarting often would run out of slots.
+    pub fn cleanup_dead_nodes(&self) -> u64 {
+        self.node.try_cleanup_dead_nodes().cleanups
+    }
 }

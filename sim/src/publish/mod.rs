@@ -10,12 +10,14 @@
 
 mod can;
 mod detections;
+mod nico;
 mod robot;
 mod scenario;
 mod schedule;
 
 pub use can::{CanPublishError, CanPublisher, Protocol};
 pub use detections::DetectionStream;
+pub use nico::NicoGrip;
 pub use robot::{RobotScenario, Timing};
 pub use scenario::{Scenario, SineScenario};
 pub use schedule::Schedule;

@@ -1,0 +1,111 @@
+//! The simulated Nico arm's grip protocol as one set of numbers, so a test and the publisher
+//! processes it starts (and kills, and restarts) build the same scenario: the same poses,
+//! timing and noise, hence the same detections at the same instant.
+
+use clap::Args;
+
+use super::{RobotScenario, Timing};
+use crate::robots::{nico_arm, tool_offset};
+use crate::sampling::{Noise, Rig, Visibility};
+
+/// The parameters of [`RobotScenario::grip_protocol`] on the Nico arm and stereo rig.
+#[derive(Args, Clone, Copy, Debug, PartialEq)]
+pub struct NicoGrip {
+    /// Seed of the poses and the noise.
+    #[arg(long, default_value_t = 5)]
+    pub seed: u64,
+    /// CPA poses per joint.
+    #[arg(long, default_value_t = 15)]
+    pub per_joint: usize,
+    /// Random poses before the grip.
+    #[arg(long, default_value_t = 100)]
+    pub random: usize,
+    /// Random poses holding the tool.
+    #[arg(long, default_value_t = 80)]
+    pub tool_poses: usize,
+    /// Tool length, mm.
+    #[arg(long, default_value_t = 100.0)]
+    pub tool_mm: f64,
+    /// Rest at each pose, ms.
+    #[arg(long, default_value_t = 60)]
+    pub rest_ms: u64,
+    /// Move between poses, ms.
+    #[arg(long, default_value_t = 40)]
+    pub move_ms: u64,
+    /// When the first pose starts, CLOCK_MONOTONIC ns.
+    #[arg(long)]
+    pub start_ns: u64,
+}
+
+impl NicoGrip {
+    /// The rig: Nico arm, stereo cameras, realistic noise, seen by both cameras.
+    pub fn rig() -> Rig {
+        Rig {
+            robot: nico_arm(),
+            cameras: crate::cameras::stereo_rig(),
+            noise: Noise::realistic(),
+            visibility: Visibility::AllCameras,
+        }
+    }
+
+    /// The scenario and the index of the first pose with the tool.
+    pub fn scenario(&self) -> (RobotScenario, usize) {
+        let (s, grip) = RobotScenario::grip_protocol(
+            &Self::rig(),
+            self.seed,
+            self.per_joint,
+            self.random,
+            self.tool_poses,
+            tool_offset(self.tool_mm),
+            self.start_ns,
+        );
+        (s.with_timing(Timing { rest_ns: self.rest_ms * 1_000_000, move_ns: self.move_ms * 1_000_000 }), grip)
+    }
+
+    /// The command-line arguments that parse back to `self`.
+    pub fn to_args(&self) -> Vec<String> {
+        [
+            ("--seed", self.seed.to_string()),
+            ("--per-joint", self.per_joint.to_string()),
+            ("--random", self.random.to_string()),
+            ("--tool-poses", self.tool_poses.to_string()),
+            ("--tool-mm", self.tool_mm.to_string()),
+            ("--rest-ms", self.rest_ms.to_string()),
+            ("--move-ms", self.move_ms.to_string()),
+            ("--start-ns", self.start_ns.to_string()),
+        ]
+        .into_iter()
+        .flat_map(|(k, v)| [k.to_string(), v])
+        .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        grip: NicoGrip,
+    }
+
+    #[test]
+    fn the_arguments_parse_back_to_the_same_scenario() {
+        let g = NicoGrip {
+            seed: 9,
+            per_joint: 7,
+            random: 11,
+            tool_poses: 13,
+            tool_mm: 87.5,
+            rest_ms: 120,
+            move_ms: 40,
+            start_ns: 123_456_789,
+        };
+        let back = Cli::parse_from(std::iter::once("x".to_string()).chain(g.to_args())).grip;
+        assert_eq!(back, g);
+        let ((a, ga), (b, gb)) = (g.scenario(), back.scenario());
+        assert_eq!((ga, a.end_ns(), a.arrival_ns(5)), (gb, b.end_ns(), b.arrival_ns(5)));
+    }
+}
