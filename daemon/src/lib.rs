@@ -15,3 +15,4 @@ pub mod service;
 pub mod snapshot;
 pub mod state;
 pub mod supervisor;
+pub mod worker;
