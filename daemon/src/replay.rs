@@ -116,7 +116,7 @@ impl Player {
                 let silent = camera_off.is_some_and(|(a, b)| (a..b).contains(&t));
                 for cam in 0..cameras {
                     self.seq[cam] += 1;
-                    let mut d = CameraDetections::new(cam as u32, self.seq[cam], t);
+                    let mut d = CameraDetections::new(cam as u32, self.seq[cam], s.stamp_ns(t));
                     s.detections_at(t, cam, &mut d);
                     if !silent && d.n_markers > 0 {
                         l.detections_mut().push(d);

@@ -18,7 +18,8 @@ impl DetectionStream {
     }
 
     /// Plays `scenario`: each tick of `schedule` is a publication; its frames were captured
-    /// `latency_ns` earlier and carry that capture time, as a camera pipeline's output would.
+    /// `latency_ns` earlier and carry that capture time as the scenario stamps it
+    /// ([`Scenario::stamp_ns`]), as a camera pipeline's output would.
     /// Returns the number of frames published.
     pub fn play(
         &mut self,
@@ -31,7 +32,8 @@ impl DetectionStream {
             self.publisher.tick()?;
             let capture_ns = t.saturating_sub(latency_ns);
             for camera in 0..self.seq.len() {
-                let mut d = CameraDetections::new(camera as u32, self.seq[camera], capture_ns);
+                let mut d =
+                    CameraDetections::new(camera as u32, self.seq[camera], scenario.stamp_ns(capture_ns));
                 scenario.detections_at(capture_ns, camera, &mut d);
                 self.publisher.publish(&d)?;
                 self.seq[camera] += 1;

@@ -2,7 +2,9 @@
 //! home and arcs, then random poses) over time, resting at each pose and moving quickly
 //! between them; a tool can be gripped from a given pose on. Cameras see the true
 //! end-effector projected with the rig's pixel noise and outliers, drawn deterministically
-//! from the seed, the time and the camera, so separate publisher processes agree.
+//! from the seed, the time and the camera, so separate publisher processes agree. The cameras
+//! can stamp their frames off the true capture instant by a constant (`with_stamp_offset`),
+//! the error a camera-to-encoder latency estimate has to find.
 
 use calib::camera::Camera;
 use rand::{Rng, SeedableRng};
@@ -22,7 +24,9 @@ pub struct Timing {
 }
 
 impl Timing {
-    /// 60 ms at rest (a few camera frames with the joints still), 40 ms moving.
+    /// 60 ms at rest (a few camera frames with the joints still), 40 ms moving: the end-effector
+    /// crosses its workspace at up to metres per second, thousands of px/s, so a stamp error
+    /// of a millisecond shows as pixels (latency is observable).
     pub const BRISK: Timing = Timing { rest_ns: 60_000_000, move_ns: 40_000_000 };
 
     fn period(&self) -> u64 {
@@ -41,6 +45,8 @@ pub struct RobotScenario {
     timing: Timing,
     start_ns: u64,
     seed: u64,
+    /// Frame stamp minus true capture instant (ns).
+    stamp_offset_ns: i64,
 }
 
 impl RobotScenario {
@@ -56,6 +62,7 @@ impl RobotScenario {
             timing,
             start_ns,
             seed,
+            stamp_offset_ns: 0,
         }
     }
 
@@ -86,6 +93,13 @@ impl RobotScenario {
     /// The same poses at another pace.
     pub fn with_timing(mut self, timing: Timing) -> Self {
         self.timing = timing;
+        self
+    }
+
+    /// The cameras stamp a frame captured at `t` with `t + offset_ns` (a pipeline stamping at
+    /// readout, a camera clock offset): a camera-to-encoder latency of `offset_ns`.
+    pub fn with_stamp_offset(mut self, offset_ns: i64) -> Self {
+        self.stamp_offset_ns = offset_ns;
         self
     }
 
@@ -168,6 +182,10 @@ impl Scenario for RobotScenario {
         let (w, h) = (f64::from(cam.width), f64::from(cam.height));
         out.push(Marker::new(0, u.clamp(0.0, w - 1.0), v.clamp(0.0, h - 1.0)));
     }
+
+    fn stamp_ns(&self, t_ns: u64) -> u64 {
+        t_ns.saturating_add_signed(self.stamp_offset_ns)
+    }
 }
 
 #[cfg(test)]
@@ -220,5 +238,16 @@ mod tests {
         s.detections_at(s.arrival_ns(1), 0, &mut d);
         let want = r.cameras[0].project(&tooled.chain.end_effector(&home)).unwrap();
         assert!((d.markers().unwrap()[0].u - want.x).abs() < 1e-9);
+    }
+
+    #[test]
+    fn cameras_stamp_with_the_configured_offset() {
+        let r = rig();
+        let home = r.robot.readings(&r.robot.home_angles());
+        let s = RobotScenario::new(&r, vec![home], Timing::BRISK, 0, 1);
+        assert_eq!(s.stamp_ns(1_000), 1_000);
+        let late = s.with_stamp_offset(30_000_000);
+        assert_eq!(late.stamp_ns(1_000), 30_001_000);
+        assert_eq!(late.with_stamp_offset(-5_000).stamp_ns(1_000), 0, "saturates at 0");
     }
 }

@@ -13,8 +13,13 @@ pub trait Scenario: Send + Sync {
     /// Motor readings `q` (rad) of every joint at `t_ns`; `q.len() == joints()`.
     fn joints_at(&self, t_ns: u64, q: &mut [f64]);
     /// Markers camera `camera` sees at `t_ns`, appended to `out` (whose camera id, sequence
-    /// number and capture time the caller has set).
+    /// number and capture time, [`Scenario::stamp_ns`], the caller has set).
     fn detections_at(&self, t_ns: u64, camera: usize, out: &mut CameraDetections);
+    /// The capture time the cameras stamp on a frame taken at `t_ns`: `t_ns` itself unless
+    /// the scenario plays a stamping error (a camera-to-encoder latency).
+    fn stamp_ns(&self, t_ns: u64) -> u64 {
+        t_ns
+    }
 }
 
 /// SplitMix64: a tiny, well-mixed generator, enough to derive a scenario from a seed.
