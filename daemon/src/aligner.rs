@@ -3,10 +3,14 @@
 //! detections of the cameras taken at one instant are grouped into one sample. A sample
 //! taken while a joint moves fast is refused (its pixels and readings do not describe the
 //! same pose), and so is one whose encoder readings around the capture time are too far
-//! apart (a stalled bus). Every refusal is counted.
+//! apart (a stalled bus). Every refusal is counted. With `estimate_latency` the frames refused
+//! for motion are handed on ([`Aligner::take_moving`]): they are what the latency estimate
+//! (`crate::latency`) learns from.
 
 use std::collections::VecDeque;
 
+use calib::latency::LatencyObservation;
+use calib::trace::{bracket, Bracket};
 use drivers::can::JointReading;
 use nalgebra::Point2;
 use shm_types::CameraDetections;
@@ -42,18 +46,25 @@ pub struct AlignCounters {
 }
 
 struct Group {
+    /// Encoder time: the capture time minus the latency.
     time_ns: u64,
+    /// Capture time as stamped.
+    capture_ns: u64,
     pixels: Vec<Option<Point2<f64>>>,
 }
 
 /// The aligner.
 pub struct Aligner {
     config: AlignmentConfig,
+    /// Per joint, time-ordered; kept contiguous (`make_contiguous` after each push, O(1)
+    /// unless the ring wrapped) so it is searched as a slice by `calib::trace`.
     tracks: Vec<VecDeque<(u64, f64)>>,
     cameras: usize,
     pending: VecDeque<Group>,
     newest_detection_ns: u64,
     counters: AlignCounters,
+    /// Frames refused for motion, kept for the latency estimate until taken.
+    moving: Vec<LatencyObservation>,
 }
 
 impl Aligner {
@@ -65,7 +76,34 @@ impl Aligner {
             pending: VecDeque::new(),
             newest_detection_ns: 0,
             counters: AlignCounters::default(),
+            moving: Vec::new(),
         }
+    }
+
+    /// The latency subtracted from capture times (ns).
+    pub fn latency_ns(&self) -> i64 {
+        self.config.camera_latency_ns
+    }
+
+    /// Sets the latency; the frames still waiting for their encoder readings move with it.
+    pub fn set_latency_ns(&mut self, latency_ns: i64) {
+        let shift = self.config.camera_latency_ns - latency_ns;
+        self.config.camera_latency_ns = latency_ns;
+        for g in &mut self.pending {
+            g.time_ns = g.capture_ns.saturating_add_signed(-latency_ns);
+        }
+        self.newest_detection_ns = self.newest_detection_ns.saturating_add_signed(shift);
+    }
+
+    /// Joint `joint`'s recent readings (the last 2 s), time-ordered.
+    pub fn track(&self, joint: usize) -> &[(u64, f64)] {
+        self.tracks.get(joint).map_or(&[], |t| t.as_slices().0)
+    }
+
+    /// Moves the frames refused for motion since the last call (with `estimate_latency`) to
+    /// `out`.
+    pub fn take_moving(&mut self, out: &mut Vec<LatencyObservation>) {
+        out.append(&mut self.moving);
     }
 
     pub fn counters(&self) -> AlignCounters {
@@ -83,6 +121,7 @@ impl Aligner {
         while track.front().is_some_and(|&(t, _)| t + HISTORY_NS < r.time_ns) {
             track.pop_front();
         }
+        track.make_contiguous();
     }
 
     /// Adds a validated detection frame.
@@ -99,7 +138,8 @@ impl Aligner {
         if camera >= self.cameras {
             return;
         }
-        let time_ns = d.capture_time_ns.saturating_add_signed(-self.config.camera_latency_ns);
+        let capture_ns = d.capture_time_ns;
+        let time_ns = capture_ns.saturating_add_signed(-self.config.camera_latency_ns);
         self.newest_detection_ns = self.newest_detection_ns.max(time_ns);
         let sync = self.config.camera_sync_ns;
         let pixel = Some(Point2::new(marker.u, marker.v));
@@ -113,7 +153,7 @@ impl Aligner {
                 let mut pixels = vec![None; self.cameras];
                 pixels[camera] = pixel;
                 let at = self.pending.partition_point(|g| g.time_ns <= time_ns);
-                self.pending.insert(at, Group { time_ns, pixels });
+                self.pending.insert(at, Group { time_ns, capture_ns, pixels });
             }
         }
     }
@@ -137,9 +177,15 @@ impl Aligner {
                 }
                 Err(Refusal::NotYet) if self.newest_detection_ns < t + GIVE_UP_NS => return,
                 Err(r) => {
-                    self.pending.pop_front();
+                    let g = self.pending.pop_front().expect("front exists");
                     match r {
-                        Refusal::TooFast => self.counters.too_fast += 1,
+                        Refusal::TooFast => {
+                            self.counters.too_fast += 1;
+                            if self.config.estimate_latency {
+                                self.moving
+                                    .push(LatencyObservation { capture_ns: g.capture_ns, pixels: g.pixels });
+                            }
+                        }
                         Refusal::Gap => self.counters.encoder_gap += 1,
                         Refusal::NotYet | Refusal::Missing => self.counters.no_encoder_data += 1,
                     }
@@ -154,23 +200,20 @@ impl Aligner {
         let mut q = Vec::with_capacity(self.tracks.len());
         let mut fast = false;
         for track in &self.tracks {
-            if track.back().is_none_or(|&(tb, _)| tb < t + half) {
+            let track = track.as_slices().0;
+            if track.last().is_none_or(|&(tb, _)| tb < t + half) {
                 return Err(Refusal::NotYet);
             }
-            let after = track.partition_point(|&(ti, _)| ti < t);
-            let (tb, qb) = track[after];
-            if tb == t {
-                q.push(qb);
-            } else if after == 0 {
+            match bracket(track, t) {
+                // A reading at the capture time itself needs no neighbour.
+                Bracket::Within(s) if s.b.0 != t && s.gap_ns() > self.config.max_encoder_gap_ns => {
+                    return Err(Refusal::Gap)
+                }
+                Bracket::Within(s) => q.push(s.value(t)),
                 // Every reading is later: an earlier one will never come (start-up, or
                 // history pruned); waiting would hold up every later sample.
-                return Err(Refusal::Missing);
-            } else {
-                let (ta, qa) = track[after - 1];
-                if ta + self.config.max_encoder_gap_ns < tb {
-                    return Err(Refusal::Gap);
-                }
-                q.push(qa + (qb - qa) * (t - ta) as f64 / (tb - ta) as f64);
+                Bracket::Before => return Err(Refusal::Missing),
+                Bracket::After => return Err(Refusal::NotYet),
             }
             // Speed over the window around t: the readings just outside it on either side.
             let lo = track.partition_point(|&(ti, _)| ti + half <= t).saturating_sub(1);
@@ -314,5 +357,48 @@ mod tests {
         a.drain(&mut out);
         assert_eq!(out[0].time_ns, 100 * MS);
         assert!((out[0].q[0] - 0.001).abs() < 1e-12);
+    }
+
+    #[test]
+    fn frames_refused_for_motion_are_kept_with_their_stamp_for_the_latency_estimate() {
+        for estimate_latency in [false, true] {
+            let config = AlignmentConfig {
+                camera_latency_ns: 5 * MS as i64,
+                estimate_latency,
+                ..AlignmentConfig::default()
+            };
+            let mut a = Aligner::new(config, 2, 2);
+            readings(&mut a, 0, 200 * MS, 0.0, 1.0);
+            a.add_detection(&det(0, 100 * MS, 1.0));
+            a.add_detection(&det(1, 100 * MS, 2.0));
+            let (mut out, mut moving) = (Vec::new(), Vec::new());
+            a.drain(&mut out);
+            a.take_moving(&mut moving);
+            assert!(out.is_empty());
+            if estimate_latency {
+                assert_eq!(moving.len(), 1);
+                assert_eq!(moving[0].capture_ns, 100 * MS, "the stamp, not the encoder time");
+                assert_eq!(moving[0].pixels, vec![Some(Point2::new(1.0, 2.0)), Some(Point2::new(2.0, 3.0))]);
+            } else {
+                assert!(moving.is_empty());
+            }
+        }
+    }
+
+    #[test]
+    fn a_new_latency_moves_the_frames_waiting_for_readings() {
+        let mut a = aligner();
+        readings(&mut a, 0, 100 * MS, 0.0, 0.0);
+        a.add_detection(&det(0, 95 * MS, 1.0));
+        a.add_detection(&det(1, 95 * MS, 1.0));
+        let mut out = Vec::new();
+        a.drain(&mut out);
+        assert!(out.is_empty());
+        a.set_latency_ns(10 * MS as i64);
+        assert_eq!(a.latency_ns(), 10 * MS as i64);
+        readings(&mut a, 100 * MS, 120 * MS, 0.0, 0.0);
+        a.drain(&mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].time_ns, 85 * MS);
     }
 }

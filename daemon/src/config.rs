@@ -42,8 +42,17 @@ pub struct Config {
 #[serde(deny_unknown_fields, default)]
 pub struct AlignmentConfig {
     /// Camera capture time minus the encoder time of the same instant (ns): subtracted from
-    /// each capture time before interpolating the joints.
+    /// each capture time before interpolating the joints. With `estimate_latency` the
+    /// starting value and the centre of the search.
     pub camera_latency_ns: i64,
+    /// Estimate the latency from the frames taken while the arm moves (`crate::latency`) and
+    /// use the estimate instead of `camera_latency_ns` once one is good enough.
+    pub estimate_latency: bool,
+    /// The estimate searches `camera_latency_ns ± latency_search_ns` (ns).
+    pub latency_search_ns: u64,
+    /// Moving frames kept for the estimate (with the encoder readings around each, see
+    /// `crate::latency` for the memory this takes).
+    pub latency_observations: usize,
     /// Longest gap between the two encoder readings bracketing a capture time (ns); a
     /// longer gap means a stalled bus and the detection is not used.
     pub max_encoder_gap_ns: u64,
@@ -63,6 +72,9 @@ impl Default for AlignmentConfig {
     fn default() -> Self {
         Self {
             camera_latency_ns: 0,
+            estimate_latency: false,
+            latency_search_ns: 100_000_000,
+            latency_observations: 300,
             max_encoder_gap_ns: 20_000_000,
             max_joint_speed_rad_s: 0.05,
             speed_window_ns: 20_000_000,
@@ -200,6 +212,20 @@ impl Config {
                 format!("must be within ±1 s, got {}", a.camera_latency_ns),
             );
         }
+        // The aligner keeps 2 s of readings; a frame's window (twice the search) must fit.
+        if !(1_000_000..=500_000_000).contains(&a.latency_search_ns) {
+            return bad(
+                "alignment.latency_search_ns",
+                format!("must be 1 ms..500 ms, got {}", a.latency_search_ns),
+            );
+        }
+        let min = crate::latency::MIN_OBSERVATIONS;
+        if !(min..=100_000).contains(&a.latency_observations) {
+            return bad(
+                "alignment.latency_observations",
+                format!("must be {min}..=100000 (an estimate needs {min}), got {}", a.latency_observations),
+            );
+        }
         if !(1_000..=1_000_000_000).contains(&a.max_encoder_gap_ns) {
             return bad(
                 "alignment.max_encoder_gap_ns",
@@ -310,6 +336,13 @@ node_id = 2
         assert_eq!(c.can.joints.len(), 2);
         assert_eq!(c.buffer, BufferConfig::default());
         assert_eq!(c.ipc, IpcConfig::default());
+        assert!(!c.alignment.estimate_latency, "latency estimation is opt-in");
+        let c = parse(&format!(
+            "{MINIMAL}\n[alignment]\nestimate_latency = true\nlatency_search_ns = 50000000\n"
+        ))
+        .unwrap();
+        assert!(c.alignment.estimate_latency);
+        assert_eq!(c.alignment.latency_search_ns, 50_000_000);
     }
 
     #[test]
@@ -318,6 +351,8 @@ node_id = 2
         assert!(e.contains("false_alarm_intervall"), "{e}");
         let e = parse(&format!("bogus = 1\n{MINIMAL}")).unwrap_err().to_string();
         assert!(e.contains("bogus"), "{e}");
+        let e = parse(&format!("{MINIMAL}\n[alignment]\nestimate_latancy = true\n")).unwrap_err().to_string();
+        assert!(e.contains("estimate_latancy"), "{e}");
     }
 
     #[test]
@@ -325,6 +360,8 @@ node_id = 2
         for (extra, key) in [
             ("[buffer]\ncapacity = 10", "buffer.capacity"),
             ("[alignment]\nmax_joint_speed_rad_s = -1.0", "alignment.max_joint_speed_rad_s"),
+            ("[alignment]\nlatency_search_ns = 2000000000", "alignment.latency_search_ns"),
+            ("[alignment]\nlatency_observations = 5", "alignment.latency_observations"),
             ("[calibration]\nhome_q = [0.0]", "calibration.home_q"),
             ("[calibration]\narc_samples = 2", "calibration.arc_samples"),
             ("[drift]\nfalse_alarm_interval = 10.0", "drift.false_alarm_interval"),

@@ -7,6 +7,7 @@ pub mod arcs;
 pub mod buffer;
 pub mod config;
 pub mod estimator;
+pub mod latency;
 pub mod persist;
 #[cfg(feature = "replay")]
 pub mod replay;

@@ -56,8 +56,8 @@ pub fn mock_loop(config: &Config, cameras: Vec<Camera>) -> Result<MockLoop, Repl
 /// How time passes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Pace {
-    /// As fast as possible; each estimation is waited for as soon as it is submitted, so
-    /// results do not depend on the machine.
+    /// As fast as possible; each estimation (and latency estimate) is waited for as soon as
+    /// it is submitted, so results do not depend on the machine.
     Virtual,
     /// Scenario time is CLOCK_MONOTONIC: the player sleeps until each millisecond is due and
     /// the estimator runs alongside.
@@ -127,6 +127,9 @@ impl Player {
             if self.pace == Pace::Virtual && l.supervisor().estimating() {
                 l.supervisor_mut().wait_estimator(Duration::from_secs(120))?;
                 events.extend(l.tick(Duration::ZERO)?);
+            }
+            if self.pace == Pace::Virtual {
+                l.wait_latency(Duration::from_secs(60));
             }
             on_tick(l, &events);
             let n = l.supervisor().samples_total();

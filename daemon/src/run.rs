@@ -4,12 +4,14 @@
 
 use std::time::{Duration, Instant};
 
+use calib::latency::LatencyEstimate;
 use drivers::can::JointReading;
 use drivers::source::{DetectionSource, EncoderSource, ModelSink};
 use shm_types::{CameraDetections, DaemonStatus, FitStats, InputCounters};
 
 use crate::aligner::{AlignCounters, Aligned, Aligner};
 use crate::config::AlignmentConfig;
+use crate::latency::LatencyTracker;
 use crate::persist::PersistError;
 use crate::snapshot::snapshot;
 use crate::supervisor::{Event, Supervisor};
@@ -18,6 +20,8 @@ use crate::supervisor::{Event, Supervisor};
 pub struct DaemonLoop<E, D, M> {
     supervisor: Supervisor,
     aligner: Aligner,
+    /// With `alignment.estimate_latency`.
+    latency: Option<LatencyTracker>,
     encoders: E,
     detections: D,
     sink: M,
@@ -39,9 +43,19 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         detections: D,
         sink: M,
     ) -> Self {
+        let latency = alignment
+            .estimate_latency
+            .then(|| LatencyTracker::new(&alignment, supervisor.config().calibration.pixel_sigma_px, joints))
+            .and_then(|t| {
+                t.inspect_err(
+                    |e| tracing::error!(error = %e, "latency thread; the latency stays as configured"),
+                )
+                .ok()
+            });
         Self {
             supervisor,
             aligner: Aligner::new(alignment, joints, cameras),
+            latency,
             encoders,
             detections,
             sink,
@@ -75,6 +89,29 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
 
     pub fn align_counters(&self) -> AlignCounters {
         self.aligner.counters()
+    }
+
+    /// The camera-to-encoder latency the aligner uses (ns): configured or estimated.
+    pub fn camera_latency_ns(&self) -> i64 {
+        self.aligner.latency_ns()
+    }
+
+    /// The latency estimate in use (`None`: the configured latency is used).
+    pub fn latency_estimate(&self) -> Option<LatencyEstimate> {
+        self.latency.as_ref().and_then(LatencyTracker::estimate)
+    }
+
+    /// The latency estimation, when configured.
+    pub fn latency(&self) -> Option<&LatencyTracker> {
+        self.latency.as_ref()
+    }
+
+    /// Waits up to `timeout` for a latency estimate in flight and applies it (replay tests,
+    /// which model estimation faster than the sample rate).
+    pub fn wait_latency(&mut self, timeout: Duration) {
+        if let Some(l) = &mut self.latency {
+            l.wait(&mut self.aligner, timeout);
+        }
     }
 
     /// Encoder and detection counters in one record.
@@ -114,6 +151,9 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             self.supervisor.on_sample(a)?;
         }
         self.supervisor.poll_estimator()?;
+        if let Some(l) = &mut self.latency {
+            l.update(&mut self.aligner, self.supervisor.active());
+        }
         let events = self.supervisor.take_events();
         if events.iter().any(|e| matches!(e, Event::Activated { .. })) {
             self.publish_active();

@@ -243,6 +243,11 @@ impl Supervisor {
         self.state
     }
 
+    /// The configuration it runs with.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
     pub fn active(&self) -> Option<&Versioned> {
         self.active.as_ref()
     }

@@ -1,0 +1,241 @@
+//! Online camera-to-encoder latency (`alignment.estimate_latency`): keeps the frames the
+//! aligner refused because the arm moved, with copies of the encoder readings around each,
+//! and estimates the latency from them with `calib::latency` against the active model on a
+//! worker thread of its own (an estimate over a few hundred frames costs milliseconds,
+//! measured in `docs/daemon.md`, too much for the loop thread). A good estimate replaces
+//! the aligner's latency.
+//!
+//! The search interval is fixed: `camera_latency_ns ± latency_search_ns`. A frame waits
+//! until every joint's readings reach the end of its window (capture − (latency − search)),
+//! then the readings from the window's start (capture − (latency + search)) on are copied
+//! from the aligner's 2 s history into one trace per joint shared by all kept frames (the
+//! frames of one move share most of their windows). Memory bound: at most
+//! `latency_observations` frames kept and as many waiting, and per joint at most
+//! `latency_observations × (2·latency_search·rate + 2)` readings of 16 bytes (frames far
+//! apart share nothing): 300 × 202 × 16 B ≈ 1 MB per joint with the defaults at 1 kHz,
+//! typically a fifth of that. The oldest frame goes first.
+//!
+//! When: the first estimate once an active model and [`MIN_OBSERVATIONS`] frames are there,
+//! again for every new active model and after every [`REESTIMATE_AFTER`] new frames (the
+//! latency of a camera pipeline can change with its load; the newest frames then dominate
+//! the store). Each refusal is logged with its reason and the latency stays.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use calib::latency::{self, LatencyError, LatencyEstimate, LatencyObservation, LatencyOptions};
+use calib::model::Model;
+use calib::trace::{bracket, Bracket};
+
+use crate::aligner::Aligner;
+use crate::config::AlignmentConfig;
+use crate::supervisor::Versioned;
+use crate::worker::Worker;
+
+/// Fewest kept frames for an estimate. Each moving frame alone pins the latency to about a
+/// tenth of a millisecond; what limits the estimate is the model's pose-dependent error,
+/// which averages out only over many poses and directions of motion: at 60 Hz a move leaves
+/// about three refused frames, so 40 span more than ten moves.
+pub const MIN_OBSERVATIONS: usize = 40;
+/// New kept frames after which the latency is estimated again.
+pub const REESTIMATE_AFTER: usize = 200;
+/// Largest σ of an estimate that is used (ns): at the arm's fastest moves (several px per
+/// ms) a latency error of 1 ms still moves a pixel by several px, so a coarser estimate
+/// would not make the samples near motion consistent.
+pub const MAX_SIGMA_NS: f64 = 1_000_000.0;
+
+/// What the worker estimates on.
+pub struct LatencyJob {
+    pub model: Box<Model>,
+    pub version: u64,
+    pub traces: Vec<Vec<(u64, f64)>>,
+    pub observations: Vec<LatencyObservation>,
+    pub options: LatencyOptions,
+}
+
+/// A job's result with the model version it used and the time it took.
+pub struct LatencyOutcome {
+    pub result: Result<LatencyEstimate, LatencyError>,
+    pub version: u64,
+    pub seconds: f64,
+}
+
+/// The store of moving frames and the estimation worker.
+pub struct LatencyTracker {
+    options: LatencyOptions,
+    capacity: usize,
+    waiting: VecDeque<LatencyObservation>,
+    kept: VecDeque<LatencyObservation>,
+    traces: Vec<VecDeque<(u64, f64)>>,
+    taken: Vec<LatencyObservation>,
+    new_since_job: usize,
+    job_version: Option<u64>,
+    worker: Worker<LatencyJob, LatencyOutcome>,
+    estimate: Option<LatencyEstimate>,
+    refused: Option<LatencyError>,
+    refusals: u64,
+}
+
+impl LatencyTracker {
+    /// The tracker for `config` (`estimate_latency` set) and detection noise `pixel_sigma_px`.
+    pub fn new(config: &AlignmentConfig, pixel_sigma_px: f64, joints: usize) -> std::io::Result<Self> {
+        let search = config.latency_search_ns as i64;
+        let options = LatencyOptions {
+            min_ns: config.camera_latency_ns - search,
+            max_ns: config.camera_latency_ns + search,
+            pixel_sigma_px,
+            max_gap_ns: config.max_encoder_gap_ns,
+            min_observations: MIN_OBSERVATIONS,
+            max_sigma_ns: MAX_SIGMA_NS,
+        };
+        let worker = Worker::start("latency", |job: LatencyJob| {
+            let t0 = Instant::now();
+            let result = latency::estimate(&job.model, &job.traces, &job.observations, &job.options);
+            LatencyOutcome { result, version: job.version, seconds: t0.elapsed().as_secs_f64() }
+        })?;
+        Ok(Self {
+            options,
+            capacity: config.latency_observations,
+            waiting: VecDeque::new(),
+            kept: VecDeque::new(),
+            traces: vec![VecDeque::new(); joints],
+            taken: Vec::new(),
+            new_since_job: 0,
+            job_version: None,
+            worker,
+            estimate: None,
+            refused: None,
+            refusals: 0,
+        })
+    }
+
+    /// The estimate in use, if any.
+    pub fn estimate(&self) -> Option<LatencyEstimate> {
+        self.estimate
+    }
+
+    /// Why the last estimate was refused (cleared by a good one), and how many were.
+    pub fn refused(&self) -> (Option<&LatencyError>, u64) {
+        (self.refused.as_ref(), self.refusals)
+    }
+
+    /// Frames kept for the next estimate.
+    pub fn kept(&self) -> usize {
+        self.kept.len()
+    }
+
+    /// Whether an estimate is in flight.
+    pub fn busy(&self) -> bool {
+        self.worker.busy()
+    }
+
+    /// One loop tick: takes the aligner's moving frames, keeps those whose readings are in,
+    /// applies a finished estimate to the aligner and starts the next one when due.
+    pub fn update(&mut self, aligner: &mut Aligner, active: Option<&Versioned>) {
+        aligner.take_moving(&mut self.taken);
+        self.waiting.extend(self.taken.drain(..));
+        while self.waiting.len() > self.capacity {
+            self.waiting.pop_front();
+        }
+        self.keep_ready(aligner);
+        if let Some(o) = self.worker.try_result() {
+            self.apply(o, aligner);
+        }
+        let Some(active) = active else { return };
+        let due = self.job_version != Some(active.version) || self.new_since_job >= REESTIMATE_AFTER;
+        if self.worker.busy() || self.kept.len() < MIN_OBSERVATIONS || !due {
+            return;
+        }
+        let job = LatencyJob {
+            model: Box::new(active.calibration.model.clone()),
+            version: active.version,
+            traces: self.traces.iter().map(|t| t.iter().copied().collect()).collect(),
+            observations: self.kept.iter().cloned().collect(),
+            options: self.options.clone(),
+        };
+        if self.worker.submit(job).is_err() {
+            tracing::error!("latency thread is gone");
+            return;
+        }
+        self.job_version = Some(active.version);
+        self.new_since_job = 0;
+    }
+
+    /// Waits up to `timeout` for the estimate in flight and applies it (replay tests).
+    pub fn wait(&mut self, aligner: &mut Aligner, timeout: Duration) {
+        if let Some(o) = self.worker.wait_result(timeout) {
+            self.apply(o, aligner);
+        }
+    }
+
+    fn apply(&mut self, o: LatencyOutcome, aligner: &mut Aligner) {
+        match o.result {
+            Ok(e) => {
+                tracing::info!(
+                    latency_ns = e.latency_ns,
+                    sigma_ns = e.sigma_ns,
+                    observations = e.observations_used,
+                    rms_px = e.rms_px,
+                    previous_ns = aligner.latency_ns(),
+                    model = o.version,
+                    seconds = o.seconds,
+                    "camera latency estimated"
+                );
+                aligner.set_latency_ns(e.latency_ns);
+                self.estimate = Some(e);
+                self.refused = None;
+            }
+            Err(e) => {
+                tracing::info!(reason = %e, latency_ns = aligner.latency_ns(), model = o.version, "camera latency not estimated; it stays");
+                self.refused = Some(e);
+                self.refusals += 1;
+            }
+        }
+    }
+
+    /// Moves the waiting frames whose windows the encoder readings cover into the store,
+    /// copying the readings; a frame whose window start has left the aligner's history is
+    /// dropped.
+    fn keep_ready(&mut self, aligner: &Aligner) {
+        let joints = self.traces.len();
+        let Some(newest) = (0..joints).map(|j| aligner.track(j).last().map(|r| r.0)).min().flatten() else {
+            return;
+        };
+        while let Some(ob) = self.waiting.front() {
+            let lo = ob.capture_ns.saturating_add_signed(-self.options.max_ns);
+            let hi = ob.capture_ns.saturating_add_signed(-self.options.min_ns);
+            if newest < hi {
+                return;
+            }
+            let ob = self.waiting.pop_front().expect("front exists");
+            if (0..joints).any(|j| bracket(aligner.track(j), lo) == Bracket::Before) {
+                continue;
+            }
+            for (j, kept) in self.traces.iter_mut().enumerate() {
+                let track = aligner.track(j);
+                let first = track.partition_point(|&(t, _)| t < lo).saturating_sub(1);
+                let last = track.partition_point(|&(t, _)| t < hi).min(track.len() - 1);
+                let since = kept.back().map_or(0, |r| r.0 + 1);
+                kept.extend(track[first..=last].iter().filter(|r| r.0 >= since));
+            }
+            self.kept.push_back(ob);
+            self.new_since_job += 1;
+            if self.kept.len() > self.capacity {
+                self.kept.pop_front();
+                self.trim();
+            }
+        }
+    }
+
+    /// Drops the readings before the oldest kept frame's window (keeping the one at or
+    /// before its start, which the interpolation needs).
+    fn trim(&mut self) {
+        let Some(oldest) = self.kept.front() else { return };
+        let lo = oldest.capture_ns.saturating_add_signed(-self.options.max_ns);
+        for t in &mut self.traces {
+            while t.get(1).is_some_and(|r| r.0 <= lo) {
+                t.pop_front();
+            }
+        }
+    }
+}
