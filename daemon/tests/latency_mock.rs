@@ -1,0 +1,160 @@
+//! Camera-to-encoder latency estimation end to end on the mock drivers, in virtual time: the
+//! simulated Nico arm (ODrive frames at 1 kHz, stereo at 60 Hz) whose cameras stamp every
+//! frame 30 ms after the true capture instant, a daemon configured with latency 0.
+
+mod common;
+
+use calib::latency::LatencyError;
+use calib::pipeline::Calibration;
+use common::{config_in, grip_scenario, rig, temp_state, MS, START_NS};
+use daemon::persist::{Slot, StateDir};
+use daemon::replay::{mock_loop, MockLoop, Pace, Player};
+use daemon::supervisor::Event;
+use sim::publish::{RobotScenario, Timing};
+
+/// A formed sample with its capture time.
+struct Sample {
+    time_ns: u64,
+    q: Vec<f64>,
+    pixels: Vec<Option<nalgebra::Point2<f64>>>,
+}
+
+const LATE_NS: i64 = 30 * MS as i64;
+
+/// What one run of the CPA + random protocol left behind.
+struct Run {
+    latency_ns: i64,
+    estimate: Option<calib::latency::LatencyEstimate>,
+    /// The latency used at the middle of the run.
+    latency_at_mid_ns: i64,
+    /// Per detection of the samples formed in the second half: pixel error against the true
+    /// arm and cameras, sorted.
+    errors_px: Vec<f64>,
+}
+
+impl Run {
+    fn p95(&self) -> f64 {
+        self.errors_px[self.errors_px.len() * 95 / 100]
+    }
+}
+
+fn run(tag: &str, estimate_latency: bool) -> Run {
+    let (scenario, cameras, _) = grip_scenario(21, 0);
+    let scenario = scenario.with_stamp_offset(LATE_NS);
+    let extra =
+        format!("[alignment]\nestimate_latency = {estimate_latency}\n[calibration]\narc_samples = 10");
+    let config = config_in(&temp_state(tag), &extra);
+    let mut l = mock_loop(&config, cameras).unwrap();
+    let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
+    let mut formed: Vec<(u64, Sample)> = Vec::new();
+    let mut collect = |l: &MockLoop, _: &[Event]| {
+        let last = formed.last().map_or(0, |(seq, _)| seq + 1);
+        for e in l.supervisor().buffer().entries().iter().filter(|e| e.seq >= last) {
+            formed.push((
+                e.seq,
+                Sample { time_ns: e.time_ns, q: e.sample.q.clone(), pixels: e.sample.pixels.clone() },
+            ));
+        }
+    };
+    let mid = (START_NS + scenario.end_ns()) / 2;
+    p.play(&mut l, &scenario, START_NS, mid, None, &mut collect).unwrap();
+    let latency_at_mid_ns = l.camera_latency_ns();
+    p.play(&mut l, &scenario, mid, scenario.end_ns(), None, &mut collect).unwrap();
+    assert!(l.supervisor().active().is_some(), "calibrated");
+    let truth = rig();
+    let mut errors_px: Vec<f64> = formed
+        .iter()
+        .filter(|(_, s)| s.time_ns >= mid)
+        .flat_map(|(_, s)| {
+            let x = truth.robot.chain.end_effector(&s.q);
+            truth
+                .cameras
+                .iter()
+                .zip(&s.pixels)
+                .filter_map(move |(c, o)| Some((c.project(&x)? - (*o)?).norm()))
+        })
+        .collect();
+    errors_px.sort_by(f64::total_cmp);
+    let alarms = p.events.iter().filter(|(_, e)| matches!(e, Event::Alarm { .. })).count();
+    for (n, e) in &p.events {
+        if !matches!(e, Event::Alarm { .. }) {
+            println!("  {n}: {e:?}");
+        }
+    }
+    let r = Run {
+        latency_ns: l.camera_latency_ns(),
+        estimate: l.latency_estimate(),
+        latency_at_mid_ns,
+        errors_px,
+    };
+    println!(
+        "{tag}: latency {} ns (at mid {} ns), estimate {:?}; second half: {} detections, p95 error {:.2} px, \
+         max {:.1} px; recent RMS against the active model {:.2} px, {alarms} alarms, {:?}",
+        r.latency_ns,
+        r.latency_at_mid_ns,
+        r.estimate,
+        r.errors_px.len(),
+        r.p95(),
+        r.errors_px.last().unwrap(),
+        l.supervisor().recent_rms_px(),
+        l.align_counters()
+    );
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+    r
+}
+
+#[test]
+fn a_30_ms_stamp_error_is_estimated_and_then_samples_near_motion_are_consistent() {
+    let fixed = run("latency-fixed", false);
+    let est = run("latency-estimated", true);
+    assert_eq!(fixed.latency_ns, 0, "without estimation the configured latency stays");
+    assert!(fixed.estimate.is_none());
+    let e = est.estimate.expect("a latency estimate");
+    assert_eq!(est.latency_ns, e.latency_ns, "the aligner uses the estimate");
+    let at_mid = (est.latency_at_mid_ns - LATE_NS).abs();
+    assert!(at_mid < MS as i64, "estimated in the first half: {} ns", est.latency_at_mid_ns);
+    // 1 ms: at this arm's fastest moves a pixel moves ~10 px/ms, so an error of 1 ms would
+    // still leave visibly inconsistent samples; the reported σ is far smaller (µs), but it
+    // does not include the first model's own error, which biases the estimate.
+    let err = (e.latency_ns - LATE_NS).abs() as f64;
+    assert!(err < 1.0 * MS as f64, "{e:?}");
+    assert!(e.sigma_ns < 0.5 * MS as f64, "{e:?}");
+    // The samples: with 0.5 px noise and 1 % outliers the 95th percentile of the pixel error
+    // against the truth is ~1.2 px; a 30 ms stamp error pairs the last frames of each move
+    // with the pose the arm is about to reach.
+    assert!(est.p95() < 2.0, "{:.2} px", est.p95());
+    assert!(fixed.p95() > 2.0 * est.p95(), "{:.2} vs {:.2} px", fixed.p95(), est.p95());
+}
+
+#[test]
+fn an_arm_too_slow_for_the_latency_to_show_leaves_it_as_configured() {
+    let rig = rig();
+    let dir = temp_state("latency-slow");
+    let truth = calib::model::Model { chain: rig.robot.chain.clone(), cameras: rig.cameras.clone() };
+    let pinned = vec![false; truth.dim()];
+    let cal = Calibration { model: truth, stages: Vec::new(), covariance: None, pinned };
+    StateDir::open(&dir).unwrap().write_model(Slot::Active, &cal, 1, 0).unwrap();
+    // Joints creeping 3 mrad back and forth over 600 ms: faster than the (lowered) speed
+    // limit, so the frames are kept as moving, but the end-effector moves at about a pixel
+    // per second, far too slowly for a 30 ms stamp error to show against 0.5 px noise.
+    let home = rig.robot.readings(&rig.robot.home_angles());
+    let away: Vec<f64> = home.iter().map(|q| q + 0.003).collect();
+    let poses = (0..40).map(|k| if k % 2 == 0 { home.clone() } else { away.clone() }).collect();
+    let timing = Timing { rest_ns: 60 * MS, move_ns: 600 * MS };
+    let scenario = RobotScenario::new(&rig, poses, timing, START_NS, 5).with_stamp_offset(LATE_NS);
+    let extra = "[alignment]\nestimate_latency = true\nmax_joint_speed_rad_s = 0.001";
+    let config = config_in(&dir, extra);
+    let mut l = mock_loop(&config, rig.cameras.clone()).unwrap();
+    let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
+    p.play(&mut l, &scenario, START_NS, scenario.end_ns(), None, |_, _| {}).unwrap();
+    let t = l.latency().expect("estimation configured");
+    let (why, refusals) = t.refused();
+    println!("refused {refusals}×: {why:?}; {:?}", l.align_counters());
+    assert!(l.align_counters().too_fast > 500, "the frames were taken as moving: {:?}", l.align_counters());
+    assert!(refusals >= 2, "estimated and refused more than once");
+    assert!(matches!(why, Some(LatencyError::NotObservable { .. })), "{why:?}");
+    assert!(l.latency_estimate().is_none());
+    assert_eq!(l.camera_latency_ns(), 0);
+    assert_eq!(l.io_errors, 0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
