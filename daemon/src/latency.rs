@@ -119,9 +119,9 @@ impl LatencyTracker {
         (self.refused.as_ref(), self.refusals)
     }
 
-    /// Frames kept for the next estimate.
-    pub fn kept(&self) -> usize {
-        self.kept.len()
+    /// Frames kept for the next estimate and the encoder readings kept for them (all joints).
+    pub fn kept(&self) -> (usize, usize) {
+        (self.kept.len(), self.traces.iter().map(VecDeque::len).sum())
     }
 
     /// Whether an estimate is in flight.

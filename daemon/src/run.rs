@@ -52,6 +52,8 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
                 )
                 .ok()
             });
+        // Without a tracker nobody takes the aligner's moving frames: it must not keep them.
+        let alignment = AlignmentConfig { estimate_latency: latency.is_some(), ..alignment };
         Self {
             supervisor,
             aligner: Aligner::new(alignment, joints, cameras),

@@ -75,6 +75,11 @@ fn run(tag: &str, estimate_latency: bool) -> Run {
         })
         .collect();
     errors_px.sort_by(f64::total_cmp);
+    if let Some(t) = l.latency() {
+        let (frames, readings) = t.kept();
+        println!("{tag}: kept {frames} frames with {readings} readings ({} kB)", readings * 16 / 1000);
+        assert!(frames <= config.alignment.latency_observations);
+    }
     let alarms = p.events.iter().filter(|(_, e)| matches!(e, Event::Alarm { .. })).count();
     for (n, e) in &p.events {
         if !matches!(e, Event::Alarm { .. }) {
