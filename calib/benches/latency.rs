@@ -57,6 +57,7 @@ fn main() {
         max_gap_ns: 20 * MS,
         min_observations: 40,
         max_sigma_ns: 1e6,
+        block_ns: 100 * MS,
     };
     let e = estimate(&model, &traces, &observations, &options).expect("estimates");
     let mut times = Vec::new();

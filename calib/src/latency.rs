@@ -12,7 +12,9 @@
 //! analytic derivative `∂pixel/∂L = −(∂pixel/∂q)·q̇`: `∂pixel/∂q` from the chain's Jacobian
 //! (the offset column `∂E/∂θ̂ = −∂E/∂q`) and the projection's, `q̇` the slope of the trace
 //! segment. Its σ is the curvature's, `σ̂² / Σ w·|∂pixel/∂L|²`, with `σ̂` the residuals'
-//! robust scale (MAD), never below the detection noise: model error widens it, outliers do not.
+//! robust scale (MAD), never below the detection noise: model error widens it, outliers do
+//! not; or, when larger, the scatter of the score over blocks of frames close in time, since
+//! the model's error is correlated along a move.
 
 use nalgebra::{DMatrix, Point2, Vector2, Vector3};
 
@@ -55,6 +57,9 @@ pub struct LatencyOptions {
     pub min_observations: usize,
     /// Largest acceptable σ (ns): beyond it the arm did not move enough for the data to tell.
     pub max_sigma_ns: f64,
+    /// Frames within one block of this length (ns) are taken to share their model error when
+    /// σ is computed (about one move of the arm).
+    pub block_ns: u64,
 }
 
 /// The estimate.
@@ -178,7 +183,23 @@ pub fn estimate<T: AsRef<[(u64, f64)]>>(
     let mut abs: Vec<f64> = seen.iter().flat_map(|t| [t.r.x.abs(), t.r.y.abs()]).collect();
     abs.sort_by(f64::total_cmp);
     let mad_sigma = 1.4826 * abs.get(abs.len() / 2).copied().unwrap_or(0.0);
-    let sigma_ns = sigma_motion * (mad_sigma / o.pixel_sigma_px).max(1.0);
+    let sigma_curvature = sigma_motion * (mad_sigma / o.pixel_sigma_px).max(1.0);
+    // The model's error changes slowly with the pose, so the residuals of the frames of one
+    // move are correlated and the curvature alone is optimistic: the scatter of the score
+    // `Σ w·(∂r/∂L)·r` over blocks of `block_ns` (a cluster-robust sandwich, with the
+    // small-sample factor B/(B−1)) is used when it is larger.
+    let mut scores = std::collections::BTreeMap::<u64, f64>::new();
+    for t in &seen {
+        *scores.entry(t.capture_ns / o.block_ns).or_default() +=
+            p.loss.weight(t.r.norm_squared()) * t.dr.dot(&t.r);
+    }
+    let blocks = scores.len() as f64;
+    let sandwich = if blocks > 1.0 {
+        (scores.values().map(|s| s * s).sum::<f64>() * blocks / (blocks - 1.0)).sqrt() / swj2
+    } else {
+        0.0
+    };
+    let sigma_ns = sigma_curvature.max(sandwich);
     if sigma_ns > o.max_sigma_ns {
         return Err(not_observable(sigma_ns));
     }
@@ -197,6 +218,8 @@ struct Term {
     r: Vector2<f64>,
     dr: Vector2<f64>,
     seen: bool,
+    /// The observation's capture time.
+    capture_ns: u64,
 }
 
 /// The checked input: the usable observations and the traces as slices.
@@ -221,8 +244,9 @@ impl<'a> Problem<'a> {
         if !(o.pixel_sigma_px.is_finite() && o.pixel_sigma_px > 0.0) {
             return bad(format!("pixel sigma must be > 0, got {}", o.pixel_sigma_px));
         }
-        if !(o.max_sigma_ns.is_finite() && o.max_sigma_ns > 0.0) || o.min_observations == 0 {
-            return bad("max sigma and min observations must be > 0".into());
+        if !(o.max_sigma_ns.is_finite() && o.max_sigma_ns > 0.0) || o.min_observations == 0 || o.block_ns == 0
+        {
+            return bad("max sigma, min observations and block length must be > 0".into());
         }
         let joints = model.chain.joint_count();
         if traces.len() != joints {
@@ -317,10 +341,18 @@ impl<'a> Problem<'a> {
                 let Some(px) = px else { continue };
                 out.push(match cam.intrinsics.project_camera_point(&cam.to_camera_frame(&e)) {
                     // τ = capture − L, so ∂r/∂L = −∂pixel/∂τ.
-                    Some(p) => {
-                        Term { r: p.pixel - px, dr: -(p.d_camera_point * cam.rotation * de_dtau), seen: true }
-                    }
-                    None => Term { r: Vector2::repeat(BEHIND_PX), dr: Vector2::zeros(), seen: false },
+                    Some(p) => Term {
+                        r: p.pixel - px,
+                        dr: -(p.d_camera_point * cam.rotation * de_dtau),
+                        seen: true,
+                        capture_ns: ob.capture_ns,
+                    },
+                    None => Term {
+                        r: Vector2::repeat(BEHIND_PX),
+                        dr: Vector2::zeros(),
+                        seen: false,
+                        capture_ns: ob.capture_ns,
+                    },
                 });
             }
         }
@@ -358,6 +390,7 @@ mod tests {
             max_gap_ns: 20 * MS as u64,
             min_observations: 20,
             max_sigma_ns: 2.0 * MS as f64,
+            block_ns: 100 * MS as u64,
         }
     }
 
@@ -438,6 +471,30 @@ mod tests {
         let rms = (z2.iter().sum::<f64>() / z2.len() as f64).sqrt();
         println!("normalised error RMS {rms:.2} over {} seeds", z2.len());
         assert!((0.7..1.4).contains(&rms), "normalised error RMS {rms}");
+    }
+
+    #[test]
+    fn a_biased_model_widens_sigma_by_the_block_scatter() {
+        // The model the estimate runs on is off (tool 1 mm, an offset 2 mrad): its error is
+        // correlated along the motion, which the curvature alone does not know.
+        let normalised_rms = |block_ns: u64| {
+            let mut z2 = Vec::new();
+            for seed in 200..260 {
+                let latency = ChaCha8Rng::seed_from_u64(seed).gen_range(-50 * MS..50 * MS);
+                let (mut model, traces, obs) = scene(seed, latency, true, 0.0);
+                model.chain.tool.x += 1.0;
+                model.chain.joints[1].offset += 0.002;
+                if let Ok(e) = estimate(&model, &traces, &obs, &LatencyOptions { block_ns, ..options() }) {
+                    z2.push(((e.latency_ns - latency) as f64 / e.sigma_ns).powi(2));
+                }
+            }
+            assert!(z2.len() >= 40, "{} of 60 estimated", z2.len());
+            (z2.iter().sum::<f64>() / z2.len() as f64).sqrt()
+        };
+        let (blocks, curvature) = (normalised_rms(100 * MS as u64), normalised_rms(u64::MAX));
+        println!("biased model: normalised error RMS {blocks:.2} with 100 ms blocks, {curvature:.2} without");
+        assert!(blocks < 0.7 * curvature, "{blocks:.2} vs {curvature:.2}");
+        assert!(blocks < 2.5, "{blocks:.2}");
     }
 
     #[test]

@@ -43,6 +43,9 @@ pub const REESTIMATE_AFTER: usize = 200;
 /// ms) a latency error of 1 ms still moves a pixel by several px, so a coarser estimate
 /// would not make the samples near motion consistent.
 pub const MAX_SIGMA_NS: f64 = 1_000_000.0;
+/// Frames this close in time (ns) are taken to share the model's error when σ is computed:
+/// a move of the arm lasts tens of ms, and the error changes with the pose.
+const BLOCK_NS: u64 = 100_000_000;
 
 /// What the worker estimates on.
 pub struct LatencyJob {
@@ -87,6 +90,7 @@ impl LatencyTracker {
             max_gap_ns: config.max_encoder_gap_ns,
             min_observations: MIN_OBSERVATIONS,
             max_sigma_ns: MAX_SIGMA_NS,
+            block_ns: BLOCK_NS,
         };
         let worker = Worker::start("latency", |job: LatencyJob| {
             let t0 = Instant::now();

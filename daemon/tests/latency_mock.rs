@@ -59,6 +59,7 @@ fn run(tag: &str, estimate_latency: bool) -> Run {
     let mid = (START_NS + scenario.end_ns()) / 2;
     p.play(&mut l, &scenario, START_NS, mid, None, &mut collect).unwrap();
     let latency_at_mid_ns = l.camera_latency_ns();
+    println!("{tag}: at mid {latency_at_mid_ns} ns, {:?}", l.latency_estimate());
     p.play(&mut l, &scenario, mid, scenario.end_ns(), None, &mut collect).unwrap();
     assert!(l.supervisor().active().is_some(), "calibrated");
     let truth = rig();
@@ -81,11 +82,6 @@ fn run(tag: &str, estimate_latency: bool) -> Run {
         assert!(frames <= config.alignment.latency_observations);
     }
     let alarms = p.events.iter().filter(|(_, e)| matches!(e, Event::Alarm { .. })).count();
-    for (n, e) in &p.events {
-        if !matches!(e, Event::Alarm { .. }) {
-            println!("  {n}: {e:?}");
-        }
-    }
     let r = Run {
         latency_ns: l.camera_latency_ns(),
         estimate: l.latency_estimate(),
@@ -93,10 +89,9 @@ fn run(tag: &str, estimate_latency: bool) -> Run {
         errors_px,
     };
     println!(
-        "{tag}: latency {} ns (at mid {} ns), estimate {:?}; second half: {} detections, p95 error {:.2} px, \
-         max {:.1} px; recent RMS against the active model {:.2} px, {alarms} alarms, {:?}",
+        "{tag}: latency {} ns, estimate {:?}; second half: {} detections, p95 error {:.2} px, max {:.1} px; \
+         recent RMS against the active model {:.2} px, {alarms} alarms, {:?}",
         r.latency_ns,
-        r.latency_at_mid_ns,
         r.estimate,
         r.errors_px.len(),
         r.p95(),
@@ -119,10 +114,11 @@ fn a_30_ms_stamp_error_is_estimated_and_then_samples_near_motion_are_consistent(
     let at_mid = (est.latency_at_mid_ns - LATE_NS).abs();
     assert!(at_mid < MS as i64, "estimated in the first half: {} ns", est.latency_at_mid_ns);
     // 1 ms: at this arm's fastest moves a pixel moves ~10 px/ms, so an error of 1 ms would
-    // still leave visibly inconsistent samples; the reported σ is far smaller (µs), but it
-    // does not include the first model's own error, which biases the estimate.
+    // still leave visibly inconsistent samples. The reported σ is far smaller (µs) and also
+    // asserted on: 3σ, but at least 0.1 ms, since σ rests on the model's error being
+    // uncorrelated beyond 100 ms blocks (`calib::latency`), which a first model need not be.
     let err = (e.latency_ns - LATE_NS).abs() as f64;
-    assert!(err < 1.0 * MS as f64, "{e:?}");
+    assert!(err < 1.0 * MS as f64 && err < 3.0 * e.sigma_ns.max(0.1 * MS as f64), "{e:?}");
     assert!(e.sigma_ns < 0.5 * MS as f64, "{e:?}");
     // The samples: with 0.5 px noise and 1 % outliers the 95th percentile of the pixel error
     // against the truth is ~1.2 px; a 30 ms stamp error pairs the last frames of each move
