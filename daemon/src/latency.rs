@@ -1,8 +1,8 @@
 //! Online camera-to-encoder latency (`alignment.estimate_latency`): keeps the frames the
 //! aligner refused because the arm moved, with copies of the encoder readings around each,
 //! and estimates the latency from them with `calib::latency` against the active model on a
-//! worker thread of its own (an estimate over a few hundred frames costs milliseconds,
-//! measured in `docs/daemon.md`, too much for the loop thread). A good estimate replaces
+//! worker thread of its own (8.8 ms for 300 frames, `docs/benchmarks.md`: too much for the
+//! loop thread). A good estimate replaces
 //! the aligner's latency.
 //!
 //! The search interval is fixed: `camera_latency_ns ± latency_search_ns`. A frame waits
@@ -241,5 +241,50 @@ impl LatencyTracker {
                 t.pop_front();
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use drivers::can::JointReading;
+    use shm_types::{CameraDetections, Marker};
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn the_store_keeps_the_newest_frames_and_only_the_readings_their_windows_need() {
+        let config = AlignmentConfig {
+            estimate_latency: true,
+            latency_search_ns: 10 * MS,
+            latency_observations: MIN_OBSERVATIONS,
+            ..AlignmentConfig::default()
+        };
+        let mut aligner = Aligner::new(config, 2, 1);
+        let mut tracker = LatencyTracker::new(&config, 0.5, 2).unwrap();
+        // Both joints at 1 rad/s for 5 s, read at 1 kHz; a frame every 17 ms.
+        let mut frame_at = 100 * MS;
+        for t in (0..5000 * MS).step_by(MS as usize) {
+            for joint in 0..2 {
+                aligner.add_reading(&JointReading { joint, q_rad: t as f64 * 1e-9, time_ns: t });
+            }
+            if t == frame_at {
+                let mut d = CameraDetections::new(0, t / MS, t);
+                d.push(Marker::new(0, 1.0, 1.0));
+                aligner.add_detection(&d);
+                frame_at += 17 * MS;
+            }
+            aligner.drain(&mut Vec::new());
+            tracker.update(&mut aligner, None);
+        }
+        assert!(aligner.counters().too_fast > 200, "{:?}", aligner.counters());
+        let (frames, readings) = tracker.kept();
+        assert_eq!(frames, MIN_OBSERVATIONS, "the newest frames, as many as configured");
+        // Per joint at most each frame's window (±10 ms at 1 kHz and the readings just
+        // outside), and here, with windows overlapping, the span of the frames.
+        let per_joint = readings / 2;
+        assert!(per_joint <= MIN_OBSERVATIONS * 23, "{per_joint} readings per joint");
+        assert!(per_joint >= (MIN_OBSERVATIONS - 1) * 17, "{per_joint} readings per joint");
+        assert!(!tracker.busy(), "no estimate without an active model");
     }
 }
