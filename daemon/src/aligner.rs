@@ -80,11 +80,6 @@ impl Aligner {
         }
     }
 
-    /// The latency subtracted from capture times (ns).
-    pub fn latency_ns(&self) -> i64 {
-        self.config.camera_latency_ns
-    }
-
     /// Sets the latency; the frames still waiting for their encoder readings move with it.
     pub fn set_latency_ns(&mut self, latency_ns: i64) {
         let shift = self.config.camera_latency_ns - latency_ns;
@@ -108,6 +103,15 @@ impl Aligner {
 
     pub fn counters(&self) -> AlignCounters {
         self.counters
+    }
+
+    /// The camera-to-encoder latency subtracted from capture times (ns).
+    pub fn latency_ns(&self) -> i64 {
+        self.config.camera_latency_ns
+    }
+
+    pub fn joints(&self) -> usize {
+        self.tracks.len()
     }
 
     /// Adds a joint reading (readings of one joint must come in time order; an older one is
