@@ -62,6 +62,11 @@ fn run(tag: &str, estimate_latency: bool) -> Run {
     println!("{tag}: at mid {latency_at_mid_ns} ns, {:?}", l.latency_estimate());
     p.play(&mut l, &scenario, mid, scenario.end_ns(), None, &mut collect).unwrap();
     assert!(l.supervisor().active().is_some(), "calibrated");
+    let st = l.status(0);
+    assert_eq!(st.camera_latency_ns, l.camera_latency_ns(), "published");
+    let sigma = l.latency_estimate().map(|e| e.sigma_ns);
+    assert_eq!(sigma.is_none(), st.camera_latency_sigma_ns.is_nan(), "σ NaN when configured");
+    assert!(sigma.is_none_or(|s| s == st.camera_latency_sigma_ns));
     let truth = rig();
     let mut errors_px: Vec<f64> = formed
         .iter()
