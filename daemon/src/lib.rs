@@ -7,6 +7,7 @@ pub mod arcs;
 pub mod buffer;
 pub mod config;
 pub mod estimator;
+pub mod latency;
 pub mod persist;
 #[cfg(feature = "replay")]
 pub mod replay;
@@ -15,3 +16,4 @@ pub mod service;
 pub mod snapshot;
 pub mod state;
 pub mod supervisor;
+pub mod worker;

@@ -56,8 +56,8 @@ pub fn mock_loop(config: &Config, cameras: Vec<Camera>) -> Result<MockLoop, Repl
 /// How time passes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Pace {
-    /// As fast as possible; each estimation is waited for as soon as it is submitted, so
-    /// results do not depend on the machine.
+    /// As fast as possible; each estimation (and latency estimate) is waited for as soon as
+    /// it is submitted, so results do not depend on the machine.
     Virtual,
     /// Scenario time is CLOCK_MONOTONIC: the player sleeps until each millisecond is due and
     /// the estimator runs alongside.
@@ -116,7 +116,7 @@ impl Player {
                 let silent = camera_off.is_some_and(|(a, b)| (a..b).contains(&t));
                 for cam in 0..cameras {
                     self.seq[cam] += 1;
-                    let mut d = CameraDetections::new(cam as u32, self.seq[cam], t);
+                    let mut d = CameraDetections::new(cam as u32, self.seq[cam], s.stamp_ns(t));
                     s.detections_at(t, cam, &mut d);
                     if !silent && d.n_markers > 0 {
                         l.detections_mut().push(d);
@@ -127,6 +127,9 @@ impl Player {
             if self.pace == Pace::Virtual && l.supervisor().estimating() {
                 l.supervisor_mut().wait_estimator(Duration::from_secs(120))?;
                 events.extend(l.tick(Duration::ZERO)?);
+            }
+            if self.pace == Pace::Virtual {
+                l.wait_latency(Duration::from_secs(60));
             }
             on_tick(l, &events);
             let n = l.supervisor().samples_total();

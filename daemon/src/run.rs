@@ -4,6 +4,7 @@
 
 use std::time::{Duration, Instant};
 
+use calib::latency::LatencyEstimate;
 use drivers::can::JointReading;
 use drivers::ipc::CommandOutcome;
 use drivers::source::{DetectionSource, EncoderSource, ModelSink};
@@ -15,6 +16,7 @@ use shm_types::{
 use crate::aligner::{AlignCounters, Aligned, Aligner};
 use crate::arcs::Pose;
 use crate::config::AlignmentConfig;
+use crate::latency::LatencyTracker;
 use crate::persist::PersistError;
 use crate::snapshot::snapshot;
 use crate::supervisor::{CommandError, Event, Supervisor};
@@ -23,6 +25,8 @@ use crate::supervisor::{CommandError, Event, Supervisor};
 pub struct DaemonLoop<E, D, M> {
     supervisor: Supervisor,
     aligner: Aligner,
+    /// With `alignment.estimate_latency`.
+    latency: Option<LatencyTracker>,
     encoders: E,
     detections: D,
     sink: M,
@@ -46,9 +50,21 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         detections: D,
         sink: M,
     ) -> Self {
+        let latency = alignment
+            .estimate_latency
+            .then(|| LatencyTracker::new(&alignment, supervisor.config().calibration.pixel_sigma_px, joints))
+            .and_then(|t| {
+                t.inspect_err(
+                    |e| tracing::error!(error = %e, "latency thread; the latency stays as configured"),
+                )
+                .ok()
+            });
+        // Without a tracker nobody takes the aligner's moving frames: it must not keep them.
+        let alignment = AlignmentConfig { estimate_latency: latency.is_some(), ..alignment };
         Self {
             supervisor,
             aligner: Aligner::new(alignment, joints, cameras),
+            latency,
             encoders,
             detections,
             sink,
@@ -83,6 +99,29 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
 
     pub fn align_counters(&self) -> AlignCounters {
         self.aligner.counters()
+    }
+
+    /// The camera-to-encoder latency the aligner uses (ns): configured or estimated.
+    pub fn camera_latency_ns(&self) -> i64 {
+        self.aligner.latency_ns()
+    }
+
+    /// The latency estimate in use (`None`: the configured latency is used).
+    pub fn latency_estimate(&self) -> Option<LatencyEstimate> {
+        self.latency.as_ref().and_then(LatencyTracker::estimate)
+    }
+
+    /// The latency estimation, when configured.
+    pub fn latency(&self) -> Option<&LatencyTracker> {
+        self.latency.as_ref()
+    }
+
+    /// Waits up to `timeout` for a latency estimate in flight and applies it (replay tests,
+    /// which model estimation faster than the sample rate).
+    pub fn wait_latency(&mut self, timeout: Duration) {
+        if let Some(l) = &mut self.latency {
+            l.wait(&mut self.aligner, timeout);
+        }
     }
 
     /// Encoder and detection counters in one record.
@@ -122,6 +161,9 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             self.supervisor.on_sample(a)?;
         }
         self.supervisor.poll_estimator()?;
+        if let Some(l) = &mut self.latency {
+            l.update(&mut self.aligner, self.supervisor.active());
+        }
         let mut events = std::mem::take(&mut self.carried);
         events.extend(self.publish_events());
         Ok(events)
@@ -181,6 +223,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         (st.alarms, st.last_alarm_seq, st.last_alarm_delay_samples) =
             (alarms.count, alarms.last_seq, alarms.last_delay);
         st.camera_latency_ns = self.aligner.latency_ns();
+        st.camera_latency_sigma_ns = self.latency_estimate().map_or(f64::NAN, |e| e.sigma_ns);
         st
     }
 
