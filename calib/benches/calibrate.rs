@@ -8,12 +8,7 @@ use calib::pipeline::{calibrate, CameraPrior, Options};
 use std::time::Instant;
 
 fn main() {
-    let rig = sim::sampling::Rig {
-        robot: sim::robots::nico_arm(),
-        cameras: sim::cameras::stereo_rig(),
-        noise: sim::sampling::Noise::realistic(),
-        visibility: sim::sampling::Visibility::AllCameras,
-    };
+    let rig = sim::sampling::Rig::nico_stereo(sim::sampling::Noise::realistic());
     for (name, opts) in [
         ("paper method", Options::default()),
         (

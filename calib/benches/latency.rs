@@ -15,12 +15,7 @@ use std::time::Instant;
 const MS: u64 = 1_000_000;
 
 fn main() {
-    let rig = sim::sampling::Rig {
-        robot: sim::robots::nico_arm(),
-        cameras: sim::cameras::stereo_rig(),
-        noise: sim::sampling::Noise::realistic(),
-        visibility: sim::sampling::Visibility::AllCameras,
-    };
+    let rig = sim::sampling::Rig::nico_stereo(sim::sampling::Noise::realistic());
     let model = calib::model::Model { chain: rig.robot.chain.clone(), cameras: rig.cameras.clone() };
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let poses: Vec<Vec<f64>> = rig.random(&mut rng, 200).samples.into_iter().map(|s| s.q).collect();

@@ -10,12 +10,7 @@ use sim::robots::nico_arm;
 use sim::sampling::{Noise, Rig, Visibility};
 
 fn stereo_rig() -> Rig {
-    Rig {
-        robot: nico_arm(),
-        cameras: sim::cameras::stereo_rig(),
-        noise: Noise::none(),
-        visibility: Visibility::AllCameras,
-    }
+    Rig::nico_stereo(Noise::none())
 }
 
 #[test]

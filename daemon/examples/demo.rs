@@ -20,8 +20,8 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sim::experiments::{oracle_full_prior, Errors};
 use sim::publish::RobotScenario;
-use sim::robots::{nico_arm, tool_offset};
-use sim::sampling::{Noise, Rig, Visibility};
+use sim::robots::tool_offset;
+use sim::sampling::{Noise, Rig};
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
@@ -31,12 +31,7 @@ fn main() -> anyhow::Result<()> {
     let _ = std::fs::remove_dir_all(&state);
     std::fs::create_dir_all(&out)?;
 
-    let rig = Rig {
-        robot: nico_arm(),
-        cameras: sim::cameras::stereo_rig(),
-        noise: Noise::realistic(),
-        visibility: Visibility::AllCameras,
-    };
+    let rig = Rig::nico_stereo(Noise::realistic());
     let start = monotonic_ns() + 100_000_000;
     let (scenario, grip) = RobotScenario::grip_protocol(&rig, seed, 15, 100, 60, tool_offset(100.0), start);
     let cameras =

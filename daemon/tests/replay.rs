@@ -20,17 +20,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sim::experiments::{oracle_full_prior, stereo_data, Errors};
 use sim::robots::{nico_arm, tool_offset};
-use sim::sampling::{Noise, Rig, Visibility};
+use sim::sampling::{Noise, Rig};
 
 const SAMPLE_PERIOD_NS: u64 = 16_666_667;
 
 fn rig() -> Rig {
-    Rig {
-        robot: nico_arm(),
-        cameras: sim::cameras::stereo_rig(),
-        noise: Noise::realistic(),
-        visibility: Visibility::AllCameras,
-    }
+    Rig::nico_stereo(Noise::realistic())
 }
 
 fn state_dir(tag: &str) -> PathBuf {

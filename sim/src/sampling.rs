@@ -82,6 +82,17 @@ pub struct Rig {
 }
 
 impl Rig {
+    /// The paper's Nico arm seen by the stereo rig (`cameras::stereo_rig`), with `noise`:
+    /// the setting of most experiments, tests and benchmarks.
+    pub fn nico_stereo(noise: Noise) -> Rig {
+        Rig {
+            robot: crate::robots::nico_arm(),
+            cameras: crate::cameras::stereo_rig(),
+            noise,
+            visibility: Visibility::AllCameras,
+        }
+    }
+
     /// Observes the robot at DH angles `angles`; `None` when the visibility rule fails.
     pub fn observe<R: Rng>(&self, rng: &mut R, tag: Tag, angles: &[f64]) -> Option<(Sample, Vector3<f64>)> {
         let q_true = self.robot.readings(angles);

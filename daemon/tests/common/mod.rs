@@ -8,8 +8,8 @@ use daemon::config::Config;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sim::publish::RobotScenario;
-use sim::robots::{nico_arm, tool_offset};
-use sim::sampling::{Noise, Rig, Visibility};
+use sim::robots::tool_offset;
+use sim::sampling::{Noise, Rig};
 
 pub const MS: u64 = 1_000_000;
 pub const START_NS: u64 = 1_000 * MS;
@@ -30,12 +30,7 @@ pub fn temp_state(tag: &str) -> std::path::PathBuf {
 
 /// The paper's robot with the stereo rig and realistic noise.
 pub fn rig() -> Rig {
-    Rig {
-        robot: nico_arm(),
-        cameras: sim::cameras::stereo_rig(),
-        noise: Noise::realistic(),
-        visibility: Visibility::AllCameras,
-    }
+    Rig::nico_stereo(Noise::realistic())
 }
 
 /// CPA (15 per joint) and 160 random poses, then `tool_poses` random poses holding a 100 mm

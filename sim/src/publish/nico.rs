@@ -5,8 +5,8 @@
 use clap::Args;
 
 use super::{RobotScenario, Timing};
-use crate::robots::{nico_arm, tool_offset};
-use crate::sampling::{Noise, Rig, Visibility};
+use crate::robots::tool_offset;
+use crate::sampling::{Noise, Rig};
 
 /// The parameters of [`RobotScenario::grip_protocol`] on the Nico arm and stereo rig.
 #[derive(Args, Clone, Copy, Debug, PartialEq)]
@@ -40,12 +40,7 @@ pub struct NicoGrip {
 impl NicoGrip {
     /// The rig: Nico arm, stereo cameras, realistic noise, seen by both cameras.
     pub fn rig() -> Rig {
-        Rig {
-            robot: nico_arm(),
-            cameras: crate::cameras::stereo_rig(),
-            noise: Noise::realistic(),
-            visibility: Visibility::AllCameras,
-        }
+        Rig::nico_stereo(Noise::realistic())
     }
 
     /// The scenario and the index of the first pose with the tool.

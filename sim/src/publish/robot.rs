@@ -191,16 +191,10 @@ impl Scenario for RobotScenario {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robots::{nico_arm, tool_offset};
-    use crate::sampling::Visibility;
+    use crate::robots::tool_offset;
 
     fn rig() -> Rig {
-        Rig {
-            robot: nico_arm(),
-            cameras: crate::cameras::stereo_rig(),
-            noise: Noise::none(),
-            visibility: Visibility::AllCameras,
-        }
+        Rig::nico_stereo(Noise::none())
     }
 
     #[test]
