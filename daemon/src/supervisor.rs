@@ -153,6 +153,9 @@ pub struct Supervisor {
     fed: VecDeque<(u64, f64)>,
     fed_base: u64,
     change_seq: u64,
+    /// Median pixel error of the active model's recent samples when the alarm came: the
+    /// accuracy an adapted candidate must return to.
+    baseline_px: f64,
     alarms: Alarms,
     attempts: usize,
     holdout: Vec<Sample>,
@@ -215,6 +218,7 @@ impl Supervisor {
             fed: VecDeque::new(),
             fed_base: 0,
             change_seq: 0,
+            baseline_px: f64::NAN,
             alarms: Alarms::default(),
             attempts: 0,
             holdout: Vec::new(),
@@ -490,16 +494,25 @@ impl Supervisor {
             self.fed_base += 1;
         }
         if let Some(alarm) = self.cusum.update(chi2, dof) {
-            // The CUSUM run starts where the statistic last left 0, often a few unchanged
-            // samples before an abrupt change; training on those would pull the candidate
-            // back. The change is taken to begin at the run's first sample that alone reaches
-            // the increment clip (an abrupt change makes every later sample do so).
+            // The CUSUM run starts where the statistic last left 0, often well before an
+            // abrupt change where the model was already a little off (poses it extrapolates
+            // to); training on those would pull the candidate back. An abrupt change makes
+            // every later sample alone reach the increment clip, so the change is taken to
+            // begin where the run's final unbroken block of such samples does (the first of
+            // the run if none does).
             let index = alarm.change_point.saturating_sub(self.fed_base) as usize;
             let clip = self.cusum.config.clip;
-            let run = self.fed.range(index.min(self.fed.len())..);
-            let change_seq =
-                run.clone().find(|(_, z)| *z >= clip).or(run.clone().next()).map_or(seq, |&(s, _)| s);
+            let run: Vec<(u64, f64)> = self.fed.range(index.min(self.fed.len())..).copied().collect();
+            let end = run.iter().rposition(|(_, z)| *z >= clip);
+            let change_seq = match end {
+                Some(end) => {
+                    let start = run[..=end].iter().rposition(|(_, z)| *z < clip).map_or(0, |k| k + 1);
+                    run[start].0
+                }
+                None => run.first().map_or(seq, |&(s, _)| s),
+            };
             self.change_seq = change_seq;
+            self.baseline_px = median(self.residuals.iter().copied().collect());
             self.alarms =
                 Alarms { count: self.alarms.count + 1, last_seq: seq, last_delay: seq - change_seq + 1 };
             self.attempts = 0;
@@ -602,6 +615,16 @@ impl Supervisor {
             ));
             return Ok(());
         }
+        // Trained across the change (an early change point), a candidate fits neither robot
+        // and its training error is as poor as its held-out one: it must also be about as
+        // good as the active model was before the change.
+        let before = self.baseline_px;
+        if cand > ratio * before.max(sigma) {
+            self.reject(format!(
+                "candidate does not regain the accuracy before the change: held-out median {cand:.2} px vs {before:.2} px before"
+            ));
+            return Ok(());
+        }
         self.last_version += 1;
         let parent = active.version;
         let c =
@@ -676,24 +699,30 @@ impl Supervisor {
 /// samples would reject a good candidate (6 samples, 12 pixels: one 25 px outlier makes the
 /// RMS 7 px) or let a bad one through.
 pub fn median_pixel_error(model: &Model, samples: &[Sample]) -> f64 {
-    let mut e: Vec<f64> = samples
-        .iter()
-        .flat_map(|s| {
-            model
-                .predict_pixels(&s.q)
-                .into_iter()
-                .zip(&s.pixels)
-                .filter_map(|(p, o)| Some((p? - (*o)?).norm()))
-        })
-        .collect();
-    if e.is_empty() {
+    median(
+        samples
+            .iter()
+            .flat_map(|s| {
+                model
+                    .predict_pixels(&s.q)
+                    .into_iter()
+                    .zip(&s.pixels)
+                    .filter_map(|(p, o)| Some((p? - (*o)?).norm()))
+            })
+            .collect(),
+    )
+}
+
+/// The median (NaN of nothing).
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
         return f64::NAN;
     }
-    e.sort_by(f64::total_cmp);
-    let n = e.len();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
     if n % 2 == 1 {
-        e[n / 2]
+        v[n / 2]
     } else {
-        0.5 * (e[n / 2 - 1] + e[n / 2])
+        0.5 * (v[n / 2 - 1] + v[n / 2])
     }
 }
