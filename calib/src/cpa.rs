@@ -10,6 +10,7 @@
 use crate::circle::{self, Circle, CircleError};
 use crate::kinematics::{Chain, Joint, Pose};
 use crate::samples::{Sample, Tag};
+use crate::stats::median;
 use nalgebra::{Matrix3, Vector3};
 
 /// Settings of the analysis.
@@ -153,17 +154,6 @@ pub fn analyse(
         chain_joints.push(Joint { d, r, alpha, beta, offset, gear });
     }
     Ok(Cpa { chain: Chain { base, joints: chain_joints, tool }, circles, home, angle_estimates })
-}
-
-/// Median of a non-empty list.
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
 
 /// A joint's circle with gross outliers removed: fit, drop points farther from the circle

@@ -13,6 +13,7 @@ pub mod model;
 pub mod pipeline;
 pub mod refine;
 pub mod samples;
+pub mod stats;
 pub mod stereo;
 pub mod trace;
 pub mod triangulate;

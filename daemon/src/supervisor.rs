@@ -15,6 +15,7 @@ use calib::formats::json::ModelFile;
 use calib::model::Model;
 use calib::pipeline::{Calibration, CameraPrior, Options};
 use calib::samples::{Sample, Tag};
+use calib::stats::median;
 use calib::uncertainty::{pixel_chi2, predict};
 
 use crate::aligner::Aligned;
@@ -711,18 +712,4 @@ pub fn median_pixel_error(model: &Model, samples: &[Sample]) -> f64 {
             })
             .collect(),
     )
-}
-
-/// The median (NaN of nothing).
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
 }
