@@ -2,8 +2,7 @@
 //! aligner refused because the arm moved, with copies of the encoder readings around each,
 //! and estimates the latency from them with `calib::latency` against the active model on a
 //! worker thread of its own (8.8 ms for 300 frames, `docs/benchmarks.md`: too much for the
-//! loop thread). A good estimate replaces
-//! the aligner's latency.
+//! loop thread). A good estimate replaces the aligner's latency.
 //!
 //! The search interval is fixed: `camera_latency_ns ± latency_search_ns`. A frame waits
 //! until every joint's readings reach the end of its window (capture − (latency − search)),
