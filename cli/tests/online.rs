@@ -71,7 +71,14 @@ impl Daemon {
 }
 
 impl Drop for Daemon {
+    /// Also after a failed assertion: the service stops and its shared memory goes, so one
+    /// failing test does not leave files behind for the next run's leftover check.
     fn drop(&mut self) {
+        if let Some(thread) = self.thread.take() {
+            self.stop.store(true, Ordering::Relaxed);
+            let _ = thread.join();
+            discard_isolated(&self.ipc);
+        }
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
