@@ -286,14 +286,21 @@ mod tests {
         assert_eq!(out[0].pixels, vec![Some(Point2::new(10.0, 11.0)), Some(Point2::new(20.0, 21.0))]);
     }
 
-    #[test]
-    fn waits_for_encoder_readings_after_the_capture() {
+    /// Still joints read up to 100 ms and a frame pair captured at 95 ms, drained once: the
+    /// pair waits for the readings after its capture (the speed window).
+    fn waiting_at_95_ms() -> (Aligner, Vec<Aligned>) {
         let mut a = aligner();
         readings(&mut a, 0, 100 * MS, 0.0, 0.0);
         a.add_detection(&det(0, 95 * MS, 1.0));
         a.add_detection(&det(1, 95 * MS, 1.0));
         let mut out = Vec::new();
         a.drain(&mut out);
+        (a, out)
+    }
+
+    #[test]
+    fn waits_for_encoder_readings_after_the_capture() {
+        let (mut a, mut out) = waiting_at_95_ms();
         assert!(out.is_empty(), "the speed window after the capture is not covered yet");
         readings(&mut a, 100 * MS, 120 * MS, 0.0, 0.0);
         a.drain(&mut out);
@@ -391,12 +398,7 @@ mod tests {
 
     #[test]
     fn a_new_latency_moves_the_frames_waiting_for_readings() {
-        let mut a = aligner();
-        readings(&mut a, 0, 100 * MS, 0.0, 0.0);
-        a.add_detection(&det(0, 95 * MS, 1.0));
-        a.add_detection(&det(1, 95 * MS, 1.0));
-        let mut out = Vec::new();
-        a.drain(&mut out);
+        let (mut a, mut out) = waiting_at_95_ms();
         assert!(out.is_empty());
         a.set_latency_ns(10 * MS as i64);
         assert_eq!(a.latency_ns(), 10 * MS as i64);

@@ -17,7 +17,8 @@ use drivers::ipc::{
 };
 use sd_notify::NotifyState;
 use shm_types::{
-    service_names, CalibrationNeeds, DaemonStatus, PredictionReply, PredictionStatus, MAX_CAMERAS,
+    service_names, CalibrationNeeds, CommandStatus, DaemonStatus, PredictionReply, PredictionStatus,
+    MAX_CAMERAS,
 };
 
 use crate::config::{Config, ConfigError};
@@ -169,7 +170,9 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
         let served = commands.serve_pending(|kind, expected| {
             let o = l.execute(kind, expected);
             // The reply says which model is active: from now on predictions come from it.
-            server.set_predictor(predictor(l.supervisor()));
+            if o.status == CommandStatus::Ok {
+                server.set_predictor(predictor(l.supervisor()));
+            }
             o
         });
         if let Err(e) = served {

@@ -630,9 +630,12 @@ impl Supervisor {
         let parent = active.version;
         let c =
             Versioned { calibration: cal, version: self.last_version, parent, fitted: Some(self.job_fitted) };
-        let mut held: Vec<&str> =
-            c.calibration.stages.iter().flat_map(|s| s.held.iter().map(String::as_str)).collect();
-        held.dedup();
+        let mut held: Vec<&str> = Vec::new();
+        for p in c.calibration.stages.iter().flat_map(|s| &s.held) {
+            if !held.contains(&p.as_str()) {
+                held.push(p);
+            }
+        }
         let mut why = format!("held-out median {cand:.2} px vs active {act:.2} px, fitted in {seconds:.2} s");
         if !held.is_empty() {
             why += &format!(

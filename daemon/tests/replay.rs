@@ -210,12 +210,9 @@ fn a_tool_grip_is_detected_adapted_and_promoted() {
     let best = Errors::of(&oracle.model, &test);
     let before = Errors::of(&v1.model, &test);
     println!(
-        "tool: before {:.2} px, adapted {:.3} px {:.3} mm, oracle {:.3} px {:.3} mm ({} samples)",
+        "tool: before {:.2} px, adapted {} ({} samples)",
         before.px().mean,
-        ours.px().mean,
-        ours.mm().mean,
-        best.px().mean,
-        best.mm().mean,
+        ours.versus(&best),
         used.len()
     );
     assert!(ours.px().mean <= 1.2 * best.px().mean, "{} vs {}", ours.px(), best.px());

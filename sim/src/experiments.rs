@@ -52,17 +52,22 @@ impl Errors {
         e
     }
 
+    /// "x px y mm; oracle x px y mm": mean errors beside `oracle`'s, for test output.
+    pub fn versus(&self, oracle: &Errors) -> String {
+        format!(
+            "{:.3} px {:.3} mm; oracle {:.3} px {:.3} mm",
+            self.px().mean,
+            self.mm().mean,
+            oracle.px().mean,
+            oracle.mm().mean
+        )
+    }
+
     /// For tests: prints these errors next to `oracle`'s (the same test set) and asserts that
     /// the mean pixel and 3D errors are each within `factor` times the oracle's.
     pub fn assert_within(&self, oracle: &Errors, factor: f64, what: &str) {
         let (o, b) = (self, oracle);
-        println!(
-            "{what}: {:.3} px {:.3} mm; oracle {:.3} px {:.3} mm",
-            o.px().mean,
-            o.mm().mean,
-            b.px().mean,
-            b.mm().mean
-        );
+        println!("{what}: {}", o.versus(b));
         assert!(o.px().mean <= factor * b.px().mean, "{what}: {} px vs oracle {}", o.px(), b.px());
         assert!(o.mm().mean <= factor * b.mm().mean, "{what}: {} mm vs oracle {}", o.mm(), b.mm());
     }

@@ -203,7 +203,6 @@ fn cameras_process(grip: &NicoGrip, ipc: &IpcConfig) -> Child {
         .args(["--cameras", "2", "--rate-hz", "60", "--latency-ms", "0"])
         .args(["--iox-root", ipc.root_path.to_str().unwrap(), "--iox-prefix", &ipc.prefix, "nico-grip"])
         .args(grip.to_args())
-        .stderr(Stdio::null())
         .spawn()
         .expect("ecoself-sim-detections on PATH (vm/run-tests.sh --with)")
 }
@@ -377,8 +376,8 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
     let model2 = state.active.expect("active.json").calibration;
     let parent = state.previous.expect("previous.json").calibration;
     let truth = Model { chain: tooled.robot.chain.clone(), cameras: tooled.cameras.clone() };
-    // The samples themselves are clean: against the true tooled arm they are off by the
-    // detection noise only (a wrong encoder stamp near a move would show here first).
+    // Printed for diagnosis: the training samples against the true tooled arm (the detection
+    // noise alone, unless encoder stamps near a move were wrong, which would show here first).
     let clean = Errors::of(
         &truth,
         &sim::sampling::Dataset {
@@ -391,13 +390,7 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
         pipeline::adapt(&truth, parent.covariance.as_ref(), &samples(&used), &Options::default()).unwrap();
     let test2 = tooled.random(&mut rng, 100);
     let (ours2, best2) = (Errors::of(&model2.model, &test2), Errors::of(&oracle2.model, &test2));
-    println!(
-        "tool: adapted {:.3} px {:.3} mm, oracle {:.3} px {:.3} mm",
-        ours2.px().mean,
-        ours2.mm().mean,
-        best2.px().mean,
-        best2.mm().mean
-    );
+    println!("tool: adapted {}", ours2.versus(&best2));
     assert!(ours2.px().mean <= 1.2 * best2.px().mean, "{} vs {}", ours2.px(), best2.px());
     // In 3D the oracle starts from the true tool, which the daemon learns from the 7–8 poses
     // of its 20 samples: the tool point's depth along the cameras' rays is then known to
