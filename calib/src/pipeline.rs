@@ -2,7 +2,7 @@
 //! kinematic + visual LM against pixels (§III), and tool adaptation by retraining the
 //! initialised model (§IV-D), staged and with the earlier fit as a prior.
 
-use crate::camera::Camera;
+use crate::camera::{Camera, N_INTRINSICS};
 use crate::cpa::{self, CpaError, CpaOptions};
 use crate::identify;
 use crate::kinematics::{Chain, OFFSET};
@@ -31,6 +31,53 @@ pub struct Options {
     /// against distance) is weakly observed from an arm's small workspace and the 3D fit
     /// can drift while the 2D fit improves.
     pub camera_prior: Option<CameraPrior>,
+    /// Whether the camera prior is taken at its stated scale or inflated until the data
+    /// agree with it (`PriorScale`).
+    pub prior_scale: PriorScale,
+}
+
+/// How much of the stated camera prior to trust.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PriorScale {
+    /// As stated, against pixels weighted by the noise the data show.
+    Stated,
+    /// Inflated until the prior is consistent with the data (variance-component estimation,
+    /// `docs/architecture.md`): a given calibration worse than its stated uncertainty is
+    /// then overruled by the pixels instead of holding the fit to its errors.
+    Estimated,
+}
+
+/// The kinds of camera parameter whose prior is tested and scaled separately: a real
+/// calibration is usually off in some (the principal point, the focal length) while right in
+/// others, and one common factor would either over-trust the first or loosen the second.
+pub const PRIOR_GROUPS: [&str; 5] = ["focal", "principal point", "distortion", "rotation", "position"];
+
+/// The prior group of camera parameter `p` (its index in the camera's layout).
+fn prior_group(p: usize) -> usize {
+    match p {
+        0 | 1 => 0,
+        p if p < 5 => 1,
+        p if p < N_INTRINSICS => 2,
+        p if p < N_INTRINSICS + 3 => 3,
+        _ => 4,
+    }
+}
+
+/// What the camera prior's consistency test found, reported with the stage; per group of
+/// `PRIOR_GROUPS`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PriorFit {
+    /// The σ multiplier applied to the stated prior (1 where the data agree with it).
+    pub scale: [f64; PRIOR_GROUPS.len()],
+    /// The prior's residual `‖S·δ‖²` in units of the stated σ: how far the fitted cameras
+    /// moved from the given ones.
+    pub chi2: [f64; PRIOR_GROUPS.len()],
+    /// The prior's redundancy: the part of its rows the pixels check, the χ²'s degrees of
+    /// freedom (`rows − tr(N⁻¹·Nₚ)`).
+    pub redundancy: [f64; PRIOR_GROUPS.len()],
+    /// Pixel noise σ estimated from the residuals (px), which weighs the pixels against the
+    /// prior.
+    pub pixel_sigma: f64,
 }
 
 /// How far the given cameras may be off, for `Options::camera_prior`.
@@ -109,6 +156,7 @@ impl Default for Options {
             loss_2d: Loss::Huber(2.0),
             full_model: true,
             camera_prior: None,
+            prior_scale: PriorScale::Estimated,
         }
     }
 }
@@ -151,6 +199,8 @@ pub struct StageReport {
     /// Parameters this stage held at their starting values because its data could not
     /// determine them (adaptation only; see [`adapt`]).
     pub held: Vec<String>,
+    /// The camera prior's scale and consistency, for a stage that had one.
+    pub prior: Option<PriorFit>,
 }
 
 /// A fitted model, its uncertainty and how it was obtained.
@@ -195,11 +245,27 @@ pub fn calibrate(
 
     let (readings, pixel_data) = pixel_observations(samples);
     if opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty() {
-        let prior = opts.camera_prior.as_ref().map(|p| p.rows(&model));
-        let stage =
-            if prior.is_some() { "full-model refinement (camera prior)" } else { "full-model refinement" };
-        let (m, stage, report) =
-            refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, prior, stage)?;
+        let (m, stage, report) = match &opts.camera_prior {
+            Some(prior) => refine_pixels_with_camera_prior(
+                &model,
+                &readings,
+                &pixel_data,
+                &pinned,
+                opts.loss_2d,
+                &prior.rows(&model),
+                opts.prior_scale,
+                "full-model refinement (camera prior)",
+            )?,
+            None => refine_pixels(
+                &model,
+                &readings,
+                &pixel_data,
+                &pinned,
+                opts.loss_2d,
+                None,
+                "full-model refinement",
+            )?,
+        };
         model = m;
         stages.push(stage);
         covariance = report.full_covariance(model.dim());
@@ -359,6 +425,124 @@ pub fn refine_pixels(
     }
 }
 
+/// LM of the whole model against pixels, held to the given cameras by `prior` (rows `S` in
+/// units of the stated σ, as `CameraPrior::rows` makes them), at the stated scale or at the
+/// scale the data support.
+///
+/// The pixels and the prior are two groups of observations whose variances are unknown up
+/// to their stated ratio: the pixel noise is whatever the detector gives, and a real
+/// calibration is often worse than the σ it reports. Both are estimated from the fit by
+/// variance components (Förstner 1979): a group's variance is its weighted squared
+/// residual over its redundancy, the part of its observations the other group checks
+/// (`rᵍ = nᵍ − tr(N⁻¹·Nᵍ)`). The prior's factor is floored at 1, so the prior is only ever
+/// loosened, never trusted beyond what its maker stated; the pixel σ is taken robustly (the
+/// median squared residual), so gross detection errors do not loosen the pixels. The fit is
+/// repeated, warm-started, until the weights settle.
+#[allow(clippy::too_many_arguments)]
+pub fn refine_pixels_with_camera_prior(
+    model: &Model,
+    readings: &[Vec<f64>],
+    data: &[PixelObservation],
+    pinned: &[bool],
+    loss: Loss,
+    prior: &DMatrix<f64>,
+    scale: PriorScale,
+    stage: &'static str,
+) -> Result<(Model, StageReport, Report), CalibError> {
+    /// Rounds of re-weighting; the weights change by well under 1 % after a few.
+    const ROUNDS: usize = 12;
+    let names = model.parameter_names();
+    let groups = prior_row_groups(model, prior);
+    // The first round weighs the pixels as 1 px noise: the prior's rows as stated.
+    let mut weights = [1.0; PRIOR_GROUPS.len()];
+    let mut problem = WithPrior::new(ImageProblem { model: model.clone(), readings, data }, prior.clone());
+    let (mut initial_rms, mut iterations) = (None, 0);
+    for round in 1.. {
+        let (p, mut st, report) = run_stage(problem, pinned, &names, loss, stage, 2)?;
+        problem = p;
+        let initial = *initial_rms.get_or_insert(st.initial_rms);
+        iterations += st.iterations;
+        let mut fit = prior_consistency(&problem, prior, &groups, &weights, &report);
+        if scale == PriorScale::Stated {
+            fit.scale = [1.0; PRIOR_GROUPS.len()];
+        }
+        let next: [f64; PRIOR_GROUPS.len()] = std::array::from_fn(|g| fit.pixel_sigma / fit.scale[g]);
+        let settled = next.iter().zip(&weights).all(|(n, w)| (n / w - 1.0).abs() < 0.01);
+        if settled || round == ROUNDS {
+            st.initial_rms = initial;
+            st.iterations = iterations;
+            st.prior = Some(fit);
+            return Ok((problem.inner.model, st, report));
+        }
+        let factors: Vec<f64> = groups.iter().map(|&g| next[g] / weights[g]).collect();
+        problem.rescale_prior(&factors);
+        weights = next;
+    }
+    unreachable!("the loop returns in its last round")
+}
+
+/// The `PRIOR_GROUPS` entry of each prior row (a row of `CameraPrior::rows` constrains one
+/// camera parameter).
+fn prior_row_groups(model: &Model, prior: &DMatrix<f64>) -> Vec<usize> {
+    let first = model.camera_offset(0);
+    prior
+        .row_iter()
+        .map(|row| {
+            let col = row.iter().position(|v| *v != 0.0).unwrap_or(first);
+            prior_group(col.saturating_sub(first) % CAMERA_DIM)
+        })
+        .collect()
+}
+
+/// The variance components of a fit held to a camera prior whose rows of group `g` carry
+/// `weights[g]` (pixels weigh 1): the pixel σ, and per group the prior's χ², redundancy and
+/// the σ multiplier that makes it consistent (≥ 1; 1 where the data cannot check it).
+fn prior_consistency(
+    problem: &WithPrior<ImageProblem<'_>>,
+    prior: &DMatrix<f64>,
+    groups: &[usize],
+    weights: &[f64; PRIOR_GROUPS.len()],
+    report: &Report,
+) -> PriorFit {
+    const G: usize = PRIOR_GROUPS.len();
+    let residual = prior * problem.displacement();
+    let (mut chi2, mut trace) = ([0.0; G], [0.0; G]);
+    let mut rows = [0usize; G];
+    for (row, &g) in groups.iter().enumerate() {
+        chi2[g] += residual[row].powi(2);
+        rows[g] += 1;
+    }
+    // tr(N⁻¹·Nᵍ) over the free parameters, with N⁻¹ = covariance / σ̂² and Nᵍ = w²·SᵍᵀSᵍ.
+    let checked = report.covariance.as_ref().filter(|_| report.residual_variance > 0.0);
+    if let Some(cov) = checked {
+        let s = prior.select_columns(&report.free);
+        for (row, &g) in groups.iter().enumerate() {
+            let v = s.row(row);
+            trace[g] += weights[g].powi(2) * (v * cov * v.transpose())[(0, 0)] / report.residual_variance;
+        }
+    }
+    let redundancy: [f64; G] =
+        std::array::from_fn(|g| if checked.is_some() { (rows[g] as f64 - trace[g]).max(0.0) } else { 0.0 });
+    // Below one row's worth of redundancy the χ² says nothing about the prior.
+    let scale = std::array::from_fn(|g| {
+        if redundancy[g] >= 1.0 {
+            (chi2[g] / redundancy[g]).max(1.0).sqrt()
+        } else {
+            1.0
+        }
+    });
+    let mut r = DVector::zeros(problem.inner.residual_count());
+    problem.inner.residuals(&mut r);
+    let squared: Vec<f64> = r.as_slice().chunks(2).map(|p| p[0] * p[0] + p[1] * p[1]).collect();
+    // The median of a 2-D Gaussian residual's squared norm is 2·ln 2·σ²; the pixels' own
+    // redundancy (their count less the parameters they determine) corrects for the fit.
+    let median = crate::stats::median(squared);
+    let determined = report.free.len() as f64 - trace.iter().sum::<f64>();
+    let m = r.len() as f64;
+    let pixel_sigma = (median / (2.0 * std::f64::consts::LN_2) * m / (m - determined).max(1.0)).sqrt();
+    PriorFit { scale, chi2, redundancy, pixel_sigma: pixel_sigma.max(1e-6) }
+}
+
 /// Checks identifiability, solves, and reports; `block` is the residual size of one
 /// observation. The reported RMS ignores prior rows.
 fn run_stage<P: Problem>(
@@ -398,6 +582,7 @@ fn run_stage<P: Problem>(
         iterations: report.iterations,
         termination: report.termination,
         held: Vec::new(),
+        prior: None,
     };
     Ok((problem, st, report))
 }

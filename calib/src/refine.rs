@@ -148,6 +148,21 @@ impl<P: Problem> WithPrior<P> {
     }
 }
 
+impl<P> WithPrior<P> {
+    /// The accumulated step from the start state, the prior's centre.
+    pub fn displacement(&self) -> &DVector<f64> {
+        &self.accumulated
+    }
+
+    /// Multiplies each prior row by its factor (that row's σ divided by it), keeping the
+    /// state and its distance from the centre.
+    pub fn rescale_prior(&mut self, factors: &[f64]) {
+        for (mut row, f) in self.sqrt_information.row_iter_mut().zip(factors) {
+            row *= *f;
+        }
+    }
+}
+
 impl<P: Problem> Problem for WithPrior<P> {
     fn dim(&self) -> usize {
         self.inner.dim()

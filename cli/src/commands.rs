@@ -4,7 +4,7 @@ use crate::{files, report};
 use anyhow::{bail, Context, Result};
 use calib::formats::{json, samples_csv};
 use calib::lm::Loss;
-use calib::pipeline::{self, CalibError, Options};
+use calib::pipeline::{self, CalibError, Options, PriorScale};
 use clap::{Args, ValueEnum};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -31,9 +31,15 @@ pub struct FitArgs {
     no_full_model: bool,
     /// Let the pixels move the cameras freely (the paper's method). By default the
     /// full-model refinement holds them to the given calibration by a chessboard-grade
-    /// prior, which keeps the weakly observed depth scale from drifting.
+    /// prior (or `--camera-report`'s covariance), which keeps the weakly observed depth
+    /// scale from drifting, loosened where the pixels show the calibration is worse than
+    /// that.
     #[arg(long)]
     no_camera_prior: bool,
+    /// Hold the cameras to the prior at its stated σ even where the pixels disagree with it
+    /// (by default each group's σ is inflated until prior and pixels agree).
+    #[arg(long, conflicts_with = "no_camera_prior")]
+    stated_camera_prior: bool,
 }
 
 impl FitArgs {
@@ -45,6 +51,7 @@ impl FitArgs {
             loss_2d: huber(self.huber_px),
             full_model: !self.no_full_model,
             camera_prior: (!self.no_camera_prior).then_some(pipeline::CameraPrior::Chessboard),
+            prior_scale: if self.stated_camera_prior { PriorScale::Stated } else { PriorScale::Estimated },
             ..Options::default()
         }
     }

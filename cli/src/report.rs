@@ -1,7 +1,7 @@
 //! Human-readable fit reports.
 
 use calib::model::Model;
-use calib::pipeline::{Calibration, StageReport};
+use calib::pipeline::{Calibration, StageReport, PRIOR_GROUPS};
 use std::fmt::Write;
 
 /// Stages, then each parameter with its standard deviation.
@@ -30,10 +30,18 @@ pub fn render(cal: &Calibration) -> String {
 }
 
 pub fn stage_line(s: &StageReport) -> String {
-    format!(
+    let mut line = format!(
         "{:<36} {:>5} obs {:>3} free  rms {:>10.4} -> {:>10.6}  ({} iterations, {:?})",
         s.name, s.observations, s.free_parameters, s.initial_rms, s.final_rms, s.iterations, s.termination
-    )
+    );
+    if let Some(p) = &s.prior {
+        write!(line, "\n  camera prior: pixel σ {:.3} px; σ scale, χ²/redundancy per group:", p.pixel_sigma)
+            .unwrap();
+        for (g, name) in PRIOR_GROUPS.iter().enumerate() {
+            write!(line, " {name} ×{:.2} ({:.1}/{:.1})", p.scale[g], p.chi2[g], p.redundancy[g]).unwrap();
+        }
+    }
+    line
 }
 
 /// Values of the named (non-tangent) parameters in layout order; tangent-only entries

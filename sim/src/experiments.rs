@@ -274,9 +274,18 @@ pub fn oracle_full_prior(
     let pinned = start.gauge_pins(opts.cpa.parallel_tolerance);
     let s = opts.camera_prior.as_ref().expect("prior").rows(&start);
     let (readings, obs) = pipeline::pixel_observations(data);
-    pipeline::refine_pixels(&start, &readings, &obs, &pinned, opts.loss_2d, Some(s), "oracle")
-        .expect("identifiable")
-        .0
+    pipeline::refine_pixels_with_camera_prior(
+        &start,
+        &readings,
+        &obs,
+        &pinned,
+        opts.loss_2d,
+        &s,
+        opts.prior_scale,
+        "oracle",
+    )
+    .expect("identifiable")
+    .0
 }
 
 /// With intrinsics pinned, the best reachable model keeps the imperfect intrinsics; its

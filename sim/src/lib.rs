@@ -3,6 +3,7 @@
 //! deterministic from the caller's seeded RNG.
 
 pub mod board;
+pub mod camera_quality;
 pub mod cameras;
 pub mod experiments;
 pub mod robots;

@@ -4,7 +4,7 @@
 use crate::camera::{Camera, Intrinsics};
 use crate::kinematics::{Chain, Joint, Pose};
 use crate::model::Model;
-use crate::pipeline::Calibration;
+use crate::pipeline::{Calibration, PriorFit, PRIOR_GROUPS};
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -169,6 +169,45 @@ pub struct StageJson {
     pub final_rms: f64,
     pub iterations: usize,
     pub termination: String,
+    /// What the camera prior's consistency test decided, for a stage that had one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_prior: Option<PriorFitJson>,
+}
+
+/// `PriorFit` in the model file: per group of `pipeline::PRIOR_GROUPS`, named.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PriorFitJson {
+    pub pixel_sigma: f64,
+    pub groups: Vec<PriorGroupJson>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PriorGroupJson {
+    pub group: String,
+    /// σ multiplier applied to the stated prior.
+    pub scale: f64,
+    pub chi2: f64,
+    pub redundancy: f64,
+}
+
+impl PriorFitJson {
+    fn from_fit(p: &PriorFit) -> Self {
+        PriorFitJson {
+            pixel_sigma: p.pixel_sigma,
+            groups: PRIOR_GROUPS
+                .iter()
+                .enumerate()
+                .map(|(g, name)| PriorGroupJson {
+                    group: (*name).into(),
+                    scale: p.scale[g],
+                    chi2: p.chi2[g],
+                    redundancy: p.redundancy[g],
+                })
+                .collect(),
+        }
+    }
 }
 
 /// The model file.
@@ -250,6 +289,7 @@ pub fn write_model(cal: &Calibration, version: u64, parent_version: u64) -> Stri
                 final_rms: s.final_rms,
                 iterations: s.iterations,
                 termination: format!("{:?}", s.termination),
+                camera_prior: s.prior.as_ref().map(PriorFitJson::from_fit),
             })
             .collect(),
     };

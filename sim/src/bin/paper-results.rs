@@ -167,8 +167,45 @@ fn main() {
     )
     .unwrap();
     writeln!(w, "With a 60 mm baseline the figure at 0.2 px is set by detection noise (the true cameras give the same), so it cannot show a calibration gain; the exact-corner row shows what the arm data does to a calibration that is already good: it stays within a few hundredths of a millimetre.\n").unwrap();
+    camera_quality(w, seeds);
     std::fs::write(out.join("results.md"), md).unwrap();
     eprintln!("wrote {}", out.join("results.md").display());
+}
+
+/// Issue 9's comparison: the default camera prior against the stated prior, no prior and the
+/// free-camera oracle, for given cameras exact, typical and poor.
+fn camera_quality(w: &mut String, seeds: u64) {
+    use sim::camera_quality::{robots, run, Quality};
+    writeln!(w, "## Given cameras of varying quality: the camera prior's scale from the data\n").unwrap();
+    writeln!(w, "The full-model refinement handed cameras that are exact, a typical Zhang result (focal lengths 0.6 % off, principal point 3 px off, distortion and extrinsics as a 20-view board calibration left them) or poor (2 %, 10 px, three times the board's distortion error) — `sim::camera_quality`. 10 CPA poses per joint + 100 random training poses, 100 test poses, realistic noise, {seeds} seeds. *Default* is `ecoself calibrate` with no flags: the chessboard-grade prior with each group's σ scaled to what the pixels support (architecture.md, full-model refinement); *stated* holds the prior at its stated σ (`--stated-camera-prior`); *none* frees the cameras (`--no-camera-prior`); the *oracle* is LM from the true arm and true cameras with the cameras free. Pixels are against the detections of the held-out poses, 3D against the true end-effector. *σ scale* is the median over seeds of the focal / principal-point multipliers the default chose. A seed that any variant refused (the data could not separate two link offsets after CPA through stereo: the 60 mm baseline sees a small wrist circle at 600 mm with several mm of depth noise) counts for none and is listed.\n").unwrap();
+    writeln!(w, "| robot | cameras | default 2D (px) | oracle 2D (px) | ratio | default 3D (mm) | stated 3D | none 3D | ratio to better | σ scale (focal / pp) | refused seeds |").unwrap();
+    writeln!(w, "|---|---|---|---|---|---|---|---|---|---|---|").unwrap();
+    for robot in robots() {
+        for quality in Quality::ALL {
+            let r = run(&robot, quality, seeds);
+            let median = |g: usize| {
+                let v: Vec<f64> = r.scales.iter().map(|s| s[g]).collect();
+                calib::stats::median(v)
+            };
+            let (px, opx) = (r.default.px().mean, r.oracle.px().mean);
+            let (mm, smm, nmm) = (r.default.mm().mean, r.stated_prior.mm().mean, r.no_prior.mm().mean);
+            let refused: Vec<String> = r.refused.iter().map(|(s, _)| s.to_string()).collect();
+            writeln!(
+                w,
+                "| {} ({} joints) | {} | {px:.3} | {opx:.3} | {:.3} | {mm:.3} | {smm:.3} | {nmm:.3} | {:.3} | {:.1} / {:.1} | {} |",
+                robot.name,
+                robot.chain.joint_count(),
+                quality.label(),
+                px / opx,
+                mm / smm.min(nmm),
+                median(0),
+                median(1),
+                if refused.is_empty() { "—".into() } else { refused.join(", ") }
+            )
+            .unwrap();
+        }
+    }
+    writeln!(w, "\nThe stated prior alone (the previous default, here with the pixels weighted by their estimated noise) costs up to 4× in 3D once the cameras are poor; no prior gives the depth stretch of the section above. The default follows the better of the two, and its pixels equal the free-camera oracle's (the prior's pull towards the given cameras is released exactly where the pixels contradict it). What no rule can do is recover the focal length the arm's workspace does not observe: with typical or poor cameras the remaining 3D error is the given focal length's error times the depth.\n").unwrap();
 }
 
 /// A small line chart as SVG (no dependencies).
