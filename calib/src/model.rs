@@ -2,22 +2,35 @@
 //! world frame, and the cameras. Defines the full parameter vector the full-model
 //! refinement works on, its names (for pinning and reports) and its gauge.
 //!
-//! Layout: the chain's parameters (`Chain::dim`), then per camera 13:
-//! `[fx, fy, skew, cx, cy, k1, k2, rot1, rot2, rot3, pos1, pos2, pos3]`. `rot` is a
+//! Layout: the chain's parameters (`Chain::dim`), then per camera `CAMERA_DIM` = 16: the
+//! intrinsics in `Intrinsics::to_array` order, then the pose:
+//! `[fx, fy, skew, cx, cy, k1, k2, p1, p2, k3, rot1, rot2, rot3, pos1, pos2, pos3]`. `rot` is a
 //! rotation step `R ← Exp(ω)·R`. `pos` moves the camera centre: for camera 1 along the world
 //! axes; for the others in a basis around camera 1's centre whose third direction (`pos3`)
 //! is the distance from camera 1, so the stereo baseline, the model's only metric scale,
 //! can be pinned on its own.
 
-use crate::camera::{Camera, Intrinsics, N_INTRINSICS};
+use crate::camera::{Camera, Intrinsics, DISTORTION_START, INTRINSIC_NAMES, N_INTRINSICS};
 use crate::circle::orthonormal_basis;
 use crate::kinematics::{so3_exp, Chain};
 use nalgebra::{Matrix3, Point2, Vector3};
 
 /// Parameters per camera.
-pub const CAMERA_DIM: usize = 13;
-const CAMERA_NAMES: [&str; CAMERA_DIM] =
-    ["fx", "fy", "skew", "cx", "cy", "k1", "k2", "rot1", "rot2", "rot3", "pos1", "pos2", "pos3"];
+pub const CAMERA_DIM: usize = N_INTRINSICS + 6;
+/// Offset of the rotation step `[rot1, rot2, rot3]` within a camera's block.
+pub const CAMERA_ROTATION: usize = N_INTRINSICS;
+/// Offset of the centre step `[pos1, pos2, pos3]` within a camera's block.
+pub const CAMERA_POSITION: usize = N_INTRINSICS + 3;
+const POSE_NAMES: [&str; 6] = ["rot1", "rot2", "rot3", "pos1", "pos2", "pos3"];
+
+/// Name of parameter `p` within a camera's block.
+fn camera_parameter_name(p: usize) -> &'static str {
+    if p < N_INTRINSICS {
+        INTRINSIC_NAMES[p]
+    } else {
+        POSE_NAMES[p - N_INTRINSICS]
+    }
+}
 
 /// Arm and cameras in one frame.
 #[derive(Clone, Debug, PartialEq)]
@@ -42,7 +55,7 @@ impl Model {
         if i < c {
             self.chain.parameter_name(i)
         } else {
-            format!("camera{}.{}", (i - c) / CAMERA_DIM + 1, CAMERA_NAMES[(i - c) % CAMERA_DIM])
+            format!("camera{}.{}", (i - c) / CAMERA_DIM + 1, camera_parameter_name((i - c) % CAMERA_DIM))
         }
     }
 
@@ -80,12 +93,14 @@ impl Model {
             let new_centre = match origin {
                 Some(o) if k > 0 => {
                     let rel = centre - o;
-                    let moved = rel + basis.column(0) * d[10] + basis.column(1) * d[11];
-                    o + moved.normalize() * (rel.norm() + d[12])
+                    let [a, b, along] = [0, 1, 2].map(|c| d[CAMERA_POSITION + c]);
+                    let moved = rel + basis.column(0) * a + basis.column(1) * b;
+                    o + moved.normalize() * (rel.norm() + along)
                 }
-                _ => centre + Vector3::new(d[10], d[11], d[12]),
+                _ => centre + Vector3::from_column_slice(&d[CAMERA_POSITION..CAMERA_POSITION + 3]),
             };
-            cam.rotation = so3_exp(&Vector3::new(d[7], d[8], d[9])) * cam.rotation;
+            let rot = &d[CAMERA_ROTATION..CAMERA_ROTATION + 3];
+            cam.rotation = so3_exp(&Vector3::from_column_slice(rot)) * cam.rotation;
             cam.translation = -(cam.rotation * new_centre);
         }
     }
@@ -97,10 +112,10 @@ impl Model {
         pins.resize(self.dim(), false);
         if !self.cameras.is_empty() {
             let o = self.camera_offset(0);
-            pins[o + 7..o + CAMERA_DIM].iter_mut().for_each(|p| *p = true);
+            pins[o + CAMERA_ROTATION..o + CAMERA_DIM].iter_mut().for_each(|p| *p = true);
         }
         if self.cameras.len() > 1 {
-            pins[self.camera_offset(1) + 12] = true;
+            pins[self.camera_offset(1) + CAMERA_POSITION + 2] = true;
         }
         pins
     }
@@ -120,7 +135,8 @@ impl Model {
 /// Resolves pin specifications against parameter names. A spec pins every parameter whose
 /// name equals it or starts with it followed by `.` (`joint2` pins all of joint 2,
 /// `camera1` all of camera 1), or is one of the groups: `kinematics`, `cameras`,
-/// `intrinsics`, `distortion`, `extrinsics`, `base`, `tool`, `offsets`, `gears`.
+/// `intrinsics` (all ten, distortion included), `distortion` (k1, k2, p1, p2, k3),
+/// `extrinsics` (rot, pos), `offsets`, `gears` (prefixes `base`, `tool` work as above).
 /// Returns the unknown spec on failure.
 pub fn resolve_pins(names: &[String], specs: &[String]) -> Result<Vec<bool>, String> {
     let mut pins = vec![false; names.len()];
@@ -145,9 +161,9 @@ fn pin_matches(spec: &str, name: &str) -> bool {
     match spec {
         "kinematics" => !is_camera,
         "cameras" => is_camera,
-        "intrinsics" => is_camera && CAMERA_NAMES[..N_INTRINSICS].contains(&field),
-        "distortion" => is_camera && (field == "k1" || field == "k2"),
-        "extrinsics" => is_camera && CAMERA_NAMES[N_INTRINSICS..].contains(&field),
+        "intrinsics" => is_camera && INTRINSIC_NAMES.contains(&field),
+        "distortion" => is_camera && INTRINSIC_NAMES[DISTORTION_START..].contains(&field),
+        "extrinsics" => is_camera && POSE_NAMES.contains(&field),
         "offsets" => !is_camera && field == "offset",
         "gears" => !is_camera && field == "gear",
         _ => name == spec || name.strip_prefix(spec).is_some_and(|rest| rest.starts_with('.')),
@@ -166,6 +182,8 @@ mod tests {
             "tool.x",
             "camera1.fx",
             "camera1.k1",
+            "camera1.p2",
+            "camera1.k3",
             "camera1.rot1",
             "camera2.pos3",
         ]
@@ -176,8 +194,9 @@ mod tests {
             let p = resolve_pins(&names, &[spec.to_string()]).unwrap();
             names.iter().zip(p).filter(|(_, p)| *p).map(|(n, _)| n.as_str()).collect::<Vec<_>>()
         };
-        assert_eq!(get("intrinsics"), ["camera1.fx", "camera1.k1"]);
-        assert_eq!(get("distortion"), ["camera1.k1"]);
+        assert_eq!(get("intrinsics"), ["camera1.fx", "camera1.k1", "camera1.p2", "camera1.k3"]);
+        assert_eq!(get("distortion"), ["camera1.k1", "camera1.p2", "camera1.k3"]);
+        assert_eq!(get("camera1.k3"), ["camera1.k3"]);
         assert_eq!(get("extrinsics"), ["camera1.rot1", "camera2.pos3"]);
         assert_eq!(get("kinematics"), ["joint1.gear", "joint1.offset", "tool.x"]);
         assert_eq!(get("joint1"), ["joint1.gear", "joint1.offset"]);

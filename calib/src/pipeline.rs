@@ -2,12 +2,12 @@
 //! kinematic + visual LM against pixels (§III), and tool adaptation by retraining the
 //! initialised model (§IV-D), staged and with the earlier fit as a prior.
 
-use crate::camera::Camera;
+use crate::camera::{Camera, N_INTRINSICS};
 use crate::cpa::{self, CpaError, CpaOptions};
 use crate::identify;
 use crate::kinematics::{Chain, OFFSET};
 use crate::lm::{self, Loss, Problem, Report, Termination};
-use crate::model::{resolve_pins, Model, CAMERA_DIM};
+use crate::model::{resolve_pins, Model, CAMERA_DIM, CAMERA_POSITION, CAMERA_ROTATION};
 use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, WithPrior};
 use crate::samples::Sample;
 use crate::triangulate::triangulate;
@@ -37,9 +37,10 @@ pub struct Options {
 #[derive(Clone, Debug, PartialEq)]
 pub enum CameraPrior {
     /// What a chessboard calibration typically achieves: focal lengths 0.3 %, skew and
-    /// principal point 1 px, distortion 0.02, rotation 0.5 mrad, centre 0.5 mm.
+    /// principal point 1 px, k1, k2 0.02, p1, p2 1e-3, k3 0.05, rotation 0.5 mrad,
+    /// centre 0.5 mm.
     Chessboard,
-    /// Per camera, the standard deviation of each of its 13 parameters in the model's
+    /// Per camera, the standard deviation of each of its parameters in the model's
     /// layout (`model::CAMERA_DIM`); 0 means no prior on that parameter. `from_stereo`
     /// builds it from ecoself's own chessboard calibration.
     Sigmas(Vec<[f64; CAMERA_DIM]>),
@@ -57,14 +58,14 @@ impl CameraPrior {
             .enumerate()
             .map(|(k, cam)| {
                 let mut s = [0.0; CAMERA_DIM];
-                s[..7].copy_from_slice(&cam.intrinsics_sigma?);
+                s[..N_INTRINSICS].copy_from_slice(&cam.intrinsics_sigma?);
                 if k > 0 {
                     let e = extrinsics.get(k - 1)?;
                     let lever = (cameras[k].centre() - cameras[0].centre()).norm();
                     let rot = e[..3].iter().fold(0.0f64, |m, v| m.max(*v));
-                    s[7..10].copy_from_slice(&e[..3]);
+                    s[CAMERA_ROTATION..CAMERA_ROTATION + 3].copy_from_slice(&e[..3]);
                     for c in 0..3 {
-                        s[10 + c] = (e[3 + c].powi(2) + (lever * rot).powi(2)).sqrt();
+                        s[CAMERA_POSITION + c] = (e[3 + c].powi(2) + (lever * rot).powi(2)).sqrt();
                     }
                 }
                 Some(s)
@@ -75,8 +76,11 @@ impl CameraPrior {
 
     fn sigmas(&self, cam: &Camera) -> [f64; CAMERA_DIM] {
         let i = &cam.intrinsics;
-        let (f, px, k, rot, pos) = (0.003, 1.0, 0.02, 5e-4, 0.5);
-        [f * i.fx, f * i.fy, px, px, px, k, k, rot, rot, rot, pos, pos, pos]
+        let (f, px, k, p, k3, rot, pos) = (0.003, 1.0, 0.02, 1e-3, 0.05, 5e-4, 0.5);
+        let mut s = [0.0; CAMERA_DIM];
+        s[..N_INTRINSICS].copy_from_slice(&[f * i.fx, f * i.fy, px, px, px, k, k, p, p, k3]);
+        s[CAMERA_ROTATION..].copy_from_slice(&[rot, rot, rot, pos, pos, pos]);
+        s
     }
 
     /// Rows `S` of the prior `S·δ` over the model's parameters.

@@ -2,9 +2,10 @@
 //! points (§III-A3) and the full kinematic + visual model against pixels in every camera
 //! (§III-B), plus a Gaussian prior wrapper for incremental re-estimation.
 
+use crate::camera::N_INTRINSICS;
 use crate::kinematics::Chain;
 use crate::lm::Problem;
-use crate::model::Model;
+use crate::model::{Model, CAMERA_POSITION, CAMERA_ROTATION};
 use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Point2, Vector3};
 use std::ops::Range;
 
@@ -116,9 +117,10 @@ impl Problem for ImageProblem<'_> {
             let block = d_world * chain_j.fixed_rows::<3>(3 * obs.sample);
             j.view_mut((2 * k, 0), (2, cdim)).copy_from(&block);
             let o = self.model.camera_offset(obs.camera);
-            j.view_mut((2 * k, o), (2, 7)).copy_from(&p.d_intrinsics);
-            j.view_mut((2 * k, o + 7), (2, 3)).copy_from(&(p.d_camera_point * -xc.cross_matrix()));
-            j.view_mut((2 * k, o + 10), (2, 3)).copy_from(&(-d_world * bases[obs.camera]));
+            j.view_mut((2 * k, o), (2, N_INTRINSICS)).copy_from(&p.d_intrinsics);
+            j.view_mut((2 * k, o + CAMERA_ROTATION), (2, 3))
+                .copy_from(&(p.d_camera_point * -xc.cross_matrix()));
+            j.view_mut((2 * k, o + CAMERA_POSITION), (2, 3)).copy_from(&(-d_world * bases[obs.camera]));
         }
     }
     fn retract(&mut self, delta: &DVector<f64>) {
@@ -201,7 +203,19 @@ pub(crate) mod tests {
             ],
             tool: Vector3::new(60.0, 0.0, 20.0),
         };
-        let k = Intrinsics { fx: 530.0, fy: 525.0, skew: 0.3, cx: 320.0, cy: 240.0, k1: -0.1, k2: 0.03 };
+        // Every distortion term non-zero, so the Jacobian check covers p1, p2 and k3 too.
+        let k = Intrinsics {
+            fx: 530.0,
+            fy: 525.0,
+            skew: 0.3,
+            cx: 320.0,
+            cy: 240.0,
+            k1: -0.1,
+            k2: 0.03,
+            p1: 1.5e-3,
+            p2: -7e-4,
+            k3: 0.02,
+        };
         let r2 = so3_exp(&Vector3::new(0.01, -0.06, 0.0));
         let cameras = vec![
             Camera {
@@ -271,14 +285,15 @@ pub(crate) mod tests {
         let before = (model.cameras[1].centre() - model.cameras[0].centre()).norm();
         let mut d = vec![0.0; model.dim()];
         let o = model.camera_offset(1);
-        d[o + 10] = 2.0;
-        d[o + 11] = -1.0;
+        let pos = o + CAMERA_POSITION;
+        d[pos] = 2.0;
+        d[pos + 1] = -1.0;
         model.retract(&d);
         let after = (model.cameras[1].centre() - model.cameras[0].centre()).norm();
         assert!((before - after).abs() < 1e-9, "pos1/pos2 must not change the baseline");
-        d[o + 10] = 0.0;
-        d[o + 11] = 0.0;
-        d[o + 12] = 0.5;
+        d[pos] = 0.0;
+        d[pos + 1] = 0.0;
+        d[pos + 2] = 0.5;
         model.retract(&d);
         let grown = (model.cameras[1].centre() - model.cameras[0].centre()).norm();
         assert!((grown - before - 0.5).abs() < 1e-9);

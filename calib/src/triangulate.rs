@@ -56,7 +56,18 @@ mod tests {
     use nalgebra::Rotation3;
 
     fn rig() -> Vec<Camera> {
-        let k = Intrinsics { fx: 530.0, fy: 528.0, skew: 0.5, cx: 320.0, cy: 240.0, k1: -0.15, k2: 0.04 };
+        let k = Intrinsics {
+            fx: 530.0,
+            fy: 528.0,
+            skew: 0.5,
+            cx: 320.0,
+            cy: 240.0,
+            k1: -0.15,
+            k2: 0.04,
+            p1: 8e-4,
+            p2: -5e-4,
+            k3: 0.01,
+        };
         let r2 = Rotation3::new(Vector3::new(0.01, -0.07, 0.0)).into_inner();
         vec![
             Camera {

@@ -6,15 +6,12 @@
 
 use crate::files::{read, write_atomic};
 use anyhow::{bail, Context, Result};
-use calib::camera::N_INTRINSICS;
+use calib::camera::{INTRINSIC_NAMES, N_INTRINSICS};
 use calib::formats::json;
 use calib::stereo::{self, Board, ImageSize, Options};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
-
-/// Names of the intrinsics for `--fix`, in `Intrinsics::to_array` order.
-const INTRINSIC_NAMES: [&str; N_INTRINSICS] = ["fx", "fy", "skew", "cx", "cy", "k1", "k2"];
 
 /// Calibrate cameras from chessboard corner detections.
 #[derive(Debug, clap::Args)]
@@ -34,8 +31,9 @@ pub struct Args {
     /// Camera (from 1) whose frame is the world frame.
     #[arg(long, default_value_t = 1)]
     pub world_camera: usize,
-    /// Hold an intrinsic at a value in every camera, e.g. `--fix skew=0` (fx, fy, skew, cx,
-    /// cy, k1, k2). Repeatable.
+    /// Hold an intrinsic at a value in every camera, e.g. `--fix skew=0`, `--fix k3=0`
+    /// (fx, fy, skew, cx, cy, k1, k2, p1, p2, k3). Repeatable. By default all are estimated,
+    /// as OpenCV's stereoCalibrate does (plus skew, which OpenCV holds at 0).
     #[arg(long = "fix", value_parser = parse_fix)]
     pub fix: Vec<(usize, f64)>,
     /// Huber loss with this threshold (px) instead of plain least squares, to resist

@@ -15,7 +15,18 @@ pub fn stereo_rig() -> Vec<Camera> {
     let left = Camera {
         width: 640,
         height: 480,
-        intrinsics: Intrinsics { fx: 532.0, fy: 529.0, skew: 0.4, cx: 318.5, cy: 243.0, k1: -0.12, k2: 0.05 },
+        intrinsics: Intrinsics {
+            fx: 532.0,
+            fy: 529.0,
+            skew: 0.4,
+            cx: 318.5,
+            cy: 243.0,
+            k1: -0.12,
+            k2: 0.05,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
+        },
         rotation: Matrix3::identity(),
         translation: Vector3::zeros(),
     };
@@ -32,11 +43,26 @@ pub fn stereo_rig() -> Vec<Camera> {
             cy: 238.5,
             k1: -0.10,
             k2: 0.03,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
         },
         rotation: r2,
         translation: -(r2 * centre),
     };
     vec![left, right]
+}
+
+/// The paper's rig with the lenses of a typical real camera pair, as an OpenCV or Kalibr
+/// calibration reports them: tangential terms of a slightly decentred lens (p1, p2 of a
+/// few 1e-4) and a k3, and no skew (what OpenCV's and Kalibr's pinhole models assume).
+pub fn radtan_rig() -> Vec<Camera> {
+    let mut rig = stereo_rig();
+    let lenses = [(-0.14, 0.09, 6e-4, -4e-4, -0.03), (-0.11, 0.06, -5e-4, 7e-4, -0.02)];
+    for (cam, (k1, k2, p1, p2, k3)) in rig.iter_mut().zip(lenses) {
+        cam.intrinsics = Intrinsics { skew: 0.0, k1, k2, p1, p2, k3, ..cam.intrinsics };
+    }
+    rig
 }
 
 /// The board the simulated robot calibrates its cameras with: 7×9 corners, 28 mm squares

@@ -1,14 +1,16 @@
-//! Camera files robot integrators already have: OpenCV `FileStorage` YAML and ROS
-//! `camera_info` YAML, read into and written from `camera::Camera`. Pure text in, text
-//! out. Distortion terms ecoself's model lacks (p1, p2, k3, …) are refused when non-zero,
-//! never dropped, and so are other distortion models (fisheye/equidistant). See
-//! `docs/stereo.md`.
+//! Camera files robot integrators already have: OpenCV `FileStorage` YAML, ROS
+//! `camera_info` YAML and Kalibr camchains, read into and written from `camera::Camera`.
+//! Pure text in, text out. ecoself's model is OpenCV's plumb bob (k1, k2, p1, p2, k3);
+//! terms it lacks (rational k4–k6, thin prism s1–s4, tilt τx, τy) are refused when
+//! non-zero, never dropped, and so are other models (fisheye/equidistant, omni, …). Every
+//! camera read passes `Intrinsics::check`. See `docs/stereo.md`.
 
+pub mod kalibr;
 pub mod opencv;
 pub mod ros;
 pub mod yaml;
 
-use crate::camera::Intrinsics;
+use crate::camera::{Camera, Intrinsics, IntrinsicsError};
 use nalgebra::Matrix3;
 use thiserror::Error;
 use yaml::{Mapping, Value};
@@ -22,10 +24,14 @@ pub enum CameraFileError {
     Missing(String),
     #[error("`{key}`: {reason}")]
     Invalid { key: String, reason: String },
-    #[error("`{key}`: distortion term {term} = {value} is not zero, but ecoself's camera model has only k1 and k2 (OpenCV with p1 = p2 = k3 = 0); refusing rather than dropping it")]
-    UnrepresentableDistortion { key: String, term: &'static str, value: f64 },
-    #[error("distortion model `{0}` cannot be represented: ecoself's model is OpenCV's plumb_bob with only k1, k2 non-zero")]
+    #[error("`{key}`: distortion term {term} = {value} of OpenCV's {model} model is not zero, but ecoself's camera model is OpenCV's plumb bob (k1, k2, p1, p2, k3 only); refusing rather than dropping it")]
+    UnrepresentableDistortion { key: String, term: &'static str, model: &'static str, value: f64 },
+    #[error("{0} cannot be represented: ecoself's model is the pinhole camera with OpenCV's plumb bob (radtan) distortion k1, k2, p1, p2, k3")]
     UnsupportedModel(String),
+    #[error("camera {camera}: {term} = {value} cannot be written as Kalibr's pinhole-radtan, which has no {term}; calibrate with `--fix {term}=0`, or export OpenCV or ROS files")]
+    NotKalibr { camera: usize, term: &'static str, value: f64 },
+    #[error("{camera}: {error}")]
+    Unusable { camera: String, error: IntrinsicsError },
 }
 
 impl From<yaml::SyntaxError> for CameraFileError {
@@ -103,12 +109,20 @@ fn camera_matrix(key: &str, rows: usize, cols: usize, d: &[f64]) -> Result<Matri
     Ok(Matrix3::from_row_slice(d))
 }
 
+/// `r` if it is a rotation (orthonormal, determinant +1).
+fn rotation_matrix(key: &str, r: Matrix3<f64>) -> Result<Matrix3<f64>, CameraFileError> {
+    if (r.transpose() * r - Matrix3::identity()).norm() > 1e-6 || r.determinant() < 0.0 {
+        return Err(invalid(key, "not a rotation (orthonormal, determinant +1)"));
+    }
+    Ok(r)
+}
+
 /// OpenCV's distortion vector order.
 const DISTORTION_TERMS: [&str; 14] =
     ["k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4", "tau_x", "tau_y"];
 
 /// Intrinsics from `K` and an OpenCV-ordered distortion vector (4, 5, 8, 12 or 14 terms, or
-/// empty for none); every term after k1, k2 must be exactly zero.
+/// empty for none); every term after k3 must be exactly zero.
 fn intrinsics(k: &Matrix3<f64>, key: &str, distortion: &[f64]) -> Result<Intrinsics, CameraFileError> {
     if ![0, 4, 5, 8, 12, 14].contains(&distortion.len()) {
         return Err(invalid(
@@ -116,13 +130,23 @@ fn intrinsics(k: &Matrix3<f64>, key: &str, distortion: &[f64]) -> Result<Intrins
             format!("{} distortion coefficients; OpenCV uses 4, 5, 8, 12 or 14", distortion.len()),
         ));
     }
-    for (term, &value) in DISTORTION_TERMS.iter().zip(distortion).skip(2) {
+    for (term, &value) in DISTORTION_TERMS.iter().zip(distortion).skip(5) {
         if value != 0.0 {
-            return Err(CameraFileError::UnrepresentableDistortion { key: key.to_string(), term, value });
+            let model = match term.as_bytes()[0] {
+                b'k' => "rational",
+                b's' => "thin prism",
+                _ => "tilted",
+            };
+            return Err(CameraFileError::UnrepresentableDistortion {
+                key: key.to_string(),
+                term,
+                model,
+                value,
+            });
         }
     }
     let coefficient = |n: usize| distortion.get(n).copied().unwrap_or(0.0);
-    Ok(Intrinsics::from_k_matrix(k, coefficient(0), coefficient(1)))
+    Ok(Intrinsics::from_k_matrix(k, std::array::from_fn(coefficient)))
 }
 
 /// Row-major entries of `K`.
@@ -130,7 +154,10 @@ fn k_row_major(i: &Intrinsics) -> [f64; 9] {
     [i.fx, i.skew, i.cx, 0.0, i.fy, i.cy, 0.0, 0.0, 1.0]
 }
 
-/// The five plumb_bob coefficients `[k1, k2, p1, p2, k3]`.
-fn plumb_bob(i: &Intrinsics) -> [f64; 5] {
-    [i.k1, i.k2, 0.0, 0.0, 0.0]
+/// `camera` if it passes `Intrinsics::check`, else the error naming it as `name`.
+fn checked(camera: Camera, name: &str) -> Result<Camera, CameraFileError> {
+    match camera.intrinsics.check(camera.width, camera.height) {
+        Ok(()) => Ok(camera),
+        Err(error) => Err(CameraFileError::Unusable { camera: name.to_string(), error }),
+    }
 }

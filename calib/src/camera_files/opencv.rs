@@ -6,7 +6,10 @@
 //! world origin. The two-file layout of OpenCV's `stereo_calib` sample (`M1`, `D1`, `M2`,
 //! `D2`; `R`, `T`) is read and written too.
 
-use super::{camera_matrix, get, image_dimension, intrinsics, invalid, k_row_major, matrix, plumb_bob, yaml};
+use super::{
+    camera_matrix, checked, get, image_dimension, intrinsics, invalid, k_row_major, matrix, rotation_matrix,
+    yaml,
+};
 use super::{CameraFileError, Value};
 use crate::camera::{Camera, Intrinsics};
 use nalgebra::{Matrix3, Vector3};
@@ -31,7 +34,7 @@ pub fn write(camera: &Camera) -> String {
     let mut out = String::from(HEADER);
     let _ = writeln!(out, "image_width: {}\nimage_height: {}", camera.width, camera.height);
     write_matrix(&mut out, "camera_matrix", 3, 3, &k_row_major(&camera.intrinsics));
-    write_matrix(&mut out, "distortion_coefficients", 1, 5, &plumb_bob(&camera.intrinsics));
+    write_matrix(&mut out, "distortion_coefficients", 1, 5, &camera.intrinsics.distortion());
     write_pose(&mut out, &camera.rotation, &camera.translation);
     out
 }
@@ -47,13 +50,14 @@ pub fn read(text: &str) -> Result<Camera, CameraFileError> {
         (Some(Value::Mapping(_)), Some(Value::Mapping(_))) => (rotation(&map)?, translation(&map)?),
         _ => return Err(invalid("R", "R and T must both be matrices, or both be absent")),
     };
-    Ok(Camera {
+    let camera = Camera {
         width: image_dimension(&map, "image_width")?,
         height: image_dimension(&map, "image_height")?,
         intrinsics,
         rotation,
         translation,
-    })
+    };
+    checked(camera, "the camera")
 }
 
 /// Writes a camera pair as OpenCV's `stereo_calib` sample does: an intrinsics file
@@ -64,7 +68,7 @@ pub fn write_stereo(cameras: &[Camera; 2]) -> (String, String) {
     let mut intrinsics = String::from(HEADER);
     for (k, cam) in cameras.iter().enumerate() {
         write_matrix(&mut intrinsics, &format!("M{}", k + 1), 3, 3, &k_row_major(&cam.intrinsics));
-        write_matrix(&mut intrinsics, &format!("D{}", k + 1), 1, 5, &plumb_bob(&cam.intrinsics));
+        write_matrix(&mut intrinsics, &format!("D{}", k + 1), 1, 5, &cam.intrinsics.distortion());
     }
     let [c1, c2] = cameras;
     let rotation = c2.rotation * c1.rotation.transpose();
@@ -85,13 +89,14 @@ pub fn read_stereo(
     let ex = yaml::parse(extrinsics)?;
     let (rotation, translation) = (rotation(&ex)?, translation(&ex)?);
     let camera = |k: usize, rotation, translation| -> Result<Camera, CameraFileError> {
-        Ok(Camera {
+        let camera = Camera {
             width: sizes[k].0,
             height: sizes[k].1,
             intrinsics: read_intrinsics(&im, &format!("M{}", k + 1), &format!("D{}", k + 1))?,
             rotation,
             translation,
-        })
+        };
+        checked(camera, &format!("camera {} (M{0}, D{0})", k + 1))
     };
     Ok([camera(0, Matrix3::identity(), Vector3::zeros())?, camera(1, rotation, translation)?])
 }
@@ -111,11 +116,7 @@ fn rotation(map: &yaml::Mapping) -> Result<Matrix3<f64>, CameraFileError> {
     if (rows, cols) != (3, 3) {
         return Err(invalid("R", format!("expected 3×3, got {rows}×{cols}")));
     }
-    let r = Matrix3::from_row_slice(&r);
-    if (r.transpose() * r - Matrix3::identity()).norm() > 1e-6 || r.determinant() < 0.0 {
-        return Err(invalid("R", "not a rotation (orthonormal, determinant +1)"));
-    }
-    Ok(r)
+    rotation_matrix("R", Matrix3::from_row_slice(&r))
 }
 
 fn translation(map: &yaml::Mapping) -> Result<Vector3<f64>, CameraFileError> {

@@ -4,10 +4,10 @@
 //! unrectified camera pose, so a camera read from it sits at the world origin and writing
 //! one keeps only its intrinsics (rectification = identity, projection = `[K | 0]`).
 //! Models: `plumb_bob` (k1, k2, p1, p2, k3) and `rational_polynomial` (8 terms) with
-//! only k1, k2 non-zero; anything else (`equidistant`, …) is refused.
+//! k4, k5, k6 zero; anything else (`equidistant`, …) is refused.
 
 use super::CameraFileError;
-use super::{camera_matrix, image_dimension, intrinsics, k_row_major, matrix, plumb_bob, scalar, yaml};
+use super::{camera_matrix, checked, image_dimension, intrinsics, k_row_major, matrix, scalar, yaml};
 use crate::camera::Camera;
 use nalgebra::{Matrix3, Vector3};
 use std::fmt::Write;
@@ -27,7 +27,7 @@ pub fn write(camera: &Camera, camera_name: &str) -> String {
     );
     write_matrix(&mut out, "camera_matrix", 3, 3, &k_row_major(i));
     out.push_str("distortion_model: plumb_bob\n");
-    write_matrix(&mut out, "distortion_coefficients", 1, 5, &plumb_bob(i));
+    write_matrix(&mut out, "distortion_coefficients", 1, 5, &i.distortion());
     write_matrix(&mut out, "rectification_matrix", 3, 3, Matrix3::<f64>::identity().as_slice());
     let p = [i.fx, i.skew, i.cx, 0.0, 0.0, i.fy, i.cy, 0.0, 0.0, 0.0, 1.0, 0.0];
     write_matrix(&mut out, "projection_matrix", 3, 4, &p);
@@ -41,7 +41,7 @@ pub fn read(text: &str) -> Result<(Camera, String), CameraFileError> {
     let expected = match model {
         "plumb_bob" => 5,
         "rational_polynomial" => 8,
-        other => return Err(CameraFileError::UnsupportedModel(other.to_string())),
+        other => return Err(CameraFileError::UnsupportedModel(format!("distortion_model `{other}`"))),
     };
     let (rows, cols, k) = matrix(&map, "camera_matrix")?;
     let k = camera_matrix("camera_matrix", rows, cols, &k)?;
@@ -60,5 +60,5 @@ pub fn read(text: &str) -> Result<(Camera, String), CameraFileError> {
         translation: Vector3::zeros(),
     };
     let name = scalar(&map, "camera_name").map(str::to_string).unwrap_or_default();
-    Ok((camera, name))
+    Ok((checked(camera, "the camera")?, name))
 }

@@ -1,8 +1,10 @@
-//! The small YAML subset that OpenCV `FileStorage` and ROS `camera_calibration_parsers`
-//! write: `%YAML` directives and `---`, `# comments`, nested block mappings by
-//! indentation, scalars (plain or quoted), flow sequences `[a, b, …]` that may span lines,
-//! block sequences of scalars (`- a`), and tags such as `!!opencv-matrix` (ignored). Enough
-//! to read camera files without a YAML dependency; anything else is a syntax error.
+//! The small YAML subset that OpenCV `FileStorage`, ROS `camera_calibration_parsers` and
+//! Kalibr (PyYAML) write: `%YAML` directives and `---`, `# comments`, nested block
+//! mappings by indentation, scalars (plain or quoted), flow sequences `[a, b, …]` that may
+//! span lines, block sequences of scalars (`- a`), sequences of sequences (a matrix's
+//! rows: `[[a, b], [c, d]]`, `- [a, b]` or `- - a` / `  - b`), and tags such as
+//! `!!opencv-matrix` (ignored). Enough to read camera files without a YAML dependency;
+//! anything else is a syntax error.
 
 use std::fmt::Write;
 
@@ -11,6 +13,8 @@ use std::fmt::Write;
 pub enum Value {
     Scalar(String),
     Sequence(Vec<String>),
+    /// A sequence of sequences of scalars (a matrix's rows).
+    Rows(Vec<Vec<String>>),
     Mapping(Mapping),
 }
 
@@ -98,32 +102,13 @@ fn mapping(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Mapping, Sy
         }
         *pos += 1;
         let value = if rest.starts_with('[') {
-            let mut flow = rest.to_string();
-            while !flow.trim_end().ends_with(']') {
-                let next = lines.get(*pos).ok_or_else(|| err("unterminated `[` sequence"))?;
-                flow.push(' ');
-                flow.push_str(next.text);
-                *pos += 1;
-            }
-            let inner = flow.trim_end().trim_start_matches('[').trim_end_matches(']');
-            if inner.contains(['[', ']', '{', '}']) {
-                return Err(err("nested sequences are not supported"));
-            }
-            Value::Sequence(inner.split(',').map(unquote).filter(|s| !s.is_empty()).collect())
+            flow_value(&flow_text(rest, lines, pos, line.number)?, line.number)?
         } else if !rest.is_empty() {
             Value::Scalar(unquote(rest))
         } else {
             match lines.get(*pos) {
-                Some(next) if next.text.starts_with("- ") && next.indent >= indent => {
-                    let seq_indent = next.indent;
-                    let mut items = Vec::new();
-                    while let Some(l) =
-                        lines.get(*pos).filter(|l| l.indent == seq_indent && l.text.starts_with("- "))
-                    {
-                        items.push(unquote(&l.text[2..]));
-                        *pos += 1;
-                    }
-                    Value::Sequence(items)
+                Some(next) if is_item(next.text) && next.indent >= indent => {
+                    block_sequence(lines, pos, next.indent)?
                 }
                 Some(next) if next.indent > indent => Value::Mapping(mapping(lines, pos, next.indent)?),
                 _ => Value::Scalar(String::new()),
@@ -132,6 +117,91 @@ fn mapping(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Mapping, Sy
         out.push((key, value));
     }
     Ok(out)
+}
+
+/// Whether a line is a block sequence item (`- x`, or a lone `-`).
+fn is_item(text: &str) -> bool {
+    text == "-" || text.starts_with("- ")
+}
+
+/// A flow sequence starting with `first`, continued over following lines (advancing
+/// `pos`) until its brackets balance.
+fn flow_text(first: &str, lines: &[Line], pos: &mut usize, number: usize) -> Result<String, SyntaxError> {
+    let depth = |s: &str| s.matches('[').count() as i64 - s.matches(']').count() as i64;
+    let mut flow = first.to_string();
+    while depth(&flow) > 0 {
+        let next = lines
+            .get(*pos)
+            .ok_or_else(|| SyntaxError { line: number, reason: "unterminated `[` sequence".into() })?;
+        flow.push(' ');
+        flow.push_str(next.text);
+        *pos += 1;
+    }
+    Ok(flow)
+}
+
+/// `[a, b]` as a sequence, `[[a, b], [c, d]]` as rows.
+fn flow_value(flow: &str, number: usize) -> Result<Value, SyntaxError> {
+    let err = |reason: &str| SyntaxError { line: number, reason: reason.into() };
+    let inner = flow
+        .trim()
+        .strip_prefix('[')
+        .and_then(|s| s.strip_suffix(']'))
+        .ok_or_else(|| err("expected `[ … ]`"))?;
+    if inner.contains(['{', '}']) {
+        return Err(err("flow mappings are not supported"));
+    }
+    let scalars = |s: &str| s.split(',').map(unquote).filter(|s| !s.is_empty()).collect::<Vec<_>>();
+    if !inner.contains('[') {
+        return Ok(Value::Sequence(scalars(inner)));
+    }
+    let mut rows = Vec::new();
+    let mut rest = inner.trim();
+    while !rest.is_empty() {
+        let body = rest.strip_prefix('[').ok_or_else(|| err("a sequence mixes rows and scalars"))?;
+        let (row, after) = body.split_once(']').ok_or_else(|| err("unterminated `[` row"))?;
+        if row.contains('[') {
+            return Err(err("sequences nested deeper than rows are not supported"));
+        }
+        rows.push(scalars(row));
+        rest = after.trim_start().strip_prefix(',').unwrap_or(after).trim_start();
+    }
+    Ok(Value::Rows(rows))
+}
+
+/// A block sequence at `indent`: of scalars, or of rows (`- [a, b]` or `- - a`).
+fn block_sequence(lines: &[Line], pos: &mut usize, indent: usize) -> Result<Value, SyntaxError> {
+    let mut scalars = Vec::new();
+    let mut rows = Vec::new();
+    while let Some(l) = lines.get(*pos).filter(|l| l.indent == indent && is_item(l.text)) {
+        *pos += 1;
+        let item = l.text[1..].trim_start();
+        if item.starts_with('[') {
+            match flow_value(&flow_text(item, lines, pos, l.number)?, l.number)? {
+                Value::Sequence(row) => rows.push(row),
+                _ => {
+                    return Err(SyntaxError {
+                        line: l.number,
+                        reason: "sequences nested deeper than rows are not supported".into(),
+                    })
+                }
+            }
+        } else if is_item(item) {
+            let inner = indent + (l.text.len() - item.len());
+            let mut row = vec![unquote(&item[1..])];
+            while let Some(m) = lines.get(*pos).filter(|m| m.indent == inner && is_item(m.text)) {
+                row.push(unquote(&m.text[1..]));
+                *pos += 1;
+            }
+            rows.push(row);
+        } else {
+            scalars.push(unquote(item));
+        }
+        if !scalars.is_empty() && !rows.is_empty() {
+            return Err(SyntaxError { line: l.number, reason: "a sequence mixes rows and scalars".into() });
+        }
+    }
+    Ok(if rows.is_empty() { Value::Sequence(scalars) } else { Value::Rows(rows) })
 }
 
 /// Formats a number so it reads back bit-exactly and is typed as a real in YAML (`520.`
@@ -167,6 +237,24 @@ mod tests {
         let Value::Mapping(k) = &m[2].1 else { panic!("{:?}", m[2]) };
         assert_eq!(k[2].1, Value::Sequence(vec!["1.".into(), "2.".into(), "3.".into()]));
         assert_eq!(m[3].1, Value::Sequence(vec!["0.5".into(), "-1e-3".into()]));
+    }
+
+    #[test]
+    fn parses_the_three_ways_pyyaml_writes_a_matrix() {
+        let rows = Value::Rows(vec![vec!["1.0".into(), "2".into()], vec!["3".into(), "-4e-5".into()]]);
+        let texts = [
+            "cam1:\n  T: [[1.0, 2], [3,\n    -4e-5]]\n  x: 1\n",
+            "cam1:\n  T:\n  - [1.0, 2]\n  - [3, -4e-5]\n  x: 1\n",
+            "cam1:\n  T:\n    - - 1.0\n      - 2\n    - - 3\n      - -4e-5\n  x: 1\n",
+        ];
+        for text in texts {
+            let m = parse(text).unwrap();
+            let Value::Mapping(cam) = &m[0].1 else { panic!("{m:?}") };
+            assert_eq!(cam[0].1, rows, "{text}");
+            assert_eq!(cam[1].1, Value::Scalar("1".into()), "{text}");
+        }
+        assert_eq!(parse("a: []\n").unwrap()[0].1, Value::Sequence(vec![]));
+        assert!(parse("a:\n- 1\n- [2]\n").unwrap_err().reason.contains("mixes"));
     }
 
     #[test]

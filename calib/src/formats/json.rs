@@ -1,5 +1,6 @@
 //! Cameras JSON and model JSON (`docs/formats.md`). Unknown fields are refused, so a typo or
-//! a distortion term ecoself cannot represent (`k3`, `p1`) is an error, never dropped.
+//! a distortion term ecoself cannot represent (`k4`, `s1`) is an error, never dropped.
+//! `p1`, `p2`, `k3` may be absent (files from before ecoself had them) and then are 0.
 
 use crate::camera::{Camera, Intrinsics};
 use crate::kinematics::{Chain, Joint, Pose};
@@ -38,6 +39,12 @@ pub struct CameraJson {
     pub cy: f64,
     pub k1: f64,
     pub k2: f64,
+    #[serde(default)]
+    pub p1: f64,
+    #[serde(default)]
+    pub p2: f64,
+    #[serde(default)]
+    pub k3: f64,
     /// Row-major rotation, `x_cam = R·X + t`.
     #[serde(rename = "R")]
     pub r: [f64; 9],
@@ -79,35 +86,39 @@ impl CameraJson {
             cy: i.cy,
             k1: i.k1,
             k2: i.k2,
+            p1: i.p1,
+            p2: i.p2,
+            k3: i.k3,
             r: row_major(&c.rotation),
             t: c.translation.into(),
         }
     }
 
-    /// Validates and converts; `place` names the camera in messages.
+    /// Validates (`Intrinsics::check`) and converts; `place` names the camera in messages.
     pub fn to_camera(&self, place: &str) -> Result<Camera, JsonError> {
-        let vals = [self.fx, self.fy, self.skew, self.cx, self.cy, self.k1, self.k2];
-        if !vals.iter().chain(&self.t).all(|v| v.is_finite()) {
-            return Err(invalid(place, "non-finite intrinsic or translation"));
-        }
-        if self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(invalid(place, "fx and fy must be positive"));
+        if !self.t.iter().all(|v| v.is_finite()) {
+            return Err(invalid(place, "non-finite translation `t`"));
         }
         if self.width == 0 || self.height == 0 {
             return Err(invalid(place, "width and height must be positive"));
         }
+        let intrinsics = Intrinsics {
+            fx: self.fx,
+            fy: self.fy,
+            skew: self.skew,
+            cx: self.cx,
+            cy: self.cy,
+            k1: self.k1,
+            k2: self.k2,
+            p1: self.p1,
+            p2: self.p2,
+            k3: self.k3,
+        };
+        intrinsics.check(self.width, self.height).map_err(|e| invalid(place, e.to_string()))?;
         Ok(Camera {
             width: self.width,
             height: self.height,
-            intrinsics: Intrinsics {
-                fx: self.fx,
-                fy: self.fy,
-                skew: self.skew,
-                cx: self.cx,
-                cy: self.cy,
-                k1: self.k1,
-                k2: self.k2,
-            },
+            intrinsics,
             rotation: rotation_from(place, &self.r)?,
             translation: Vector3::from(self.t),
         })
@@ -332,6 +343,9 @@ mod tests {
                     cy: 240.0,
                     k1: -0.1,
                     k2: 0.01,
+                    p1: 4e-4,
+                    p2: -2e-4,
+                    k3: 0.003,
                 },
                 rotation: r,
                 translation: Vector3::new(4.0, 5.0, 6.0),
@@ -356,13 +370,38 @@ mod tests {
     fn cameras_round_trip_and_refuse_unknown_distortion() {
         let cams = model().cameras;
         assert_eq!(parse_cameras(&write_cameras(&cams)).unwrap(), cams);
-        let with_k3 = write_cameras(&cams).replace("\"k2\"", "\"k3\": 0.1, \"k2\"");
-        let e = parse_cameras(&with_k3).unwrap_err().to_string();
-        assert!(e.contains("k3"), "{e}");
+        let with_k4 = write_cameras(&cams).replace("\"k2\"", "\"k4\": 0.1, \"k2\"");
+        let e = parse_cameras(&with_k4).unwrap_err().to_string();
+        assert!(e.contains("k4"), "{e}");
         let mut scaled = CameraJson::from_camera(&cams[0]);
         scaled.r.iter_mut().for_each(|v| *v *= 2.0);
         let e = scaled.to_camera("camera 1").unwrap_err().to_string();
         assert!(e.contains("camera 1") && e.contains("not a rotation"), "{e}");
+    }
+
+    /// A cameras file written before ecoself had p1, p2, k3 (the format of version 0.x).
+    const OLD_CAMERAS: &str = r#"{"cameras": [{"width": 640, "height": 480, "fx": 532.0, "fy": 529.0,
+        "skew": 0.4, "cx": 318.5, "cy": 243.0, "k1": -0.12, "k2": 0.05,
+        "R": [1, 0, 0, 0, 1, 0, 0, 0, 1], "t": [0, 0, 0]}]}"#;
+
+    #[test]
+    fn a_file_without_tangential_terms_still_reads_with_them_zero() {
+        let cams = parse_cameras(OLD_CAMERAS).unwrap();
+        let i = cams[0].intrinsics;
+        assert_eq!((i.k1, i.k2, i.p1, i.p2, i.k3), (-0.12, 0.05, 0.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn absurd_distortion_is_refused_naming_camera_and_field() {
+        let mut cams = model().cameras;
+        cams.push(cams[0].clone());
+        cams[1].intrinsics.k1 = -1.5;
+        let e = parse_cameras(&write_cameras(&cams)).unwrap_err().to_string();
+        assert!(e.contains("camera 2") && e.contains("`k1`") && e.contains("monotonic"), "{e}");
+        cams[1].intrinsics.k1 = -0.1;
+        cams[1].intrinsics.p2 = 0.9;
+        let e = parse_cameras(&write_cameras(&cams)).unwrap_err().to_string();
+        assert!(e.contains("camera 2") && e.contains("`p2`"), "{e}");
     }
 
     #[test]

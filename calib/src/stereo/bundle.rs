@@ -174,8 +174,30 @@ mod tests {
     use super::*;
 
     fn rig() -> Bundle {
-        let k0 = Intrinsics { fx: 520.0, fy: 515.0, skew: 0.8, cx: 322.0, cy: 238.0, k1: -0.21, k2: 0.08 };
-        let k1 = Intrinsics { fx: 505.0, fy: 509.0, skew: -0.3, cx: 317.0, cy: 244.0, k1: -0.18, k2: 0.05 };
+        let k0 = Intrinsics {
+            fx: 520.0,
+            fy: 515.0,
+            skew: 0.8,
+            cx: 322.0,
+            cy: 238.0,
+            k1: -0.21,
+            k2: 0.08,
+            p1: 9e-4,
+            p2: -6e-4,
+            k3: 0.03,
+        };
+        let k1 = Intrinsics {
+            fx: 505.0,
+            fy: 509.0,
+            skew: -0.3,
+            cx: 317.0,
+            cy: 244.0,
+            k1: -0.18,
+            k2: 0.05,
+            p1: -4e-4,
+            p2: 1.1e-3,
+            k3: -0.02,
+        };
         let ext = Pose {
             rotation: so3_exp(&Vector3::new(0.01, -0.08, 0.02)),
             translation: Vector3::new(-120.0, 2.0, 3.0),

@@ -102,7 +102,7 @@ pub(crate) fn intrinsics(
     let kn = l.transpose().try_inverse().ok_or(StereoError::NotPositiveDefinite { camera })?;
     let k = n.try_inverse().expect("pixel normalisation is invertible") * kn;
     let k = k / k[(2, 2)];
-    Ok(Intrinsics::from_k_matrix(&k, 0.0, 0.0))
+    Ok(Intrinsics::from_k_matrix(&k, [0.0; 5]))
 }
 
 /// Board pose `(R, t)` (board → camera, `x_cam = R·P + t`) from a homography and `K`:
@@ -143,7 +143,7 @@ pub(crate) struct PosedCorner {
 pub(crate) fn radial_distortion(k: &Intrinsics, corners: &[PosedCorner]) -> (f64, f64) {
     let mut a = DMatrix::zeros(2 * corners.len(), 2);
     let mut rhs = DVector::zeros(2 * corners.len());
-    let undistorted = Intrinsics { k1: 0.0, k2: 0.0, ..*k };
+    let undistorted = k.undistorted();
     for (n, c) in corners.iter().enumerate() {
         let xc = c.camera_point;
         let (x, y) = (xc.x / xc.z, xc.y / xc.z);
@@ -169,7 +169,9 @@ mod tests {
     use nalgebra::Vector2;
 
     fn truth() -> Intrinsics {
-        Intrinsics { fx: 530.0, fy: 524.0, skew: 0.7, cx: 321.0, cy: 236.0, k1: -0.2, k2: 0.07 }
+        // Radial k1, k2 only: the linear distortion initialisation estimates those two.
+        let d = [-0.2, 0.07, 0.0, 0.0, 0.0];
+        Intrinsics::from_k_matrix(&Matrix3::new(530.0, 0.7, 321.0, 0.0, 524.0, 236.0, 0.0, 0.0, 1.0), d)
     }
 
     /// Board poses at distinct orientations, and the board points of a 6×8 grid of 25 mm.
@@ -194,7 +196,7 @@ mod tests {
 
     #[test]
     fn closed_form_recovers_undistorted_camera_and_poses_exactly() {
-        let k = Intrinsics { k1: 0.0, k2: 0.0, ..truth() };
+        let k = truth().undistorted();
         let (poses, plane) = scene();
         let homs: Vec<Matrix3<f64>> = poses
             .iter()
@@ -235,7 +237,7 @@ mod tests {
     #[test]
     fn depth_variation_is_zero_for_a_fronto_parallel_board() {
         let (_, plane) = scene();
-        let k = Intrinsics { k1: 0.0, k2: 0.0, ..truth() };
+        let k = truth().undistorted();
         let flat = (Matrix3::identity(), Vector3::new(-80.0, -60.0, 550.0));
         let image: Vec<_> = plane.iter().map(|p| project(&k, &flat, p).coords).collect();
         let h = super::super::homography::homography(&plane, &image).unwrap();
@@ -248,7 +250,7 @@ mod tests {
     #[test]
     fn tilted_but_mutually_parallel_boards_are_degenerate() {
         // Same orientation, different positions: every view constrains B identically.
-        let k = Intrinsics { k1: 0.0, k2: 0.0, ..truth() };
+        let k = truth().undistorted();
         let (_, plane) = scene();
         let r = so3_exp(&Vector3::new(0.4, -0.2, 0.0));
         let homs: Vec<Matrix3<f64>> = [(-80.0, -60.0, 550.0), (-150.0, 10.0, 650.0), (0.0, -90.0, 500.0)]
