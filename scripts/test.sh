@@ -35,6 +35,12 @@ if ! "$venv/bin/python" -c 'import iceoryx2' 2>/dev/null; then
   python3 -m venv "$venv"
   "$venv/bin/pip" install -q iceoryx2==0.10.0
 fi
+# OpenCV (projectPoints, undistortPoints, calibrateCamera, stereoCalibrate, FileStorage) and
+# PyYAML (Kalibr camchains) are the second parties of the camera-model tests.
+if ! "$venv/bin/python" -c 'import cv2, yaml' 2>/dev/null; then
+  step "python: opencv-python-headless, PyYAML into $venv"
+  "$venv/bin/pip" install -q opencv-python-headless==4.10.0.84 PyYAML==6.0.2
+fi
 
 # --- checks ------------------------------------------------------------------------------
 step "cargo fmt --all --check (and the fuzz workspace)"

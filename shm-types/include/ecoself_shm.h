@@ -1,5 +1,5 @@
 /*
- * ecoself shared-memory payloads (iceoryx2), format version 2.
+ * ecoself shared-memory payloads (iceoryx2), format version 3.
  *
  * Mirrors shm-types/src (Rust, #[repr(C)]); tests/c_header.rs in that crate compiles this
  * header and compares every sizeof/offsetof with the Rust definitions. All padding is
@@ -12,7 +12,9 @@
  * Kinematics: joint i transform (frame i -> i+1) = Rz(theta) Tz(d) Tx(r) Rx(alpha) Ry(beta_rad), with the
  * motor reading q = offset + gear * theta; base = world -> frame 1; tool = end-effector point
  * in frame n+1. Cameras: x_cam = R X + t, x = x_cam/z, y = y_cam/z, r2 = x^2 + y^2,
- * x_d = x (1 + k1 r2 + k2 r2^2), y_d alike, u = fx x_d + skew y_d + cx, v = fy y_d + cy.
+ * f = 1 + k1 r2 + k2 r2^2 + k3 r2^3, x_d = x f + 2 p1 x y + p2 (r2 + 2 x^2),
+ * y_d = y f + p1 (r2 + 2 y^2) + 2 p2 x y (OpenCV's plumb bob), u = fx x_d + skew y_d + cx,
+ * v = fy y_d + cy.
  * Matrices are row-major.
  *
  * iceoryx2 type names (must match when opening a service from C/C++/Python) are given next to
@@ -23,7 +25,7 @@
 
 #include <stdint.h>
 
-#define ECOSELF_FORMAT_VERSION 2u
+#define ECOSELF_FORMAT_VERSION 3u
 #define ECOSELF_MAX_JOINTS 16
 #define ECOSELF_MAX_CAMERAS 4
 #define ECOSELF_MAX_MARKERS 64
@@ -133,9 +135,12 @@ typedef struct ecoself_camera_params {
     double cy;
     double k1;
     double k2;
+    double p1;
+    double p2;
+    double k3;
     double rotation[9];
     double translation_mm[3];
-    double intrinsics_sigma[7]; /* fx, fy, skew, cx, cy, k1, k2 */
+    double intrinsics_sigma[10]; /* fx, fy, skew, cx, cy, k1, k2, p1, p2, k3 */
 } ecoself_camera_params;
 
 /* type name "ecoself::FitStats" */

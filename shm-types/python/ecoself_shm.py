@@ -7,7 +7,7 @@ except ModelSnapshot.created_realtime_ns. Unknown floats are NaN.
 
 import ctypes
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 MAX_JOINTS = 16
 MAX_CAMERAS = 4
 MAX_MARKERS = 64
@@ -76,9 +76,12 @@ class CameraParams(_Payload):
         ("cy", f64),
         ("k1", f64),
         ("k2", f64),
+        ("p1", f64),
+        ("p2", f64),
+        ("k3", f64),
         ("rotation", f64 * 9),
         ("translation_mm", f64 * 3),
-        ("intrinsics_sigma", f64 * 7),
+        ("intrinsics_sigma", f64 * 10),
     ]
 
 

@@ -7,7 +7,8 @@
 //! 1), and the end-effector point is `tool_mm` in frame *n+1*.
 //!
 //! Cameras: `x_cam = R·X + t`; `x = x_cam/z`, `y = y_cam/z`, `r² = x² + y²`,
-//! `x_d = x(1 + k1 r² + k2 r⁴)` (and `y_d` alike), `u = fx·x_d + skew·y_d + cx`,
+//! `f = 1 + k1 r² + k2 r⁴ + k3 r⁶`, `x_d = x·f + 2 p1 x y + p2 (r² + 2x²)`,
+//! `y_d = y·f + p1 (r² + 2y²) + 2 p2 x y` (OpenCV's plumb bob), `u = fx·x_d + skew·y_d + cx`,
 //! `v = fy·y_d + cy`.
 
 use iceoryx2::prelude::ZeroCopySend;
@@ -96,12 +97,19 @@ pub struct CameraParams {
     pub k1: f64,
     /// Second radial distortion coefficient.
     pub k2: f64,
+    /// First tangential distortion coefficient.
+    pub p1: f64,
+    /// Second tangential distortion coefficient.
+    pub p2: f64,
+    /// Third radial distortion coefficient.
+    pub k3: f64,
     /// World → camera rotation, row-major.
     pub rotation: [f64; 9],
     /// World → camera translation, mm.
     pub translation_mm: [f64; 3],
-    /// Standard deviations of `fx, fy, skew, cx, cy, k1, k2`, in that order (NaN when pinned).
-    pub intrinsics_sigma: [f64; 7],
+    /// Standard deviations of `fx, fy, skew, cx, cy, k1, k2, p1, p2, k3`, in that order
+    /// (NaN when pinned).
+    pub intrinsics_sigma: [f64; 10],
 }
 
 impl CameraParams {
@@ -117,9 +125,12 @@ impl CameraParams {
             cy: f64::from(height) / 2.0,
             k1: 0.0,
             k2: 0.0,
+            p1: 0.0,
+            p2: 0.0,
+            k3: 0.0,
             rotation: BaseTransform::IDENTITY.rotation,
             translation_mm: [0.0; 3],
-            intrinsics_sigma: [f64::NAN; 7],
+            intrinsics_sigma: [f64::NAN; 10],
         }
     }
 }

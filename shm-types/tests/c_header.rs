@@ -50,7 +50,23 @@ fn layouts() -> Vec<Layout> {
         layout!(
             CameraParams,
             "ecoself_camera_params",
-            [width, height, fx, fy, skew, cx, cy, k1, k2, rotation, translation_mm, intrinsics_sigma]
+            [
+                width,
+                height,
+                fx,
+                fy,
+                skew,
+                cx,
+                cy,
+                k1,
+                k2,
+                p1,
+                p2,
+                k3,
+                rotation,
+                translation_mm,
+                intrinsics_sigma
+            ]
         ),
         layout!(FitStats, "ecoself_fit_stats", [rms_3d_mm, rms_px, camera_rms_px]),
         layout!(
@@ -314,17 +330,23 @@ fn c_reads_the_values_rust_writes() {
     m.joints_sigma[2].gear = 0.0625;
     m.cameras[3].height = 2160;
     m.cameras[3].k2 = 3.5e-7;
+    m.cameras[3].k3 = -0.03125;
+    m.cameras[3].intrinsics_sigma[9] = 0.5;
     m.cameras[3].rotation[5] = -0.5;
     m.fit.camera_rms_px[3] = 0.75;
     let out = run_c(
         "read_model",
         m.as_bytes(),
         "  ecoself_model_snapshot m;\n  memcpy(&m, buf, sizeof m);\n\
-         printf(\"%llu %u %.17g %.17g %u %.17g %.17g %.17g %d\\n\", (unsigned long long)m.model_version,\n\
+         printf(\"%llu %u %.17g %.17g %u %.17g %.17g %.17g %.17g %.17g %d\\n\", (unsigned long long)m.model_version,\n\
          m.n_joints, m.joints[2].alpha_rad, m.joints_sigma[2].gear, m.cameras[3].height, m.cameras[3].k2,\n\
+         m.cameras[3].k3, m.cameras[3].intrinsics_sigma[9],\n\
          m.cameras[3].rotation[5], m.fit.camera_rms_px[3], m.tool_sigma_mm[1] != m.tool_sigma_mm[1]);",
     );
-    assert_eq!(out.trim(), "72623859790382856 3 -0.00125 0.0625 2160 3.4999999999999998e-07 -0.5 0.75 1");
+    assert_eq!(
+        out.trim(),
+        "72623859790382856 3 -0.00125 0.0625 2160 3.4999999999999998e-07 -0.03125 0.5 -0.5 0.75 1"
+    );
 
     let mut d = CameraDetections::new(2, 99, 123_456_789_012);
     d.push(Marker { u: 10.5, v: -0.25, sigma_px: 0.3, id: 41, reserved: 0 });

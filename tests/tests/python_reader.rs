@@ -77,6 +77,8 @@ fn a_python_controller_reads_the_published_model() {
     model.joints_sigma[1].d_mm = 0.125;
     model.cameras[1] = CameraParams::pinhole(1280, 720, 910.5);
     model.cameras[1].k1 = -0.125;
+    model.cameras[1].p2 = 6.25e-4;
+    model.cameras[1].k3 = -0.0625;
     model.tool_mm = [1.0, 0.0, 88.5];
     model.fit.camera_rms_px = [0.25, 0.5, f64::NAN, f64::NAN];
     {
@@ -123,6 +125,9 @@ fn a_python_controller_reads_the_published_model() {
         assert_eq!(v["cameras"][1]["fx"], 910.5);
         assert_eq!(v["cameras"][1]["cx"], 640.0);
         assert_eq!(v["cameras"][1]["k1"], -0.125);
+        assert_eq!(v["cameras"][1]["p2"], 6.25e-4);
+        assert_eq!(v["cameras"][1]["k3"], -0.0625);
+        assert_eq!(v["cameras"][1]["p1"], 0.0);
         assert_eq!(v["tool_mm"], serde_json::json!([1.0, 0.0, 88.5]));
         assert_eq!(v["fit"]["camera_rms_px"], serde_json::json!([0.25, 0.5, null, null]));
         assert_eq!(v["base"]["rotation"][4], 1.0);
