@@ -3,9 +3,8 @@
 //! algebraic circle in that plane as the start, then a geometric refinement in 3D that
 //! minimises each point's distance to the circle (out-of-plane and radial components).
 
-use crate::lm::{self, Problem};
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x2, SymmetricEigen, Vector2, Vector3};
-use std::ops::Range;
+use crate::lm::{self, Block, Problem};
+use nalgebra::{DVector, Matrix3, Matrix3x2, SymmetricEigen, Vector2, Vector3};
 
 /// A circle in space. `normal` is a unit vector; its sign is the caller's to choose.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -188,33 +187,30 @@ impl Problem for CircleProblem<'_> {
     fn residual_count(&self) -> usize {
         2 * self.points.len()
     }
-    fn residuals(&self, r: &mut DVector<f64>) {
-        for (k, p) in self.points.iter().enumerate() {
-            let (h, rho, _) = self.point_terms(p);
-            r[2 * k] = h;
-            r[2 * k + 1] = rho - self.circle.radius;
-        }
-    }
-    fn residuals_and_jacobian(&self, r: &mut DVector<f64>, j: &mut DMatrix<f64>) {
+    fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>)) {
         let n = self.circle.normal;
         let (e1, e2) = orthonormal_basis(&n);
-        for (k, p) in self.points.iter().enumerate() {
+        const COLUMNS: [usize; 6] = [0, 1, 2, 3, 4, 5];
+        for p in self.points {
             let (h, rho, w) = self.point_terms(p);
-            r[2 * k] = h;
-            r[2 * k + 1] = rho - self.circle.radius;
+            let r = [h, rho - self.circle.radius];
+            if !jacobian {
+                visitor(Block { residuals: &r, columns: &[], jacobian: &[], robust: true });
+                continue;
+            }
             // h = w·n: ∂/∂c = −n, ∂/∂n = w.   ρ² = |w|² − h²: ∂ρ/∂c = (h·n − w)/ρ, ∂ρ/∂n = −h·w/ρ.
             let drho_dc = if rho > 0.0 { (n * h - w) / rho } else { Vector3::zeros() };
             let drho_dn = if rho > 0.0 { -w * (h / rho) } else { Vector3::zeros() };
-            for c in 0..3 {
-                j[(2 * k, c)] = -n[c];
-                j[(2 * k + 1, c)] = drho_dc[c];
-            }
-            j[(2 * k, 3)] = w.dot(&e1);
-            j[(2 * k, 4)] = w.dot(&e2);
-            j[(2 * k + 1, 3)] = drho_dn.dot(&e1);
-            j[(2 * k + 1, 4)] = drho_dn.dot(&e2);
-            j[(2 * k, 5)] = 0.0;
-            j[(2 * k + 1, 5)] = -1.0;
+            #[rustfmt::skip]
+            let j = [
+                -n.x, drho_dc.x,
+                -n.y, drho_dc.y,
+                -n.z, drho_dc.z,
+                w.dot(&e1), drho_dn.dot(&e1),
+                w.dot(&e2), drho_dn.dot(&e2),
+                0.0, -1.0,
+            ];
+            visitor(Block { residuals: &r, columns: &COLUMNS, jacobian: &j, robust: true });
         }
     }
     fn retract(&mut self, d: &DVector<f64>) {
@@ -222,9 +218,6 @@ impl Problem for CircleProblem<'_> {
         self.circle.centre += Vector3::new(d[0], d[1], d[2]);
         self.circle.normal = (self.circle.normal + e1 * d[3] + e2 * d[4]).normalize();
         self.circle.radius += d[5];
-    }
-    fn robust_blocks(&self) -> Vec<Range<usize>> {
-        (0..self.points.len()).map(|k| 2 * k..2 * k + 2).collect()
     }
 }
 

@@ -1,5 +1,8 @@
 //! Identifiability: what the data cannot determine, found before solving from the rank of
 //! the column-scaled Jacobian at the starting estimate, and named parameter by parameter.
+//! The check works on the normal matrix `JᵀJ` (what the solver accumulates, n × n whatever
+//! the data size): scaling `J`'s columns to unit norm is `D⁻¹·JᵀJ·D⁻¹` with `D` the square
+//! root of its diagonal.
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 
@@ -15,10 +18,10 @@ pub struct Unidentifiable {
 /// of well-posed problems (~1e-16) and far below any honest but weak direction.
 const RANK_TOLERANCE: f64 = 1e-12;
 
-/// Checks the free columns of `jacobian`; `names[i]` names column `i`.
-pub fn check(jacobian: &DMatrix<f64>, pinned: &[bool], names: &[String]) -> Result<(), Unidentifiable> {
-    let free: Vec<usize> = (0..jacobian.ncols()).filter(|&i| !pinned[i]).collect();
-    let norms: Vec<f64> = free.iter().map(|&i| jacobian.column(i).norm()).collect();
+/// Checks the free parameters `free` from their normal matrix `jtj` (`JᵀJ` in `free`
+/// order); `names[i]` names parameter `i`.
+pub fn check(jtj: &DMatrix<f64>, free: &[usize], names: &[String]) -> Result<(), Unidentifiable> {
+    let norms: Vec<f64> = (0..free.len()).map(|k| jtj[(k, k)].max(0.0).sqrt()).collect();
     let scale = norms.iter().cloned().fold(0.0, f64::max);
     let dead: Vec<String> = free
         .iter()
@@ -29,12 +32,7 @@ pub fn check(jacobian: &DMatrix<f64>, pinned: &[bool], names: &[String]) -> Resu
     if !dead.is_empty() {
         return Err(Unidentifiable { parameters: dead, reason: "no residual depends on it".into() });
     }
-    let mut scaled = DMatrix::zeros(jacobian.nrows(), free.len());
-    for (k, &i) in free.iter().enumerate() {
-        scaled.set_column(k, &(jacobian.column(i) / norms[k]));
-    }
-    let scaled_t = scaled.transpose();
-    let normal = &scaled_t * &scaled;
+    let normal = DMatrix::from_fn(free.len(), free.len(), |a, b| jtj[(a, b)] / (norms[a] * norms[b]));
     // Fast path: a Cholesky factor and a few inverse-iteration steps bound the smallest
     // eigenvalue; only a (nearly) singular matrix pays for the eigen-decomposition that
     // names the parameters involved. The trace (the dimension, as columns have unit norm)

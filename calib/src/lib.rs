@@ -3,6 +3,8 @@ pub mod camera;
 pub mod camera_files;
 pub mod circle;
 pub mod cpa;
+#[cfg(test)]
+mod dense_reference;
 pub mod drift;
 pub mod formats;
 pub mod identify;

@@ -1,29 +1,43 @@
-//! Dense Levenberg-Marquardt for the small problems of self-calibration (tens of parameters,
-//! hundreds to a few thousand residuals), on a manifold: a problem exposes a tangent-space
-//! step (`retract`) so rotations and unit vectors are updated without singular
-//! parameterisations. Supports pinned parameters, Marquardt scaling, robust losses by
-//! iteratively re-weighted blocks, a termination report and the parameter covariance from
-//! the final Jacobian.
+//! Levenberg-Marquardt for self-calibration, on a manifold and at any data size. A problem
+//! exposes a tangent-space step (`retract`), so rotations and unit vectors are updated
+//! without singular parameterisations, and hands its residuals to the solver one
+//! observation at a time ([`Block`]: one 3D point's or one pixel's residual rows with the
+//! Jacobian entries of the few parameters it depends on). The solver accumulates the
+//! normal equations `JᵀWJ`, `JᵀWr` and the robust cost over the blocks, so memory is
+//! O(parameters²) whatever the number of observations and time is linear in it; the whole
+//! `m × n` Jacobian never exists. Supports pinned parameters, Marquardt scaling, robust
+//! losses by iteratively re-weighted blocks, a termination report and the parameter
+//! covariance from the final normal equations.
 
 use nalgebra::{DMatrix, DVector};
-use std::ops::Range;
 
-/// A nonlinear least-squares problem: minimise ½‖r(x)‖² over its state `x`.
+/// One observation's residuals (or one prior row) and their Jacobian over a sparse set of
+/// parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct Block<'a> {
+    pub residuals: &'a [f64],
+    /// Parameter indices of the Jacobian's columns; parameters not listed have zero
+    /// derivative. Empty when the Jacobian was not asked for.
+    pub columns: &'a [usize],
+    /// Column-major `residuals.len() × columns.len()` (nalgebra's layout: column `c` is
+    /// `jacobian[c·rows .. (c+1)·rows]`).
+    pub jacobian: &'a [f64],
+    /// Whether the robust loss acts on the block's squared norm (an observation) or not (a
+    /// prior row, never down-weighted).
+    pub robust: bool,
+}
+
+/// A nonlinear least-squares problem: minimise ½ Σ ρ(‖r_b‖²) over its state `x`.
 pub trait Problem: Clone {
     /// Dimension of the tangent space (number of parameters, pinned ones included).
     fn dim(&self) -> usize;
-    /// Number of residuals.
+    /// Number of residuals over all blocks.
     fn residual_count(&self) -> usize;
-    /// Residuals at the current state, into `r` (length `residual_count`).
-    fn residuals(&self, r: &mut DVector<f64>);
-    /// Residuals and their Jacobian with respect to a tangent step at the current state.
-    fn residuals_and_jacobian(&self, r: &mut DVector<f64>, j: &mut DMatrix<f64>);
+    /// Calls `visitor` with every block at the current state, always in the same order;
+    /// with `jacobian` false the blocks carry no Jacobian (a cost evaluation).
+    fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>));
     /// Moves the state by a tangent step `delta` (length `dim`; pinned entries are zero).
     fn retract(&mut self, delta: &DVector<f64>);
-    /// Groups of residuals that belong to one observation (a 3D point, a pixel): a robust
-    /// loss acts on a group's squared norm. Residuals outside every group (priors) are
-    /// never down-weighted.
-    fn robust_blocks(&self) -> Vec<Range<usize>>;
 }
 
 /// Robust loss on an observation's squared residual norm `s`.
@@ -157,19 +171,142 @@ impl Report {
     }
 }
 
-/// Robust cost and per-residual square-root weights of residual vector `r`.
-fn robust_cost(loss: Loss, blocks: &[Range<usize>], r: &DVector<f64>, sqrt_w: &mut DVector<f64>) -> f64 {
-    sqrt_w.fill(1.0);
-    let mut covered = 0.0;
-    let mut cost = 0.0;
-    for b in blocks {
-        let s: f64 = r.rows_range(b.clone()).norm_squared();
-        covered += s;
-        cost += loss.rho(s);
-        let w = loss.weight(s).sqrt();
-        sqrt_w.rows_range_mut(b.clone()).fill(w);
+/// The cost of a problem at its current state, and what its observations contribute.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Evaluation {
+    /// ½ Σ ρ(‖r_b‖²), prior rows unweighted.
+    pub cost: f64,
+    /// Number of robust blocks (observations).
+    pub observations: usize,
+    /// Their plain Σ ‖r_b‖², for an RMS per observation that leaves the priors out.
+    pub observation_squares: f64,
+}
+
+impl Evaluation {
+    /// Adds block `b`'s share; returns the square root of its IRLS weight.
+    fn add(&mut self, loss: Loss, b: &Block<'_>) -> f64 {
+        let s: f64 = b.residuals.iter().map(|r| r * r).sum();
+        if b.robust {
+            self.cost += 0.5 * loss.rho(s);
+            self.observations += 1;
+            self.observation_squares += s;
+            loss.weight(s).sqrt()
+        } else {
+            self.cost += 0.5 * s;
+            1.0
+        }
     }
-    0.5 * (cost + r.norm_squared() - covered)
+}
+
+/// Evaluates the cost at the problem's current state (one pass, no Jacobian).
+pub fn evaluate<P: Problem>(problem: &P, loss: Loss) -> Evaluation {
+    let mut e = Evaluation::default();
+    problem.visit(false, &mut |b| {
+        e.add(loss, &b);
+    });
+    e
+}
+
+/// The weighted normal equations over the free parameters at the problem's current state.
+#[derive(Clone, Debug)]
+pub struct NormalEquations {
+    /// `JᵀWJ`, in the order of the `free` list it was built for.
+    pub jtj: DMatrix<f64>,
+    /// `JᵀWr`.
+    pub gradient: DVector<f64>,
+    pub evaluation: Evaluation,
+}
+
+/// Rows gathered before they go into `JᵀWJ` as one product: enough for the matrix kernel
+/// to run at speed, small enough to stay in cache (512 × 60 × 8 B = 240 kB at the stereo
+/// experiment's size).
+const CHUNK_ROWS: usize = 512;
+
+/// Accumulates the normal equations over the free parameters one chunk of weighted rows
+/// `[√w·J_free | √w·r]` at a time; `[J r]ᵀ[J r]` holds `JᵀWJ` and, in its last column,
+/// `JᵀWr`. The products run in faer, whose kernel is about 1.6× nalgebra's at these sizes
+/// (`benches/linear_algebra.rs`).
+struct Accumulator {
+    /// Per parameter, its column among the free ones, or `None` when pinned.
+    column_of: Vec<Option<usize>>,
+    chunk: faer::Mat<f64>,
+    rows: usize,
+    sum: faer::Mat<f64>,
+}
+
+impl Accumulator {
+    fn new(dim: usize, free: &[usize]) -> Self {
+        let mut column_of = vec![None; dim];
+        for (k, &i) in free.iter().enumerate() {
+            column_of[i] = Some(k);
+        }
+        let n = free.len() + 1;
+        Accumulator {
+            column_of,
+            chunk: faer::Mat::zeros(CHUNK_ROWS, n),
+            rows: 0,
+            sum: faer::Mat::zeros(n, n),
+        }
+    }
+
+    fn add(&mut self, b: &Block<'_>, sqrt_w: f64) {
+        let k = b.residuals.len();
+        if self.rows + k > self.chunk.nrows() {
+            self.flush();
+            if k > self.chunk.nrows() {
+                self.chunk = faer::Mat::zeros(k, self.chunk.ncols());
+            }
+        }
+        for (c, &p) in b.columns.iter().enumerate() {
+            if let Some(f) = self.column_of[p] {
+                let column = &b.jacobian[c * k..(c + 1) * k];
+                for (i, v) in column.iter().enumerate() {
+                    self.chunk[(self.rows + i, f)] = sqrt_w * v;
+                }
+            }
+        }
+        let last = self.chunk.ncols() - 1;
+        for (i, r) in b.residuals.iter().enumerate() {
+            self.chunk[(self.rows + i, last)] = sqrt_w * r;
+        }
+        self.rows += k;
+    }
+
+    fn flush(&mut self) {
+        if self.rows == 0 {
+            return;
+        }
+        let rows = self.chunk.subrows(0, self.rows);
+        faer::linalg::matmul::matmul(
+            self.sum.as_mut(),
+            faer::Accum::Add,
+            rows.transpose(),
+            rows,
+            1.0,
+            faer::Par::Seq,
+        );
+        self.chunk.subrows_mut(0, self.rows).fill(0.0);
+        self.rows = 0;
+    }
+
+    fn finish(mut self) -> (DMatrix<f64>, DVector<f64>) {
+        self.flush();
+        let nf = self.sum.nrows() - 1;
+        (DMatrix::from_fn(nf, nf, |a, b| self.sum[(a, b)]), DVector::from_fn(nf, |a, _| self.sum[(a, nf)]))
+    }
+}
+
+/// Builds the normal equations over the `free` parameters in one pass over the blocks,
+/// each weighted by the IRLS weight of `loss` at its current residual.
+pub fn normal_equations<P: Problem>(problem: &P, free: &[usize], loss: Loss) -> NormalEquations {
+    let mut acc = Accumulator::new(problem.dim(), free);
+    let mut evaluation = Evaluation::default();
+    problem.visit(true, &mut |b| {
+        let sqrt_w = evaluation.add(loss, &b);
+        acc.add(&b, sqrt_w);
+    });
+    let (jtj, gradient) = acc.finish();
+    NormalEquations { jtj, gradient, evaluation }
 }
 
 /// Minimises the problem in place; `pinned[i]` keeps parameter `i` fixed.
@@ -179,16 +316,9 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
     let m = problem.residual_count();
     let free: Vec<usize> = (0..dim).filter(|&i| !pinned[i]).collect();
     let nf = free.len();
-    let blocks = problem.robust_blocks();
 
-    let mut r = DVector::zeros(m);
-    let mut j = DMatrix::zeros(m, dim);
-    let mut sqrt_w = DVector::from_element(m, 1.0);
-    let mut trial = DVector::zeros(m);
-    let mut trial_w = DVector::from_element(m, 1.0);
-
-    problem.residuals_and_jacobian(&mut r, &mut j);
-    let initial_cost = robust_cost(opts.loss, &blocks, &r, &mut sqrt_w);
+    let mut normal = normal_equations(problem, &free, opts.loss);
+    let initial_cost = normal.evaluation.cost;
     let mut cost = initial_cost;
     let mut report = Report {
         iterations: 0,
@@ -201,7 +331,7 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
         residual_variance: 0.0,
     };
     if nf == 0 || m == 0 {
-        finish(&mut report, &j, &sqrt_w, m);
+        finish(&mut report, &normal.jtj, m);
         return report;
     }
 
@@ -213,15 +343,15 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
     let mut delta_full = DVector::zeros(dim);
     while iterations < opts.max_iterations {
         if need_jacobian {
-            problem.residuals_and_jacobian(&mut r, &mut j);
-            cost = robust_cost(opts.loss, &blocks, &r, &mut sqrt_w);
+            normal = normal_equations(problem, &free, opts.loss);
+            cost = normal.evaluation.cost;
             need_jacobian = false;
         }
         if cost <= opts.absolute_tolerance * m as f64 {
             termination = Termination::ExactFit;
             break;
         }
-        let (jtj, g) = normal_equations(&j, &r, &sqrt_w, &free);
+        let (jtj, g) = (&normal.jtj, &normal.gradient);
         let diag: Vec<f64> = (0..nf).map(|i| jtj[(i, i)].max(1e-300)).collect();
         let scaled_gradient = (0..nf).map(|i| g[i].abs() / diag[i].sqrt()).fold(0.0, f64::max);
         if scaled_gradient <= opts.gradient_tolerance * (2.0 * cost).sqrt().max(1e-300) {
@@ -240,7 +370,7 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
                 a[(i, i)] += lambda * diag[i];
             }
             let step = match a.cholesky() {
-                Some(ch) => ch.solve(&(-&g)),
+                Some(ch) => ch.solve(&(-g)),
                 None => {
                     lambda *= nu;
                     nu *= 2.0;
@@ -256,8 +386,7 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
             }
             let mut candidate = problem.clone();
             candidate.retract(&delta_full);
-            candidate.residuals(&mut trial);
-            let new_cost = robust_cost(opts.loss, &blocks, &trial, &mut trial_w);
+            let new_cost = evaluate(&candidate, opts.loss).cost;
             // Predicted decrease of the linear model: ½ δᵀ(λDδ − g).
             let predicted: f64 =
                 0.5 * (0..nf).map(|i| step[i] * (lambda * diag[i] * step[i] - g[i])).sum::<f64>();
@@ -298,49 +427,49 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
         }
     }
     if need_jacobian {
-        problem.residuals_and_jacobian(&mut r, &mut j);
-        cost = robust_cost(opts.loss, &blocks, &r, &mut sqrt_w);
+        normal = normal_equations(problem, &free, opts.loss);
+        cost = normal.evaluation.cost;
     }
     report.iterations = iterations;
     report.final_cost = cost;
     report.termination = termination;
-    finish(&mut report, &j, &sqrt_w, m);
+    finish(&mut report, &normal.jtj, m);
     report
 }
 
-/// Weighted normal equations over the free columns: `(JᵀWJ, JᵀWr)`. The product runs in
-/// faer, whose kernel is about 1.6× nalgebra's at these sizes (`benches/linear_algebra.rs`);
-/// the small results come back as nalgebra matrices for the rest of the solver.
-fn normal_equations(
-    j: &DMatrix<f64>,
-    r: &DVector<f64>,
-    sqrt_w: &DVector<f64>,
-    free: &[usize],
-) -> (DMatrix<f64>, DVector<f64>) {
-    let (m, nf) = (j.nrows(), free.len());
-    let (src, w) = (j.as_slice(), sqrt_w.as_slice());
-    let jf = faer::Mat::<f64>::from_fn(m, nf, |i, a| src[free[a] * m + i] * w[i]);
-    let rw = faer::Mat::<f64>::from_fn(m, 1, |i, _| r[i] * w[i]);
-    let a = jf.transpose() * &jf;
-    let g = jf.transpose() * &rw;
-    (DMatrix::from_fn(nf, nf, |x, y| a[(x, y)]), DVector::from_fn(nf, |x, _| g[(x, 0)]))
-}
-
-/// Fills the covariance and residual variance from the final Jacobian.
-fn finish(report: &mut Report, j: &DMatrix<f64>, sqrt_w: &DVector<f64>, m: usize) {
+/// Fills the covariance and residual variance from the final normal equations.
+fn finish(report: &mut Report, jtj: &DMatrix<f64>, m: usize) {
     let nf = report.free.len();
     let dof = m.saturating_sub(nf);
     report.residual_variance = if dof > 0 { 2.0 * report.final_cost / dof as f64 } else { 0.0 };
     if nf == 0 {
         return;
     }
-    let zero = DVector::zeros(m);
-    let (jtj, _) = normal_equations(j, &zero, sqrt_w, &report.free);
-    report.covariance = jtj.cholesky().map(|ch| ch.inverse() * report.residual_variance);
+    report.covariance = jtj.clone().cholesky().map(|ch| ch.inverse() * report.residual_variance);
+}
+
+/// The residuals and the dense `m × dim` Jacobian, assembled from the blocks. Only for a
+/// handful of residuals (one prediction's pixels, the tests' finite-difference checks);
+/// the solver never forms it.
+pub fn dense_jacobian<P: Problem>(problem: &P) -> (DVector<f64>, DMatrix<f64>) {
+    let (m, dim) = (problem.residual_count(), problem.dim());
+    let (mut r, mut j) = (DVector::zeros(m), DMatrix::zeros(m, dim));
+    let mut row = 0;
+    problem.visit(true, &mut |b| {
+        let k = b.residuals.len();
+        r.rows_mut(row, k).copy_from_slice(b.residuals);
+        for (c, &p) in b.columns.iter().enumerate() {
+            j.view_mut((row, p), (k, 1)).copy_from_slice(&b.jacobian[c * k..(c + 1) * k]);
+        }
+        row += k;
+    });
+    assert_eq!(row, m, "blocks must cover residual_count residuals");
+    (r, j)
 }
 
 /// Test support: every analytic Jacobian of the crate is checked against central
-/// differences of `retract` through this one function.
+/// differences of `retract` through this one function (and the blocks without a Jacobian
+/// against those with one).
 #[cfg(test)]
 pub(crate) fn assert_jacobian_matches_finite_differences<P: Problem>(
     p: &P,
@@ -348,15 +477,10 @@ pub(crate) fn assert_jacobian_matches_finite_differences<P: Problem>(
     tolerance: f64,
     name: &dyn Fn(usize) -> String,
 ) {
-    let (m, n) = (p.residual_count(), p.dim());
-    let (mut r, mut j) = (DVector::zeros(m), DMatrix::zeros(m, n));
-    p.residuals_and_jacobian(&mut r, &mut j);
-    let mut r0 = DVector::zeros(m);
-    p.residuals(&mut r0);
-    assert!(
-        (&r - &r0).norm() <= 1e-9 * (1.0 + r.norm()),
-        "residuals() and residuals_and_jacobian() disagree"
-    );
+    let n = p.dim();
+    let (r, j) = dense_jacobian(p);
+    let r0 = residuals(p);
+    assert!((&r - &r0).norm() <= 1e-9 * (1.0 + r.norm()), "blocks with and without the Jacobian disagree");
     for c in 0..n {
         let mut d = DVector::zeros(n);
         d[c] = step;
@@ -364,13 +488,18 @@ pub(crate) fn assert_jacobian_matches_finite_differences<P: Problem>(
         plus.retract(&d);
         let mut minus = p.clone();
         minus.retract(&(-d));
-        let (mut rp, mut rm) = (DVector::zeros(m), DVector::zeros(m));
-        plus.residuals(&mut rp);
-        minus.residuals(&mut rm);
-        let fd = (rp - rm) / (2.0 * step);
+        let fd = (residuals(&plus) - residuals(&minus)) / (2.0 * step);
         let err = (&fd - j.column(c)).norm();
         assert!(err <= tolerance * (1.0 + fd.norm()), "{}: |finite difference − analytic| = {err}", name(c));
     }
+}
+
+/// Test support: the residual vector of a cost-only pass.
+#[cfg(test)]
+pub(crate) fn residuals<P: Problem>(p: &P) -> DVector<f64> {
+    let mut r = Vec::with_capacity(p.residual_count());
+    p.visit(false, &mut |b| r.extend_from_slice(b.residuals));
+    DVector::from_vec(r)
 }
 
 #[cfg(test)]
@@ -392,27 +521,24 @@ mod tests {
         fn residual_count(&self) -> usize {
             self.x.len()
         }
-        fn residuals(&self, r: &mut DVector<f64>) {
-            for (i, (&x, &y)) in self.x.iter().zip(&self.y).enumerate() {
-                r[i] = self.p[0] * (self.p[1] * x).exp() + self.p[2] - y;
-            }
-        }
-        fn residuals_and_jacobian(&self, r: &mut DVector<f64>, j: &mut DMatrix<f64>) {
-            self.residuals(r);
-            for (i, &x) in self.x.iter().enumerate() {
+        fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>)) {
+            for (&x, &y) in self.x.iter().zip(&self.y) {
                 let e = (self.p[1] * x).exp();
-                j[(i, 0)] = e;
-                j[(i, 1)] = self.p[0] * x * e;
-                j[(i, 2)] = 1.0;
+                let j = [e, self.p[0] * x * e, 1.0];
+                let (columns, jacobian) =
+                    if jacobian { (&[0, 1, 2][..], &j[..]) } else { (&[][..], &[][..]) };
+                visitor(Block {
+                    residuals: &[self.p[0] * e + self.p[2] - y],
+                    columns,
+                    jacobian,
+                    robust: true,
+                });
             }
         }
         fn retract(&mut self, d: &DVector<f64>) {
             for k in 0..3 {
                 self.p[k] += d[k];
             }
-        }
-        fn robust_blocks(&self) -> Vec<Range<usize>> {
-            (0..self.x.len()).map(|i| i..i + 1).collect()
         }
     }
 
@@ -469,9 +595,7 @@ mod tests {
         }
         let rep = solve(&mut p, &[false; 3], &Options::default());
         let cov = rep.covariance.clone().expect("regular problem has a covariance");
-        let mut r = DVector::zeros(40);
-        let mut j = DMatrix::zeros(40, 3);
-        p.residuals_and_jacobian(&mut r, &mut j);
+        let (r, j) = dense_jacobian(&p);
         let expected = (j.transpose() * &j).try_inverse().unwrap() * (r.norm_squared() / 37.0);
         assert!((cov - &expected).norm() < 1e-9 * expected.norm());
     }

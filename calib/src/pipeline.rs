@@ -11,7 +11,7 @@ use crate::model::{resolve_pins, Model, CAMERA_DIM};
 use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, WithPrior};
 use crate::samples::Sample;
 use crate::triangulate::triangulate;
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, Vector3};
 
 /// Settings of a calibration or adaptation.
 #[derive(Clone, Debug)]
@@ -314,7 +314,7 @@ pub fn refine_points(
 ) -> Result<(Chain, StageReport, Report), CalibError> {
     let problem = PointProblem { chain: chain.clone(), data };
     let names: Vec<String> = (0..chain.dim()).map(|i| chain.parameter_name(i)).collect();
-    let (p, st, rep) = run_stage(problem, pinned, &names, loss, stage, 3)?;
+    let (p, st, rep) = run_stage(problem, pinned, &names, loss, stage)?;
     Ok((p.chain, st, rep))
 }
 
@@ -330,7 +330,7 @@ fn refine_points_with_prior(
     };
     let names: Vec<String> = (0..chain.dim()).map(|i| chain.parameter_name(i)).collect();
     let problem = WithPrior::new(PointProblem { chain: chain.clone(), data }, s);
-    let (p, st, rep) = run_stage(problem, pinned, &names, loss, "all parameters (with prior)", 3)?;
+    let (p, st, rep) = run_stage(problem, pinned, &names, loss, "all parameters (with prior)")?;
     Ok((p.inner.chain, st, rep))
 }
 
@@ -349,52 +349,46 @@ pub fn refine_pixels(
     let problem = ImageProblem { model: model.clone(), readings, data };
     match prior {
         None => {
-            let (p, st, rep) = run_stage(problem, pinned, &names, loss, stage, 2)?;
+            let (p, st, rep) = run_stage(problem, pinned, &names, loss, stage)?;
             Ok((p.model, st, rep))
         }
         Some(s) => {
-            let (p, st, rep) = run_stage(WithPrior::new(problem, s), pinned, &names, loss, stage, 2)?;
+            let (p, st, rep) = run_stage(WithPrior::new(problem, s), pinned, &names, loss, stage)?;
             Ok((p.inner.model, st, rep))
         }
     }
 }
 
-/// Checks identifiability, solves, and reports; `block` is the residual size of one
-/// observation. The reported RMS ignores prior rows.
+/// Checks identifiability, solves, and reports. The reported RMS ignores prior rows.
 fn run_stage<P: Problem>(
     mut problem: P,
     pinned: &[bool],
     names: &[String],
     loss: Loss,
     stage: &'static str,
-    block: usize,
 ) -> Result<(P, StageReport, Report), CalibError> {
     let m = problem.residual_count();
-    let free = pinned.iter().filter(|p| !**p).count();
-    let observations = problem.robust_blocks().len();
+    let free: Vec<usize> = (0..pinned.len()).filter(|&i| !pinned[i]).collect();
     // Prior rows count: they are information too.
-    if m < free {
-        return Err(CalibError::TooFewObservations { stage, residuals: m, parameters: free });
+    if m < free.len() {
+        return Err(CalibError::TooFewObservations { stage, residuals: m, parameters: free.len() });
     }
-    let mut r = DVector::zeros(m);
-    let mut j = DMatrix::zeros(m, problem.dim());
-    problem.residuals_and_jacobian(&mut r, &mut j);
-    identify::check(&j, pinned, names).map_err(|u| CalibError::Unidentifiable {
+    let normal = lm::normal_equations(&problem, &free, Loss::Squared);
+    identify::check(&normal.jtj, &free, names).map_err(|u| CalibError::Unidentifiable {
         stage,
         parameters: u.parameters,
         reason: u.reason,
     })?;
-    let rms =
-        |r: &DVector<f64>| (r.rows(0, observations * block).norm_squared() / observations as f64).sqrt();
-    let initial_rms = rms(&r);
+    let rms = |e: &lm::Evaluation| (e.observation_squares / e.observations as f64).sqrt();
+    let initial_rms = rms(&normal.evaluation);
     let report = lm::solve(&mut problem, pinned, &lm::Options { loss, ..lm::Options::default() });
-    problem.residuals(&mut r);
+    let last = lm::evaluate(&problem, loss);
     let st = StageReport {
         name: stage,
-        observations,
-        free_parameters: free,
+        observations: last.observations,
+        free_parameters: free.len(),
         initial_rms,
-        final_rms: rms(&r),
+        final_rms: rms(&last),
         iterations: report.iterations,
         termination: report.termination,
         held: Vec::new(),

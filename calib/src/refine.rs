@@ -2,11 +2,11 @@
 //! points (§III-A3) and the full kinematic + visual model against pixels in every camera
 //! (§III-B), plus a Gaussian prior wrapper for incremental re-estimation.
 
+use crate::camera::N_INTRINSICS;
 use crate::kinematics::Chain;
-use crate::lm::Problem;
-use crate::model::Model;
-use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Point2, Vector3};
-use std::ops::Range;
+use crate::lm::{Block, Problem};
+use crate::model::{Model, CAMERA_DIM};
+use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Point2, Vector2, Vector3};
 
 /// One 3D observation: motor readings and the measured end-effector (mm).
 #[derive(Clone, Debug, PartialEq)]
@@ -29,23 +29,22 @@ impl Problem for PointProblem<'_> {
     fn residual_count(&self) -> usize {
         3 * self.data.len()
     }
-    fn residuals(&self, r: &mut DVector<f64>) {
-        for (k, obs) in self.data.iter().enumerate() {
-            let e = self.chain.end_effector(&obs.q) - obs.point;
-            r.fixed_rows_mut::<3>(3 * k).copy_from(&e);
-        }
-    }
-    fn residuals_and_jacobian(&self, r: &mut DVector<f64>, j: &mut DMatrix<f64>) {
-        for (k, obs) in self.data.iter().enumerate() {
-            let e = self.chain.end_effector_jacobian(&obs.q, j, 3 * k, 0) - obs.point;
-            r.fixed_rows_mut::<3>(3 * k).copy_from(&e);
+    fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>)) {
+        let dim = self.chain.dim();
+        let columns: Vec<usize> = (0..dim).collect();
+        let mut j = DMatrix::zeros(3, dim);
+        for obs in self.data {
+            let (e, columns, jacobian) = if jacobian {
+                let e = self.chain.end_effector_jacobian(&obs.q, &mut j, 0, 0) - obs.point;
+                (e, &columns[..], j.as_slice())
+            } else {
+                (self.chain.end_effector(&obs.q) - obs.point, &[][..], &[][..])
+            };
+            visitor(Block { residuals: e.as_slice(), columns, jacobian, robust: true });
         }
     }
     fn retract(&mut self, delta: &DVector<f64>) {
         self.chain.retract(delta.as_slice());
-    }
-    fn robust_blocks(&self) -> Vec<Range<usize>> {
-        (0..self.data.len()).map(|k| 3 * k..3 * k + 3).collect()
     }
 }
 
@@ -79,64 +78,78 @@ impl Problem for ImageProblem<'_> {
     fn residual_count(&self) -> usize {
         2 * self.data.len()
     }
-    fn residuals(&self, r: &mut DVector<f64>) {
-        let points: Vec<Vector3<f64>> =
-            self.readings.iter().map(|q| self.model.chain.end_effector(q)).collect();
-        for (k, obs) in self.data.iter().enumerate() {
-            let cam = &self.model.cameras[obs.camera];
-            let e = match cam.intrinsics.project_camera_point(&cam.to_camera_frame(&points[obs.sample])) {
-                Some(p) => p.pixel - obs.pixel,
-                None => nalgebra::Vector2::repeat(Self::BEHIND),
-            };
-            r.fixed_rows_mut::<2>(2 * k).copy_from(&e);
-        }
-    }
-    fn residuals_and_jacobian(&self, r: &mut DVector<f64>, j: &mut DMatrix<f64>) {
-        j.fill(0.0);
+    /// A pixel depends on the chain and on its own camera: its block's columns are the
+    /// chain's, then that camera's `CAMERA_DIM`. The end-effector (and its Jacobian) of a
+    /// sample is computed once for the consecutive observations of that sample (the
+    /// cameras that saw it).
+    fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>)) {
         let cdim = self.model.chain.dim();
-        // Chain Jacobian of every sample once; each camera's rows reuse it.
-        let mut chain_j = DMatrix::zeros(3 * self.readings.len(), cdim);
-        let points: Vec<Vector3<f64>> = self
-            .readings
-            .iter()
-            .enumerate()
-            .map(|(s, q)| self.model.chain.end_effector_jacobian(q, &mut chain_j, 3 * s, 0))
-            .collect();
         let bases: Vec<Matrix3<f64>> =
             (0..self.model.cameras.len()).map(|k| self.model.centre_basis(k)).collect();
-        for (k, obs) in self.data.iter().enumerate() {
+        let mut chain_j = DMatrix::zeros(3, cdim);
+        let mut columns: Vec<usize> = (0..cdim + CAMERA_DIM).collect();
+        let mut j = DMatrix::zeros(2, cdim + CAMERA_DIM);
+        let mut current: Option<(usize, Vector3<f64>)> = None;
+        for obs in self.data {
+            let point = match current {
+                Some((s, x)) if s == obs.sample => x,
+                _ => {
+                    let q = &self.readings[obs.sample];
+                    let x = if jacobian {
+                        self.model.chain.end_effector_jacobian(q, &mut chain_j, 0, 0)
+                    } else {
+                        self.model.chain.end_effector(q)
+                    };
+                    current = Some((obs.sample, x));
+                    x
+                }
+            };
             let cam = &self.model.cameras[obs.camera];
-            let xc = cam.to_camera_frame(&points[obs.sample]);
+            let xc = cam.to_camera_frame(&point);
             let Some(p) = cam.intrinsics.project_camera_point(&xc) else {
-                r.fixed_rows_mut::<2>(2 * k).fill(Self::BEHIND);
+                let e = Vector2::repeat(Self::BEHIND);
+                visitor(Block { residuals: e.as_slice(), columns: &[], jacobian: &[], robust: true });
                 continue;
             };
-            r.fixed_rows_mut::<2>(2 * k).copy_from(&(p.pixel - obs.pixel));
+            let e = p.pixel - obs.pixel;
+            if !jacobian {
+                visitor(Block { residuals: e.as_slice(), columns: &[], jacobian: &[], robust: true });
+                continue;
+            }
             let d_world: Matrix2x3<f64> = p.d_camera_point * cam.rotation;
-            let block = d_world * chain_j.fixed_rows::<3>(3 * obs.sample);
-            j.view_mut((2 * k, 0), (2, cdim)).copy_from(&block);
+            j.columns_mut(0, cdim).copy_from(&(d_world * &chain_j));
+            j.fixed_view_mut::<2, N_INTRINSICS>(0, cdim).copy_from(&p.d_intrinsics);
+            let rotation = cdim + N_INTRINSICS;
+            j.fixed_view_mut::<2, 3>(0, rotation).copy_from(&(p.d_camera_point * -xc.cross_matrix()));
+            j.fixed_view_mut::<2, 3>(0, rotation + 3).copy_from(&(-d_world * bases[obs.camera]));
             let o = self.model.camera_offset(obs.camera);
-            j.view_mut((2 * k, o), (2, 7)).copy_from(&p.d_intrinsics);
-            j.view_mut((2 * k, o + 7), (2, 3)).copy_from(&(p.d_camera_point * -xc.cross_matrix()));
-            j.view_mut((2 * k, o + 10), (2, 3)).copy_from(&(-d_world * bases[obs.camera]));
+            for (k, c) in columns[cdim..].iter_mut().enumerate() {
+                *c = o + k;
+            }
+            visitor(Block {
+                residuals: e.as_slice(),
+                columns: &columns,
+                jacobian: j.as_slice(),
+                robust: true,
+            });
         }
     }
     fn retract(&mut self, delta: &DVector<f64>) {
         self.model.retract(delta.as_slice());
     }
-    fn robust_blocks(&self) -> Vec<Range<usize>> {
-        (0..self.data.len()).map(|k| 2 * k..2 * k + 2).collect()
-    }
 }
 
 /// A Gaussian prior on the tangent step from the start state: extra residuals `S·δ`, where
 /// `SᵀS` is the prior information matrix and `δ` the accumulated step (first order in the
-/// step, which is what an incremental update makes).
+/// step, which is what an incremental update makes). Each row of `S` is a block of its own
+/// over its nonzero columns, never down-weighted by the robust loss.
 #[derive(Clone)]
 pub struct WithPrior<P> {
     pub inner: P,
     sqrt_information: DMatrix<f64>,
     accumulated: DVector<f64>,
+    /// Per row of `S`, its nonzero columns and their entries (column-major 1 × k).
+    rows: Vec<(Vec<usize>, Vec<f64>)>,
 }
 
 impl<P: Problem> WithPrior<P> {
@@ -144,7 +157,11 @@ impl<P: Problem> WithPrior<P> {
     pub fn new(inner: P, sqrt_information: DMatrix<f64>) -> Self {
         assert_eq!(sqrt_information.ncols(), inner.dim());
         let accumulated = DVector::zeros(inner.dim());
-        WithPrior { inner, sqrt_information, accumulated }
+        let rows = sqrt_information
+            .row_iter()
+            .map(|row| row.iter().enumerate().filter(|(_, v)| **v != 0.0).map(|(c, v)| (c, *v)).unzip())
+            .collect();
+        WithPrior { inner, sqrt_information, accumulated, rows }
     }
 }
 
@@ -155,30 +172,17 @@ impl<P: Problem> Problem for WithPrior<P> {
     fn residual_count(&self) -> usize {
         self.inner.residual_count() + self.sqrt_information.nrows()
     }
-    fn residuals(&self, r: &mut DVector<f64>) {
-        let m = self.inner.residual_count();
-        let mut head = DVector::zeros(m);
-        self.inner.residuals(&mut head);
-        r.rows_mut(0, m).copy_from(&head);
-        r.rows_mut(m, self.sqrt_information.nrows()).copy_from(&(&self.sqrt_information * &self.accumulated));
-    }
-    fn residuals_and_jacobian(&self, r: &mut DVector<f64>, j: &mut DMatrix<f64>) {
-        let m = self.inner.residual_count();
-        let p = self.sqrt_information.nrows();
-        let mut head = DVector::zeros(m);
-        let mut jh = DMatrix::zeros(m, self.dim());
-        self.inner.residuals_and_jacobian(&mut head, &mut jh);
-        r.rows_mut(0, m).copy_from(&head);
-        r.rows_mut(m, p).copy_from(&(&self.sqrt_information * &self.accumulated));
-        j.rows_mut(0, m).copy_from(&jh);
-        j.rows_mut(m, p).copy_from(&self.sqrt_information);
+    fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>)) {
+        self.inner.visit(jacobian, visitor);
+        let prior = &self.sqrt_information * &self.accumulated;
+        for (r, (columns, values)) in prior.iter().zip(&self.rows) {
+            let (columns, jacobian) = if jacobian { (&columns[..], &values[..]) } else { (&[][..], &[][..]) };
+            visitor(Block { residuals: std::slice::from_ref(r), columns, jacobian, robust: false });
+        }
     }
     fn retract(&mut self, delta: &DVector<f64>) {
         self.inner.retract(delta);
         self.accumulated += delta;
-    }
-    fn robust_blocks(&self) -> Vec<Range<usize>> {
-        self.inner.robust_blocks()
     }
 }
 

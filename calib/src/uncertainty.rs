@@ -2,10 +2,9 @@
 //! querying the model needs, and what drift detection tests (a residual is judged against
 //! the measurement noise *and* the model's own uncertainty at that pose).
 
-use crate::lm::Problem;
 use crate::model::Model;
 use crate::refine::{ImageProblem, PixelObservation};
-use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Point2, Vector3};
+use nalgebra::{DMatrix, Matrix2, Matrix3, Point2, Vector3};
 
 /// A predicted pixel and its 2×2 covariance (px²).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -49,8 +48,7 @@ pub fn predict(model: &Model, covariance: Option<&DMatrix<f64>>, q: &[f64]) -> P
                 Some(c) => {
                     let data = [PixelObservation { sample: 0, camera: k, pixel }];
                     let problem = ImageProblem { model: model.clone(), readings: &readings, data: &data };
-                    let (mut r, mut j) = (DVector::zeros(2), DMatrix::zeros(2, model.dim()));
-                    problem.residuals_and_jacobian(&mut r, &mut j);
+                    let (_, j) = crate::lm::dense_jacobian(&problem);
                     let m = &j * c * j.transpose();
                     Matrix2::new(m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)])
                 }

@@ -7,9 +7,8 @@
 
 use crate::camera::{Intrinsics, N_INTRINSICS};
 use crate::kinematics::{so3_exp, Pose};
-use crate::lm::Problem;
-use nalgebra::{DMatrix, DVector, Matrix3, Point2, SMatrix, Vector3};
-use std::ops::Range;
+use crate::lm::{Block, Problem};
+use nalgebra::{DVector, Matrix3, Point2, SMatrix, Vector2, Vector3};
 
 /// The inverse of a rigid transform.
 pub(crate) fn inverse(p: &Pose) -> Pose {
@@ -101,47 +100,54 @@ impl Problem for Bundle {
         2 * self.observations.len()
     }
 
-    fn residuals(&self, r: &mut DVector<f64>) {
-        for (n, e) in self.reprojection_errors().into_iter().enumerate() {
-            let e = e.unwrap_or(nalgebra::Vector2::repeat(BEHIND_CAMERA_RESIDUAL));
-            r[2 * n] = e.x;
-            r[2 * n + 1] = e.y;
-        }
-    }
-
-    fn residuals_and_jacobian(&self, r: &mut DVector<f64>, j: &mut DMatrix<f64>) {
-        j.fill(0.0);
-        for (n, o) in self.observations.iter().enumerate() {
+    /// A corner depends on its camera's intrinsics, its view's board pose and (cameras
+    /// 2…) its camera's pose: those are its block's columns.
+    fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>)) {
+        const BLOCK_COLUMNS: usize = N_INTRINSICS + 12;
+        let mut columns = [0usize; BLOCK_COLUMNS];
+        let mut j = SMatrix::<f64, 2, BLOCK_COLUMNS>::zeros();
+        for o in &self.observations {
             let view = &self.views[o.view];
             let cam = self.camera_pose(o.camera);
             let x1 = view.transform(&o.board_point);
             let xk = cam.transform(&x1);
             let Some(p) = self.intrinsics[o.camera].project_camera_point(&xk) else {
-                r[2 * n] = BEHIND_CAMERA_RESIDUAL;
-                r[2 * n + 1] = BEHIND_CAMERA_RESIDUAL;
+                let e = Vector2::repeat(BEHIND_CAMERA_RESIDUAL);
+                visitor(Block { residuals: e.as_slice(), columns: &[], jacobian: &[], robust: true });
                 continue;
             };
             let e = p.pixel - o.pixel;
-            r[2 * n] = e.x;
-            r[2 * n + 1] = e.y;
-            let rows = 2 * n..2 * n + 2;
-            let io = self.intrinsics_offset(o.camera);
-            j.view_mut((rows.start, io), (2, N_INTRINSICS)).copy_from(&p.d_intrinsics);
+            if !jacobian {
+                visitor(Block { residuals: e.as_slice(), columns: &[], jacobian: &[], robust: true });
+                continue;
+            }
+            let (io, vo) = (self.intrinsics_offset(o.camera), self.view_offset(o.view));
+            j.fixed_view_mut::<2, N_INTRINSICS>(0, 0).copy_from(&p.d_intrinsics);
             // x1 = Exp(ω)·R_v·P + t_v  ⇒  ∂x1/∂ω = −[R_v P]×, ∂x1/∂t_v = I.
             let d_x1 = p.d_camera_point * cam.rotation;
-            let mut d_view = SMatrix::<f64, 2, 6>::zeros();
-            d_view.fixed_view_mut::<2, 3>(0, 0).copy_from(&(-d_x1 * skew(&(view.rotation * o.board_point))));
-            d_view.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_x1);
-            j.view_mut((rows.start, self.view_offset(o.view)), (2, 6)).copy_from(&d_view);
+            j.fixed_view_mut::<2, 3>(0, N_INTRINSICS)
+                .copy_from(&(-d_x1 * skew(&(view.rotation * o.board_point))));
+            j.fixed_view_mut::<2, 3>(0, N_INTRINSICS + 3).copy_from(&d_x1);
+            let mut n = N_INTRINSICS + 6;
+            for c in 0..n {
+                columns[c] = if c < N_INTRINSICS { io + c } else { vo + c - N_INTRINSICS };
+            }
             if o.camera > 0 {
                 // xk = Exp(ω)·R_k·x1 + t_k  ⇒  ∂xk/∂ω = −[R_k x1]×, ∂xk/∂t_k = I.
-                let mut d_ext = SMatrix::<f64, 2, 6>::zeros();
-                d_ext
-                    .fixed_view_mut::<2, 3>(0, 0)
-                    .copy_from(&(-p.d_camera_point * skew(&(cam.rotation * x1))));
-                d_ext.fixed_view_mut::<2, 3>(0, 3).copy_from(&p.d_camera_point);
-                j.view_mut((rows.start, self.extrinsics_offset(o.camera)), (2, 6)).copy_from(&d_ext);
+                j.fixed_view_mut::<2, 3>(0, n).copy_from(&(-p.d_camera_point * skew(&(cam.rotation * x1))));
+                j.fixed_view_mut::<2, 3>(0, n + 3).copy_from(&p.d_camera_point);
+                let eo = self.extrinsics_offset(o.camera);
+                for c in 0..6 {
+                    columns[n + c] = eo + c;
+                }
+                n += 6;
             }
+            visitor(Block {
+                residuals: e.as_slice(),
+                columns: &columns[..n],
+                jacobian: &j.as_slice()[..2 * n],
+                robust: true,
+            });
         }
     }
 
@@ -162,10 +168,6 @@ impl Problem for Bundle {
             let o = self.view_offset(v);
             retract_pose(&mut self.views[v], &delta.as_slice()[o..o + 6]);
         }
-    }
-
-    fn robust_blocks(&self) -> Vec<Range<usize>> {
-        (0..self.observations.len()).map(|n| 2 * n..2 * n + 2).collect()
     }
 }
 

@@ -5,7 +5,7 @@
 //! See `docs/stereo.md`.
 
 mod accuracy;
-mod bundle;
+pub(crate) mod bundle;
 mod calibrate;
 pub mod corners;
 mod homography;
