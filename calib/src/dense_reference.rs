@@ -360,11 +360,11 @@ fn stereo_bundle_equals_the_dense_solver() {
         Bundle { intrinsics: truth.to_vec(), extrinsics: vec![extrinsic], views, observations: Vec::new() };
     let mut observations = Vec::new();
     for view in 0..exact.views.len() {
-        for camera in 0..2 {
+        for (camera, intrinsics) in truth.iter().enumerate() {
             for (i, j) in (0..7).flat_map(|i| (0..6).map(move |j| (i, j))) {
                 let board_point = Vector3::new(i as f64 * 28.0, j as f64 * 28.0, 0.0);
                 let xc = exact.camera_pose(camera).transform(&exact.views[view].transform(&board_point));
-                let pixel = truth[camera].project_camera_point(&xc).expect("in front").pixel;
+                let pixel = intrinsics.project_camera_point(&xc).expect("in front").pixel;
                 let noise = Vector2::new(lcg(&mut s), lcg(&mut s)) * 0.3;
                 observations.push(Observation {
                     view,

@@ -129,17 +129,14 @@ impl Problem for Bundle {
                 .copy_from(&(-d_x1 * skew(&(view.rotation * o.board_point))));
             j.fixed_view_mut::<2, 3>(0, N_INTRINSICS + 3).copy_from(&d_x1);
             let mut n = N_INTRINSICS + 6;
-            for c in 0..n {
-                columns[c] = if c < N_INTRINSICS { io + c } else { vo + c - N_INTRINSICS };
-            }
+            let offsets = (io..io + N_INTRINSICS).chain(vo..vo + 6);
+            columns.iter_mut().zip(offsets).for_each(|(c, i)| *c = i);
             if o.camera > 0 {
                 // xk = Exp(ω)·R_k·x1 + t_k  ⇒  ∂xk/∂ω = −[R_k x1]×, ∂xk/∂t_k = I.
                 j.fixed_view_mut::<2, 3>(0, n).copy_from(&(-p.d_camera_point * skew(&(cam.rotation * x1))));
                 j.fixed_view_mut::<2, 3>(0, n + 3).copy_from(&p.d_camera_point);
                 let eo = self.extrinsics_offset(o.camera);
-                for c in 0..6 {
-                    columns[n + c] = eo + c;
-                }
+                columns[n..n + 6].iter_mut().zip(eo..eo + 6).for_each(|(c, i)| *c = i);
                 n += 6;
             }
             visitor(Block {
