@@ -131,7 +131,9 @@ pub fn analyse(
         arcs.push(arc);
     }
 
-    let (base, links, home_angles, tool) = dh_from_axes(&circles, &p_home, opts)?;
+    let axes: Vec<AxisLine> =
+        circles.iter().map(|c| AxisLine { point: c.centre, direction: c.normal }).collect();
+    let AxisGeometry { base, links, home_angles, tool } = dh_from_axes(&axes, &p_home, opts)?;
 
     let mut angle_estimates = Vec::new();
     let mut chain_joints = Vec::with_capacity(joints);
@@ -217,27 +219,46 @@ fn angle_about(a: &Vector3<f64>, b: &Vector3<f64>, n: &Vector3<f64>) -> f64 {
     n.dot(&a.cross(b)).atan2(a.dot(b))
 }
 
-/// Per joint `(D, r, α, β)`.
-type Links = Vec<[f64; 4]>;
+/// A joint axis as a line in the measurement frame: a point on it and its unit direction
+/// (positive rotation by the right-hand rule). CPA gets it from a circle (centre, normal);
+/// a URDF import from a joint's origin and axis at zero position.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AxisLine {
+    pub point: Vector3<f64>,
+    pub direction: Vector3<f64>,
+}
+
+/// A chain's DH/Hayati geometry from its axis lines at one configuration (`dh_from_axes`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AxisGeometry {
+    /// Frame 1 in the measurement frame.
+    pub base: Pose,
+    /// Per joint `[D, r, α, β]`.
+    pub links: Vec<[f64; 4]>,
+    /// Each joint's DH angle θ at the configuration the axes were taken in.
+    pub home_angles: Vec<f64>,
+    /// The end-effector point in frame n+1.
+    pub tool: Vector3<f64>,
+}
 
 /// Link parameters and frames from the axis lines at home: base pose, `(D, r, α, β)` per
-/// joint, home angles and the end-effector point in the last frame. Frame 1's origin is the
-/// foot of the first common normal (or the first circle's centre when the first two axes
+/// joint, home angles and the end-effector point `p_home` in the last frame. Frame 1's origin is the
+/// foot of the first common normal (or the first axis's point when the first two axes
 /// are parallel) and `x_1` is the first link's x axis, so joint 1's home angle is zero (the
 /// base gauge). Nearly parallel pairs use Hayati's form (D = 0, β free): `x_{i+1}` runs in
 /// the plane normal to `z_i` from `O_i` to where that plane meets axis i+1.
-fn dh_from_axes(
-    circles: &[Circle],
+pub fn dh_from_axes(
+    axes: &[AxisLine],
     p_home: &Vector3<f64>,
     opts: &CpaOptions,
-) -> Result<(Pose, Links, Vec<f64>, Vector3<f64>), CpaError> {
-    let n = circles.len();
+) -> Result<AxisGeometry, CpaError> {
+    let n = axes.len();
     let sin_tol = opts.parallel_tolerance.sin();
-    let z = |i: usize| circles[i].normal;
+    let z = |i: usize| axes[i].direction;
     // Frame i: origin and x axis (its z is the joint axis). Frame 1's origin comes first.
     let mut origins: Vec<Vector3<f64>> = Vec::with_capacity(n + 1);
     let mut xs: Vec<Vector3<f64>> = Vec::with_capacity(n + 1);
-    let mut links: Links = Vec::with_capacity(n);
+    let mut links: Vec<[f64; 4]> = Vec::with_capacity(n);
     // x_{i+1} of each link: the direction joint i's angle is measured to.
     let mut link_x: Vec<Vector3<f64>> = Vec::with_capacity(n);
     for i in 0..n {
@@ -245,7 +266,7 @@ fn dh_from_axes(
         let start = |origins: &[Vector3<f64>], a: Vector3<f64>| if i == 0 { a } else { origins[i] };
         if i + 1 == n {
             // Last frame: x_{n+1} points at the end-effector; D = r = α = β = 0.
-            let o = start(&origins, circles[0].centre);
+            let o = start(&origins, axes[0].point);
             let w = p_home - o;
             let perp = w - zi * zi.dot(&w);
             if perp.norm() < 1e-6 {
@@ -265,8 +286,8 @@ fn dh_from_axes(
         let zn = z(i + 1);
         let cross = zi.cross(&zn);
         if cross.norm() < sin_tol {
-            let o = start(&origins, circles[0].centre);
-            let c = circles[i + 1].centre;
+            let o = start(&origins, axes[0].point);
+            let c = axes[i + 1].point;
             let b = c + zn * ((o - c).dot(&zi) / zn.dot(&zi));
             let gap = b - o;
             if gap.norm() < 1e-9 * (1.0 + o.norm()) {
@@ -289,7 +310,7 @@ fn dh_from_axes(
             origins.push(b);
             xs.push(frame_x);
         } else {
-            let (a, b) = closest_points(&circles[i].centre, &zi, &circles[i + 1].centre, &zn);
+            let (a, b) = closest_points(&axes[i].point, &zi, &axes[i + 1].point, &zn);
             let x = cross.normalize();
             if i == 0 {
                 origins.push(a);
@@ -309,5 +330,5 @@ fn dh_from_axes(
     let w = p_home - origins[n];
     let zn = z(n - 1);
     let tool = Vector3::new(w.dot(&xs[n]), 0.0, w.dot(&zn));
-    Ok((base, links, home_angles, tool))
+    Ok(AxisGeometry { base, links, home_angles, tool })
 }

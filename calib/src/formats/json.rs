@@ -203,15 +203,17 @@ pub struct ModelFile {
     pub stages: Vec<StageJson>,
 }
 
+/// Standard deviations from a covariance's diagonal (rounding below zero clamped to 0).
+pub fn standard_deviations(covariance: &DMatrix<f64>) -> Vec<f64> {
+    covariance.diagonal().iter().map(|v| v.max(0.0).sqrt()).collect()
+}
+
 /// Writes a model file.
 pub fn write_model(cal: &Calibration, version: u64, parent_version: u64) -> String {
     let m = &cal.model;
     let dim = m.dim();
     let (std, covariance) = match &cal.covariance {
-        Some(c) => (
-            (0..dim).map(|i| c[(i, i)].max(0.0).sqrt()).collect(),
-            (0..dim).map(|i| c.row(i).iter().copied().collect()).collect(),
-        ),
+        Some(c) => (standard_deviations(c), (0..dim).map(|i| c.row(i).iter().copied().collect()).collect()),
         None => (vec![0.0; dim], Vec::new()),
     };
     let doc = ModelJson {

@@ -3,3 +3,4 @@
 
 pub mod json;
 pub mod samples_csv;
+pub mod urdf;
