@@ -10,7 +10,8 @@
  * (absent sigma, std dev of a pinned parameter) are NaN.
  *
  * Kinematics: joint i transform (frame i -> i+1) = Rz(theta) Tz(d) Tx(r) Rx(alpha) Ry(beta_rad), with the
- * motor reading q = offset + gear * theta; base = world -> frame 1; tool = end-effector point
+ * motor reading q = offset + gear * theta; base = frame 1's pose in the world (X_world = R X_1 + t);
+ * tool = end-effector point
  * in frame n+1. Cameras: x_cam = R X + t, x = x_cam/z, y = y_cam/z, r2 = x^2 + y^2,
  * x_d = x (1 + k1 r2 + k2 r2^2), y_d alike, u = fx x_d + skew y_d + cx, v = fy y_d + cy.
  * Matrices are row-major.

@@ -3,8 +3,8 @@
 //! Kinematics (paper eq. 2 and §II-A): joint *i* has DH parameters `d` (mm, along `z_i`),
 //! `r` (mm, along `x_{i+1}`), `alpha` (rad, about `x_{i+1}`); its transform frame *i* → *i+1*
 //! is `Rz(θ)·Tz(d)·Tx(r)·Rx(alpha)·Ry(beta)`, where the joint angle θ comes from the motor reading `q`
-//! by `q = offset + gear·θ`. The chain sits in the world frame through `base` (world → frame
-//! 1), and the end-effector point is `tool_mm` in frame *n+1*.
+//! by `q = offset + gear·θ`. The chain sits in the world frame through `base`, frame 1's pose
+//! in the world (`X_world = R·X_1 + t`), and the end-effector point is `tool_mm` in frame *n+1*.
 //!
 //! Cameras: `x_cam = R·X + t`; `x = x_cam/z`, `y = y_cam/z`, `r² = x² + y²`,
 //! `x_d = x(1 + k1 r² + k2 r⁴)` (and `y_d` alike), `u = fx·x_d + skew·y_d + cx`,

@@ -16,12 +16,23 @@ struct Layout {
     c_name: &'static str,
     type_name: &'static str,
     checks: Vec<(String, usize)>,
+    size: usize,
+    /// `(name, offset, Rust type)` in declaration order (`docs/io.md` is checked against it).
+    fields: Vec<(&'static str, usize, &'static str)>,
 }
 
 /// Size of the field `f` selects.
 fn field_size<S, F>(_f: fn(&S) -> &F) -> usize {
     size_of::<F>()
 }
+
+/// Rust type name of the field `f` selects.
+fn field_type<S, F>(_f: fn(&S) -> &F) -> &'static str {
+    std::any::type_name::<F>()
+}
+
+/// The payload tables of `docs/io.md`, checked against `layouts()`.
+mod io_doc;
 
 macro_rules! layout {
     ($rust:ty, $c:literal, [$($field:ident),* $(,)?]) => {{
@@ -32,8 +43,16 @@ macro_rules! layout {
         $(checks.push((format!("offsetof({}, {})", $c, stringify!($field)), offset_of!($rust, $field)));)*
         let field_bytes = 0 $(+ field_size(|s: &$rust| &s.$field))*;
         assert_eq!(field_bytes, size_of::<$rust>(), "{} has implicit padding", $c);
-        // SAFETY: type_name only returns the derive's string literal.
-        Layout { c_name: $c, type_name: unsafe { <$rust as ZeroCopySend>::type_name() }, checks }
+        let fields =
+            vec![$((stringify!($field), offset_of!($rust, $field), field_type(|s: &$rust| &s.$field))),*];
+        Layout {
+            c_name: $c,
+            // SAFETY: type_name only returns the derive's string literal.
+            type_name: unsafe { <$rust as ZeroCopySend>::type_name() },
+            checks,
+            size: size_of::<$rust>(),
+            fields,
+        }
     }};
 }
 
