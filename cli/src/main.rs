@@ -7,6 +7,7 @@ mod files;
 mod online;
 mod report;
 mod stereo_calibrate;
+mod urdf;
 
 use clap::{Parser, Subcommand};
 
@@ -42,6 +43,10 @@ enum Command {
     ImportCameras(camera_io::ImportArgs),
     /// OpenCV or ROS camera files from a cameras JSON.
     ExportCameras(camera_io::ExportArgs),
+    /// URDF (with ros2_control transmissions and camera frames) from a model JSON.
+    ExportUrdf(urdf::ExportArgs),
+    /// Nominal model JSON from a URDF's serial chain between two links.
+    ImportUrdf(urdf::ImportArgs),
     /// The running daemon's state, input counters and what a first calibration still needs.
     Status(online::StatusArgs),
     /// The running daemon's active model.
@@ -64,6 +69,8 @@ fn main() {
         Command::SimulateBoard(a) => stereo_calibrate::run_simulate_board(a),
         Command::ImportCameras(a) => camera_io::import(a),
         Command::ExportCameras(a) => camera_io::export(a),
+        Command::ExportUrdf(a) => urdf::export(a),
+        Command::ImportUrdf(a) => urdf::import(a),
         Command::Status(a) => online::status(a),
         Command::Model(a) => online::model(a),
         Command::Approve(a) => online::command(shm_types::CommandKind::Approve, a),
