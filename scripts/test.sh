@@ -12,7 +12,7 @@ export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-always}"
 
 # --- dependencies ------------------------------------------------------------------------
 apt_packages=(qemu-system-x86 cpio busybox-static can-utils binutils xz-utils zstd gcc g++
-  python3 python3-venv)
+  python3 python3-venv liburdfdom-tools)
 as_root() { if [[ $(id -u) -eq 0 ]]; then "$@"; else sudo "$@"; fi; }
 missing=()
 for p in "${apt_packages[@]}"; do
@@ -34,6 +34,11 @@ if ! "$venv/bin/python" -c 'import iceoryx2' 2>/dev/null; then
   step "python: iceoryx2 into $venv"
   python3 -m venv "$venv"
   "$venv/bin/pip" install -q iceoryx2==0.10.0
+fi
+# The independent URDF reader of cli/tests/urdf.rs (check_urdf comes from liburdfdom-tools).
+if ! "$venv/bin/python" -c 'import yourdfpy' 2>/dev/null; then
+  step "python: yourdfpy into $venv"
+  "$venv/bin/pip" install -q yourdfpy==0.0.60
 fi
 
 # --- checks ------------------------------------------------------------------------------

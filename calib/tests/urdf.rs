@@ -1,6 +1,6 @@
 //! URDF export and import (`calib::formats::urdf`): an import of an export reproduces the
 //! model's forward kinematics; a URDF written from Universal Robots' published UR5e DH
-//! table in ur_description's style imports to that table's kinematics; bad URDFs are
+//! table in ur_description's style (`sim::ur5e::urdf`) imports to that table's kinematics; bad URDFs are
 //! refused naming the element.
 
 use calib::formats::urdf::{export, import, UrdfError};
@@ -10,6 +10,7 @@ use nalgebra::{Rotation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim::robots::{nico_arm, random_robot, AxisRelation};
+use sim::ur5e;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 /// Largest end-effector difference (mm) between two chains over random readings of `a`.
@@ -86,99 +87,36 @@ fn names_prefix_and_limits_are_written_as_given() {
     assert!(e.contains("--joint-names") && e.contains("1 names for a model with 4 joints"), "{e}");
 }
 
-/// Universal Robots' published DH parameters of the UR5e (standard DH, metres, radians):
-/// "DH parameters for calculations of kinematics and dynamics", Universal Robots support
-/// article, <https://www.universal-robots.com/articles/ur/application-installation/dh-parameters-for-calculations-of-kinematics-and-dynamics/>.
-const UR5E_D: [f64; 6] = [0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996];
-const UR5E_A: [f64; 6] = [0.0, -0.425, -0.3922, 0.0, 0.0, 0.0];
-const UR5E_ALPHA: [f64; 6] = [FRAC_PI_2, 0.0, 0.0, FRAC_PI_2, -FRAC_PI_2, 0.0];
-/// The tracked marker on the flange (metres, in `tool0`): off the wrist-3 axis, as any
-/// marker must be for its joint to be observable.
-const MARKER: [f64; 3] = [0.04, 0.015, 0.03];
-/// ros2_control transmission of the first joint in the test URDF: a harmonic drive's
-/// reduction and a joint offset.
-const J1_REDUCTION: f64 = 101.0;
-const J1_OFFSET: f64 = 0.125;
-
-/// A URDF for the UR5e in ur_description's style: `base_link` → `base_link_inertia`
-/// turned by π about z, each joint's origin `xyz = (a_{i−1}, −sin α_{i−1}·d_i,
-/// cos α_{i−1}·d_i)`, `rpy = (α_{i−1}, 0, 0)` (how ur_description's kinematics
-/// parameters encode the DH table), then `flange` and `tool0` with their rpy origins, and
-/// a marker link below `tool0`.
-pub fn ur5e_urdf() -> String {
-    let names = ["shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"];
-    let links =
-        ["shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link"];
-    let mut s = String::from("<?xml version=\"1.0\"?>\n<robot name=\"ur5e\">\n  <link name=\"world\"/>\n");
-    s += "  <joint name=\"world_joint\" type=\"fixed\"><parent link=\"world\"/><child link=\"base_link\"/>\
-          <origin xyz=\"0.25 -0.5 0.75\" rpy=\"0 0 0.3\"/></joint>\n";
-    s += "  <link name=\"base_link\"/>\n  <link name=\"base_link_inertia\"/>\n";
-    s += "  <joint name=\"base_link-base_link_inertia\" type=\"fixed\"><parent link=\"base_link\"/>\
-          <child link=\"base_link_inertia\"/><origin xyz=\"0 0 0\" rpy=\"0 0 3.141592653589793\"/></joint>\n";
-    let mut parent = "base_link_inertia";
-    for i in 0..6 {
-        let (a, alpha) = if i == 0 { (0.0, 0.0) } else { (UR5E_A[i - 1], UR5E_ALPHA[i - 1]) };
-        let d = UR5E_D[i];
-        s += &format!(
-            "  <joint name=\"{}_joint\" type=\"revolute\"><parent link=\"{parent}\"/><child link=\"{}\"/>\
-             <origin xyz=\"{a} {} {}\" rpy=\"{alpha} 0 0\"/><axis xyz=\"0 0 1\"/>\
-             <limit lower=\"-6.28\" upper=\"6.28\" effort=\"150\" velocity=\"3.14\"/></joint>\n  <link name=\"{}\"/>\n",
-            names[i],
-            links[i],
-            -alpha.sin() * d,
-            alpha.cos() * d,
-            links[i]
-        );
-        parent = links[i];
-    }
-    s += "  <link name=\"flange\"/>\n  <joint name=\"wrist_3-flange\" type=\"fixed\"><parent link=\"wrist_3_link\"/>\
-          <child link=\"flange\"/><origin xyz=\"0 0 0\" rpy=\"0 -1.5707963267948966 -1.5707963267948966\"/></joint>\n";
-    s += "  <link name=\"tool0\"/>\n  <joint name=\"flange-tool0\" type=\"fixed\"><parent link=\"flange\"/>\
-          <child link=\"tool0\"/><origin xyz=\"0 0 0\" rpy=\"1.5707963267948966 0 1.5707963267948966\"/></joint>\n";
-    s += &format!(
-        "  <link name=\"marker\"/>\n  <joint name=\"tool0-marker\" type=\"fixed\"><parent link=\"tool0\"/>\
-         <child link=\"marker\"/><origin xyz=\"{} {} {}\" rpy=\"0 0 0\"/></joint>\n",
-        MARKER[0], MARKER[1], MARKER[2]
-    );
-    s += &format!(
-        "  <ros2_control name=\"ur5e\" type=\"system\"><hardware><plugin>mock_components/GenericSystem</plugin></hardware>\
-         <transmission name=\"t1\"><plugin>transmission_interface/SimpleTransmission</plugin>\
-         <actuator name=\"m1\" role=\"actuator1\"/><joint name=\"shoulder_pan_joint\" role=\"joint1\">\
-         <mechanical_reduction>{J1_REDUCTION}</mechanical_reduction><offset>{J1_OFFSET}</offset></joint></transmission>\
-         </ros2_control>\n</robot>\n"
-    );
-    s
-}
-
-/// The marker in `world` (mm) by the standard DH table, computed with nalgebra's own
+/// The marker in `world` (mm) by Universal Robots' published standard DH table of the UR5e
+/// (`sim::ur5e`, which cites it), computed with nalgebra's own
 /// rotations (not the importer's): world ← base_link ← (Rz π) DH base, `T_1⋯T_6`, then
 /// flange and tool0 rotations and the marker offset.
 fn ur5e_dh_marker(joint: &[f64]) -> Vector3<f64> {
     let rpy = |r: f64, p: f64, y: f64| Rotation3::from_euler_angles(r, p, y);
-    let mut rot = rpy(0.0, 0.0, 0.3) * rpy(0.0, 0.0, PI);
-    let mut pos = Vector3::new(0.25, -0.5, 0.75);
+    let mut rot = rpy(0.0, 0.0, ur5e::BASE_YAW) * rpy(0.0, 0.0, PI);
+    let mut pos = Vector3::from(ur5e::BASE_XYZ);
     for i in 0..6 {
         // T_i = Rz(θ)·Tz(d)·Tx(a)·Rx(α)
         rot *= rpy(0.0, 0.0, joint[i]);
-        pos += rot * Vector3::new(UR5E_A[i], 0.0, UR5E_D[i]);
-        rot *= rpy(UR5E_ALPHA[i], 0.0, 0.0);
+        pos += rot * Vector3::new(ur5e::A[i], 0.0, ur5e::D[i]);
+        rot *= rpy(ur5e::ALPHA[i], 0.0, 0.0);
     }
     let tool0 = rot * rpy(0.0, -FRAC_PI_2, -FRAC_PI_2) * rpy(FRAC_PI_2, 0.0, FRAC_PI_2);
-    (pos + tool0 * Vector3::from(MARKER)) * 1000.0
+    (pos + tool0 * Vector3::from(ur5e::MARKER)) * 1000.0
 }
 
 #[test]
 fn ur5e_from_its_published_dh_table_imports_to_that_kinematics() {
-    let imported = import::read(&ur5e_urdf(), "world", "marker").unwrap();
+    let imported = import::read(&ur5e::urdf(), "world", "marker").unwrap();
     assert_eq!(imported.joint_names[0], "shoulder_pan_joint");
-    assert_eq!(imported.chain.joints[0].gear, J1_REDUCTION);
+    assert_eq!(imported.chain.joints[0].gear, ur5e::J1_REDUCTION);
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut worst: f64 = 0.0;
     for _ in 0..1000 {
         let joint: Vec<f64> = (0..6).map(|_| rng.gen_range(-PI..PI)).collect();
         // The motor reading that the transmission maps to this joint position.
         let mut q = joint.clone();
-        q[0] = J1_REDUCTION * (joint[0] - J1_OFFSET);
+        q[0] = ur5e::J1_REDUCTION * (joint[0] - ur5e::J1_OFFSET);
         worst = worst.max((imported.chain.end_effector(&q) - ur5e_dh_marker(&joint)).norm());
     }
     assert!(worst < 1e-9, "imported UR5e differs from its DH table by {worst:e} mm");
@@ -193,7 +131,7 @@ fn refused(urdf: &str, base: &str, tip: &str) -> UrdfError {
 
 #[test]
 fn bad_urdfs_are_refused_naming_the_element() {
-    let good = ur5e_urdf();
+    let good = ur5e::urdf();
     let check = |e: UrdfError, place: &str, reason: &str| {
         let text = e.to_string();
         assert!(

@@ -7,6 +7,7 @@ pub mod cameras;
 pub mod experiments;
 pub mod robots;
 pub mod sampling;
+pub mod ur5e;
 
 #[cfg(feature = "publish")]
 pub mod publish;
