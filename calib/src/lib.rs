@@ -10,6 +10,7 @@ pub mod kinematics;
 pub mod latency;
 pub mod lm;
 pub mod model;
+pub mod nominal;
 pub mod pipeline;
 pub mod refine;
 pub mod samples;

@@ -73,7 +73,8 @@ impl CameraPrior {
         Some(CameraPrior::Sigmas(sigmas))
     }
 
-    fn sigmas(&self, cam: &Camera) -> [f64; CAMERA_DIM] {
+    /// Chessboard-grade standard deviations of `cam`'s parameters, in the model's layout.
+    pub fn chessboard_sigmas(cam: &Camera) -> [f64; CAMERA_DIM] {
         let i = &cam.intrinsics;
         let (f, px, k, rot, pos) = (0.003, 1.0, 0.02, 5e-4, 0.5);
         [f * i.fx, f * i.fy, px, px, px, k, k, rot, rot, rot, pos, pos, pos]
@@ -82,7 +83,7 @@ impl CameraPrior {
     /// Rows `S` of the prior `S·δ` over the model's parameters.
     pub fn rows(&self, model: &Model) -> DMatrix<f64> {
         let per_camera: Vec<[f64; CAMERA_DIM]> = match self {
-            CameraPrior::Chessboard => model.cameras.iter().map(|c| self.sigmas(c)).collect(),
+            CameraPrior::Chessboard => model.cameras.iter().map(CameraPrior::chessboard_sigmas).collect(),
             CameraPrior::Sigmas(s) => s.clone(),
         };
         let entries: Vec<(usize, f64)> = per_camera

@@ -95,9 +95,9 @@ fn ur5e_dh_marker(joint: &[f64]) -> Vector3<f64> {
     let rpy = |r: f64, p: f64, y: f64| Rotation3::from_euler_angles(r, p, y);
     let mut rot = rpy(0.0, 0.0, ur5e::BASE_YAW) * rpy(0.0, 0.0, PI);
     let mut pos = Vector3::from(ur5e::BASE_XYZ);
-    for i in 0..6 {
+    for (i, &theta) in joint.iter().enumerate() {
         // T_i = Rz(θ)·Tz(d)·Tx(a)·Rx(α)
-        rot *= rpy(0.0, 0.0, joint[i]);
+        rot *= rpy(0.0, 0.0, theta);
         pos += rot * Vector3::new(ur5e::A[i], 0.0, ur5e::D[i]);
         rot *= rpy(ur5e::ALPHA[i], 0.0, 0.0);
     }

@@ -8,6 +8,7 @@ use calib::cpa::CpaOptions;
 use calib::formats::json;
 use calib::formats::urdf::{export, import};
 use calib::model::Model;
+use calib::nominal::{self, Tolerances};
 use calib::pipeline::Calibration;
 use clap::Args;
 use std::path::PathBuf;
@@ -99,18 +100,39 @@ pub struct ImportArgs {
     /// `nominal_model` must have the cameras of its `cameras_file`.
     #[arg(long)]
     cameras: Option<PathBuf>,
+    /// Write the robot's manufacturing tolerances as the model's covariance (σ of link
+    /// lengths, base translation and tool point in mm; twists and base rotation in rad;
+    /// encoder zeros in joint rad): LENGTH,ANGLE,OFFSET, e.g. 1,0.002,0.005. The daemon
+    /// then expects residuals of that size from the nominal model (it alarms only beyond
+    /// them) and uses it as the first adaptation's prior (docs/formats.md).
+    #[arg(long, value_delimiter = ',', value_name = "LENGTH_MM,ANGLE_RAD,OFFSET_RAD")]
+    tolerances: Option<Vec<f64>>,
     /// Model JSON to write.
     #[arg(long)]
     out: PathBuf,
 }
 
 pub fn import(a: ImportArgs) -> Result<()> {
+    // Checked before any file is read, so a typo costs nothing.
+    let tolerances = match a.tolerances.as_deref() {
+        None => None,
+        Some(&[length_mm, angle_rad, offset_rad]) => {
+            if ![length_mm, angle_rad, offset_rad].iter().all(|v| v.is_finite() && *v > 0.0) {
+                anyhow::bail!(
+                    "--tolerances: each must be a positive number, got {length_mm},{angle_rad},{offset_rad}"
+                );
+            }
+            Some(Tolerances { length_mm, angle_rad, offset_rad, ..Tolerances::default() })
+        }
+        Some(other) => anyhow::bail!("--tolerances: three numbers, got {}", other.len()),
+    };
     let text = files::read(&a.urdf)?;
     let imported = import::read(&text, &a.base, &a.tip).with_context(|| format!("{}", a.urdf.display()))?;
     let cameras = a.cameras.as_deref().map(files::cameras).transpose()?.unwrap_or_default();
     let model = Model { chain: imported.chain, cameras };
     let pinned = model.gauge_pins(CpaOptions::default().parallel_tolerance);
-    let cal = Calibration { model, stages: Vec::new(), covariance: None, pinned };
+    let covariance = tolerances.map(|tol| nominal::covariance(&model, &pinned, &tol));
+    let cal = Calibration { model, stages: Vec::new(), covariance, pinned };
     write_atomic(&a.out, &json::write_model(&cal, 0, 0))?;
     eprintln!(
         "wrote {} ({} joints: {})",

@@ -151,7 +151,14 @@ fn import_urdf_of_export_urdf_predicts_the_same() {
         std::fs::write(&cameras, json::write_cameras(&sim::cameras::stereo_rig())).unwrap();
         ok(ecoself(&["export-urdf", "--model", s(&model), "--out", s(&urdf), "--prefix", "arm_"]), "export");
         let args = ["import-urdf", s(&urdf), "--base", "arm_base_link", "--tip", "arm_tool0"];
-        ok(ecoself(&[&args[..], &["--cameras", s(&cameras), "--out", s(&nominal)]].concat()), "import");
+        let tol = ["--tolerances", "1,0.002,0.005"];
+        ok(ecoself(&[&args[..], &tol, &["--cameras", s(&cameras), "--out", s(&nominal)]].concat()), "import");
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&nominal).unwrap()).unwrap();
+        let names: Vec<&str> =
+            doc["parameters"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+        let std_of = |n: &str| doc["std"][names.iter().position(|x| *x == n).unwrap()].as_f64().unwrap();
+        assert_eq!((std_of("joint1.r"), std_of("joint1.alpha"), std_of("base.rz")), (1.0, 0.002, 0.0));
         let [a, b] = [&model, &nominal].map(|m| {
             let pred = d.join(format!("{}.csv", m.file_stem().unwrap().to_str().unwrap()));
             ok(
@@ -200,5 +207,22 @@ fn bad_urdfs_fail_naming_the_element_and_write_nothing() {
         assert!(err.contains(s(&urdf)), "{name}: the file is named: {err}");
         assert!(!out.exists(), "{name}: no output on failure");
     }
+    let bad_tol = ecoself(&[
+        "import-urdf",
+        "x.urdf",
+        "--base",
+        "a",
+        "--tip",
+        "b",
+        "--tolerances",
+        "1,0,0.005",
+        "--out",
+        s(&out),
+    ]);
+    let err = String::from_utf8_lossy(&bad_tol.stderr);
+    assert!(
+        !bad_tol.status.success() && err.contains("--tolerances: each must be a positive number"),
+        "{err}"
+    );
     std::fs::remove_dir_all(&d).unwrap();
 }

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use calib::camera::Camera;
+use calib::formats::json::{self, ModelFile};
 use calib::model::Model;
 use calib::pipeline::{self, Options};
 use calib::samples::Sample;
@@ -16,7 +17,7 @@ use daemon::arcs::Pose;
 use daemon::config::Config;
 use daemon::state::State;
 use daemon::supervisor::{Event, Supervisor};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim::experiments::{oracle_full_prior, stereo_data, Errors};
 use sim::robots::{nico_arm, tool_offset};
@@ -37,7 +38,12 @@ fn state_dir(tag: &str) -> PathBuf {
 /// A configuration for 4 ODrive joints: `extra` sections first, then `calibration` lines
 /// (after `arc_samples = 10`) in the calibration section.
 fn config(dir: &std::path::Path, extra: &str, calibration: &str) -> Config {
-    let joints = (1..=4)
+    config_for(4, dir, extra, calibration)
+}
+
+/// `config` for `n` joints.
+fn config_for(n: u32, dir: &std::path::Path, extra: &str, calibration: &str) -> Config {
+    let joints = (1..=n)
         .map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n"))
         .collect::<String>();
     let text = format!(
@@ -55,7 +61,12 @@ struct Replay {
 
 impl Replay {
     fn open(config: &Config, cameras: Vec<Camera>) -> Replay {
-        let mut sup = Supervisor::open(config, cameras, None).unwrap();
+        Replay::open_from(config, cameras, None)
+    }
+
+    /// Opens with a configured nominal model (the daemon's `nominal_model`).
+    fn open_from(config: &Config, cameras: Vec<Camera>, nominal: Option<ModelFile>) -> Replay {
+        let mut sup = Supervisor::open(config, cameras, nominal).unwrap();
         let events = sup.take_events().into_iter().map(|e| (0, e)).collect();
         Replay { sup, fed: Vec::new(), events }
     }
@@ -331,5 +342,142 @@ fn approval_holds_the_candidate_then_rollback_restores_the_previous_model() {
     let store = daemon::persist::StateDir::open(&config.state_dir).unwrap().load();
     assert_eq!(store.active.unwrap().version, 3);
     assert_eq!(store.previous.unwrap().version, 2);
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}
+
+/// A robot that arrives with a URDF: the UR5e-like arm of `sim::ur5e` (Universal Robots'
+/// published DH table in ur_description's style), imported as `ecoself import-urdf` does,
+/// (without `--tolerances`) is the daemon's nominal model. The real arm is that nominal
+/// perturbed by `calib::nominal::Tolerances::default()` (σ 1 mm lengths, 2 mrad angles,
+/// 5 mrad encoder zeros); the cameras are exact and pinned: the
+/// daemon monitors, finds the nominal wrong, calibrates to the real arm, monitors it without
+/// alarms, and adapts after a tool grip.
+#[test]
+fn a_daemon_started_from_an_imported_urdf_calibrates_monitors_and_adapts() {
+    let nominal_robot = sim::ur5e::robot();
+    let cameras = sim::ur5e::stereo_rig(&nominal_robot);
+    // What `ecoself import-urdf --cameras` writes, read back as the daemon reads `nominal_model`.
+    let imported = calib::formats::urdf::import::read(&sim::ur5e::urdf(), "world", "marker").unwrap();
+    let model = Model { chain: imported.chain, cameras: cameras.clone() };
+    let pinned = model.gauge_pins(calib::cpa::CpaOptions::default().parallel_tolerance);
+    let cal = pipeline::Calibration { model, stages: vec![], covariance: None, pinned };
+    let nominal = json::parse_model(&json::write_model(&cal, 0, 0)).unwrap();
+    assert_eq!(nominal.calibration.model.chain, nominal_robot.chain);
+
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let tol = calib::nominal::Tolerances::default();
+    let mut truth = nominal_robot.clone();
+    let chain = &truth.chain;
+    let pins = chain.gauge_pins(calib::cpa::CpaOptions::default().parallel_tolerance);
+    let delta: Vec<f64> = (0..chain.dim())
+        .map(|i| {
+            let name = chain.parameter_name(i);
+            let field = name.rsplit('.').next().unwrap();
+            // The tolerances the nominal model states (gears exact).
+            let sigma = match field {
+                "rx" | "ry" | "rz" | "alpha" | "beta" => tol.angle_rad,
+                "tx" | "ty" | "tz" | "d" | "r" | "x" | "y" | "z" => tol.length_mm,
+                "offset" => tol.offset_rad * chain.joints[(i - 6) / 6].gear.abs(),
+                _ => 0.0,
+            };
+            if pins[i] {
+                0.0
+            } else {
+                // Uniform with standard deviation `sigma`.
+                rng.gen_range(-1.0..1.0) * sigma * 3f64.sqrt()
+            }
+        })
+        .collect();
+    truth.chain.retract(&delta);
+    let rig = Rig {
+        robot: truth.clone(),
+        cameras: cameras.clone(),
+        noise: Noise::realistic(),
+        visibility: sim::sampling::Visibility::AllCameras,
+    };
+    let test = rig.random(&mut rng, 200);
+    let nominal_errors = Errors::of(&nominal.calibration.model, &test);
+
+    // The cameras are calibrated (given exactly here): the daemon holds them.
+    let config = config_for(6, &state_dir("ur5e"), "", "pins = [\"cameras\"]");
+    let mut r = Replay::open_from(&config, cameras.clone(), Some(nominal));
+    assert_eq!(r.sup.state(), State::Monitoring, "monitoring the nominal model from the start");
+    for s in rig.random(&mut rng, 400).samples {
+        r.feed(&s);
+        if r.sup.active().unwrap().version >= 1 && r.sup.state() == State::Monitoring {
+            break;
+        }
+    }
+    let (alarm_at, _) =
+        r.find(0, |e| matches!(e, Event::Alarm { .. })).expect("the nominal model's error is detected");
+    let (calibrated_at, _) = r
+        .find(0, |e| matches!(e, Event::Activated { version: 1 }))
+        .expect("a model of the real arm is promoted");
+    let calibrated = Errors::of(&r.sup.active().unwrap().calibration.model, &test);
+    // The floor: the real arm's own model on the same noisy test pixels.
+    let floor = Errors::of(&Model { chain: truth.chain.clone(), cameras: cameras.clone() }, &test);
+    println!(
+        "ur5e: nominal {:.3} px / {:.3} mm; alarm after {alarm_at} samples, model 1 after {calibrated_at}: \
+         {:.3} px / {:.3} mm; the real arm's own model {:.3} px",
+        nominal_errors.px().mean,
+        nominal_errors.mm().mean,
+        calibrated.px().mean,
+        calibrated.mm().mean,
+        floor.px().mean
+    );
+    // Model 1 removes most of the nominal model's excess error over the floor, in pixels
+    // and in 3D.
+    let excess = |e: &Errors| e.px().mean - floor.px().mean;
+    assert!(
+        excess(&calibrated) < 0.5 * excess(&nominal_errors),
+        "{} vs nominal {}",
+        calibrated.px(),
+        nominal_errors.px()
+    );
+    assert!(
+        calibrated.mm().mean < 0.75 * nominal_errors.mm().mean,
+        "{} vs nominal {}",
+        calibrated.mm(),
+        nominal_errors.mm()
+    );
+
+    // Monitoring the real arm: no alarm.
+    let from = r.fed.len();
+    for s in rig.random(&mut rng, 300).samples {
+        r.feed(&s);
+    }
+    let settled = r.sup.active().unwrap().version;
+    assert!(
+        r.find(from + 50, |e| matches!(e, Event::Alarm { .. })).is_none(),
+        "false alarm: {:?}",
+        &r.events[r.events.len().saturating_sub(5)..]
+    );
+    assert_eq!(r.sup.state(), State::Monitoring);
+
+    // A tool grip is detected and adapted to.
+    let tooled = Rig { robot: truth.with_tool(tool_offset(100.0)), ..rig.clone() };
+    let grip = r.fed.len();
+    for s in tooled.random(&mut rng, 60).samples {
+        r.feed(&s);
+        if r.sup.active().unwrap().version > settled {
+            break;
+        }
+    }
+    let (tool_alarm, _) = r.find(grip, |e| matches!(e, Event::Alarm { .. })).expect("the grip is detected");
+    let (adapted_at, _) =
+        r.find(grip, |e| matches!(e, Event::Activated { .. })).expect("adapted to the tool");
+    let tool_test = tooled.random(&mut rng, 200);
+    let adapted = Errors::of(&r.sup.active().unwrap().calibration.model, &tool_test);
+    let before = Errors::of(&r.sup.previous().unwrap().calibration.model, &tool_test);
+    println!(
+        "ur5e tool: alarm after {} samples, adapted after {}: {:.3} px / {:.3} mm (unadapted {:.2} px)",
+        tool_alarm - grip,
+        adapted_at - grip,
+        adapted.px().mean,
+        adapted.mm().mean,
+        before.px().mean
+    );
+    assert!(tool_alarm - grip <= 10, "alarm after {} samples", tool_alarm - grip);
+    assert!(adapted.px().mean < 0.2 * before.px().mean, "{} vs unadapted {}", adapted.px(), before.px());
     std::fs::remove_dir_all(&config.state_dir).unwrap();
 }
