@@ -16,8 +16,7 @@ use nalgebra::{Matrix3, Point2, Vector3};
 
 /// Parameters per camera.
 pub const CAMERA_DIM: usize = 13;
-/// Names of a camera's parameters, in layout order.
-pub const CAMERA_NAMES: [&str; CAMERA_DIM] =
+const CAMERA_NAMES: [&str; CAMERA_DIM] =
     ["fx", "fy", "skew", "cx", "cy", "k1", "k2", "rot1", "rot2", "rot3", "pos1", "pos2", "pos3"];
 
 /// Arm and cameras in one frame.

@@ -11,7 +11,7 @@
 use super::{check_name, error, pose_to_xyz_rpy, UrdfError};
 use crate::formats::json::{standard_deviations, CameraJson};
 use crate::kinematics::{Chain, Pose};
-use crate::model::{Model, CAMERA_NAMES};
+use crate::model::Model;
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use std::fmt::Write;
 
@@ -141,10 +141,10 @@ fn fixed_joint(out: &mut String, name: &str, parent: &str, child: &str, pose: &P
 }
 
 /// `σ: label value, …` for the parameters `first..first + labels.len()`, or nothing without σ.
-fn sigma_comment(std: Option<&[f64]>, labels: &[&str], first: usize) -> String {
+fn sigma_comment<L: AsRef<str>>(std: Option<&[f64]>, labels: &[L], first: usize) -> String {
     let Some(std) = std else { return String::new() };
     let parts: Vec<String> =
-        labels.iter().enumerate().map(|(k, l)| format!("{l} {}", num(std[first + k]))).collect();
+        labels.iter().enumerate().map(|(k, l)| format!("{} {}", l.as_ref(), num(std[first + k]))).collect();
     format!("σ: {}", parts.join(", "))
 }
 
@@ -231,7 +231,13 @@ pub fn write(model: &Model, std: Option<&[f64]>, opts: &ExportOptions) -> Result
         let body =
             Pose { rotation: rt * optical_in_body().transpose(), translation: optical_pose.translation };
         let json = serde_json::to_string(&CameraJson::from_camera(cam)).expect("plain data serialises");
-        let cam_sigma = sigma_comment(std, &CAMERA_NAMES, model.camera_offset(k));
+        // Labels `fx`, `k1`, `rot1`, … from the model's own parameter names.
+        let first = model.camera_offset(k);
+        let next = if k + 1 < model.cameras.len() { model.camera_offset(k + 1) } else { model.dim() };
+        let labels: Vec<String> = (first..next)
+            .map(|i| model.parameter_name(i).rsplit('.').next().unwrap_or_default().to_string())
+            .collect();
+        let cam_sigma = sigma_comment(std, &labels, first);
         writeln!(out, "  <!-- {label}: the cameras JSON entry (pixels; R, t in mm): {json} {cam_sigma} -->")
             .unwrap();
         fixed_joint(&mut out, &format!("{label}_joint"), &names.base, link, &body);
