@@ -33,11 +33,15 @@ def transmissions(path):
 
 
 def project(cam, x_cam):
-    """The cameras JSON's pinhole + radial model (docs/formats.md), from a camera-frame point."""
+    """The cameras JSON's camera model (docs/formats.md: OpenCV's plumb bob with skew; p1, p2,
+    k3 are 0 where the file has none), from a camera-frame point."""
     x, y = x_cam[0] / x_cam[2], x_cam[1] / x_cam[2]
     r2 = x * x + y * y
-    f = 1.0 + cam["k1"] * r2 + cam["k2"] * r2 * r2
-    xd, yd = x * f, y * f
+    k1, k2, k3 = cam["k1"], cam["k2"], cam.get("k3", 0.0)
+    p1, p2 = cam.get("p1", 0.0), cam.get("p2", 0.0)
+    f = 1.0 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+    xd = x * f + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * f + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
     return np.array([cam["fx"] * xd + cam["skew"] * yd + cam["cx"], cam["fy"] * yd + cam["cy"]])
 
 
