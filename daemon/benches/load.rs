@@ -191,7 +191,7 @@ fn main() {
     let (mut alarm, mut published) = (None, None);
     let mut seen = l.supervisor().buffer().next_seq();
     while monotonic_ns() < end + 100_000_000 {
-        let events = l.paced_tick(Duration::from_millis(5)).unwrap();
+        let events = l.paced_tick(Duration::from_millis(5));
         let now = monotonic_ns();
         let s = l.supervisor();
         for e in s.buffer().since(seen) {

@@ -97,10 +97,10 @@ fn main() -> anyhow::Result<()> {
             );
         }
     };
-    player.play(&mut l, &scenario, start, scenario.arrival_ns(grip), None, &mut on_tick)?;
+    player.play(&mut l, &scenario, start, scenario.arrival_ns(grip), None, &mut on_tick);
     let grip_sample = l.supervisor().samples_total();
     println!("[{:5.1} s] the robot grips a 100 mm tool (sample {grip_sample})", t0.elapsed().as_secs_f64());
-    player.play(&mut l, &scenario, scenario.arrival_ns(grip), scenario.end_ns(), None, &mut on_tick)?;
+    player.play(&mut l, &scenario, scenario.arrival_ns(grip), scenario.end_ns(), None, &mut on_tick);
     l.drain(std::time::Duration::from_secs(30))?;
 
     // The table.

@@ -11,11 +11,22 @@ use nalgebra::DMatrix;
 use crate::worker::Worker;
 
 /// What to estimate.
+#[derive(Debug)]
 pub enum Job {
     /// From no model (CPA, then LM).
     Calibrate { samples: Vec<Sample>, joints: usize, cameras: Vec<Camera> },
     /// Incrementally from `model` (`calib::pipeline::adapt`).
     Adapt { model: Box<Model>, covariance: Option<DMatrix<f64>>, samples: Vec<Sample> },
+}
+
+impl Job {
+    /// What the job is, for the log and the status: `calibrate on 400 samples`.
+    pub fn describe(&self) -> String {
+        match self {
+            Job::Calibrate { samples, .. } => format!("calibrate on {} samples", samples.len()),
+            Job::Adapt { samples, .. } => format!("adapt on {} samples", samples.len()),
+        }
+    }
 }
 
 /// A job's result with the time the fit took.
@@ -32,6 +43,8 @@ impl Estimator {
     pub fn spawn(options: Options) -> std::io::Result<Self> {
         Worker::start("estimator", move |job| {
             let t0 = std::time::Instant::now();
+            #[cfg(feature = "fault-injection")]
+            crate::fault::maybe_panic(&job);
             let result = match job {
                 Job::Calibrate { samples, joints, cameras } => {
                     pipeline::calibrate(&samples, joints, Some(&cameras), &options)

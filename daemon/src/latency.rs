@@ -29,7 +29,7 @@ use calib::trace::{bracket, Bracket};
 use crate::aligner::Aligner;
 use crate::config::AlignmentConfig;
 use crate::supervisor::Versioned;
-use crate::worker::Worker;
+use crate::worker::{Done, Worker};
 
 /// Fewest kept frames for an estimate. Each moving frame alone pins the latency to about a
 /// tenth of a millisecond; what limits the estimate is the model's pose-dependent error,
@@ -171,7 +171,15 @@ impl LatencyTracker {
         }
     }
 
-    fn apply(&mut self, o: LatencyOutcome, aligner: &mut Aligner) {
+    fn apply(&mut self, done: Done<LatencyOutcome>, aligner: &mut Aligner) {
+        let o = match done {
+            Ok(o) => o,
+            Err(p) => {
+                tracing::error!(error = %p, latency_ns = aligner.latency_ns(), "camera latency estimation failed; it stays");
+                self.refusals += 1;
+                return;
+            }
+        };
         match o.result {
             Ok(e) => {
                 tracing::info!(

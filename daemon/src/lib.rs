@@ -7,6 +7,8 @@ pub mod arcs;
 pub mod buffer;
 pub mod config;
 pub mod estimator;
+#[cfg(feature = "fault-injection")]
+pub mod fault;
 pub mod latency;
 pub mod persist;
 #[cfg(feature = "replay")]

@@ -20,6 +20,8 @@ struct Args {
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
+/// The signals that drain and stop the daemon.
+const STOP_SIGNALS: [libc::c_int; 4] = [libc::SIGTERM, libc::SIGINT, libc::SIGHUP, libc::SIGQUIT];
 
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::Relaxed);
@@ -57,10 +59,13 @@ fn main() -> ExitCode {
         );
         return ExitCode::SUCCESS;
     }
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-    unsafe {
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+    // Every signal that ends a process by default and that an operator or a terminal sends
+    // stops the loop the same way: the estimator drained, the buffer persisted, exit 0.
+    // SIGHUP too: there is no configuration reload (restart the service for that), and an
+    // operator expects a hang-up not to lose data (docs/daemon.md).
+    for sig in STOP_SIGNALS {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
     }
     match run(startup, &STOP) {
         Ok(()) => ExitCode::SUCCESS,

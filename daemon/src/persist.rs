@@ -1,14 +1,23 @@
 //! The state directory: `active.json`, `previous.json`, `candidate.json` (model files as
-//! `docs/formats.md` defines them) and `buffer.json`. Every file is written to a temporary
-//! name, fsynced, renamed over the old one and the directory fsynced, so a crash at any
-//! moment leaves either the old or the new file, never a torn one. A file that does not
-//! parse is refused with the reason and left in place for inspection; the others are used.
+//! `docs/formats.md` defines them) and `buffer.json`, guarded by an exclusive `flock` on
+//! `lock` that the daemon takes before it reads or writes anything there
+//! ([`StateDir::lock`]), so a second daemon on the same directory refuses and touches
+//! nothing. Every file is written to a temporary name, fsynced, renamed over the old one and
+//! the directory fsynced, so a crash at any moment leaves either the old or the new file,
+//! never a torn one; a change of several files stages every new file before the first rename
+//! ([`StateDir::commit`]), so a full disk or a read-only file system changes nothing. A file
+//! that does not parse, or does not fit the configured robot and cameras ([`Shape`]), is
+//! refused with the reason and moved aside under a timestamped name ([`StateDir::set_aside`]),
+//! never overwritten; the others are used.
 
 use std::fs::{self, File};
 use std::io::Write;
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use calib::formats::json::{parse_model, write_model, ModelFile};
+use calib::model::Model;
 use calib::pipeline::Calibration;
 use calib::samples::{Sample, Tag};
 use nalgebra::Point2;
@@ -36,12 +45,16 @@ impl Slot {
 
 const BUFFER_FILE: &str = "buffer.json";
 const BUFFER_FORMAT: &str = "ecoself-buffer";
+/// The lock file (`flock`, exclusive, held for the daemon's life).
+pub const LOCK_FILE: &str = "lock";
 
 /// A persistence failure, naming the file.
 #[derive(Debug, thiserror::Error)]
 pub enum PersistError {
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: the state directory is in use by another process (it holds the lock); refusing to start, nothing was read or written")]
+    Locked { path: PathBuf },
 }
 
 /// A file that was refused on load.
@@ -49,6 +62,9 @@ pub enum PersistError {
 pub struct Refused {
     pub path: PathBuf,
     pub reason: String,
+    /// The model version the file claims, when it can be read at all: the version history
+    /// must not go back below it.
+    pub version: Option<u64>,
 }
 
 /// What a state directory held.
@@ -61,17 +77,100 @@ pub struct Loaded {
     pub refused: Vec<Refused>,
 }
 
+/// The robot and cameras the daemon is configured for: what every loaded model and buffered
+/// sample must fit.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Shape {
+    pub joints: usize,
+    /// Image size (width, height) of each camera, in camera-id order.
+    pub images: Vec<(u32, u32)>,
+}
+
+impl Shape {
+    /// Why `model` does not fit, if it does not.
+    pub fn check_model(&self, model: &Model) -> Result<(), String> {
+        let joints = model.chain.joints.len();
+        if joints != self.joints {
+            return Err(format!(
+                "{joints} joints, but the daemon is configured for {} (can.joints)",
+                self.joints
+            ));
+        }
+        if model.cameras.len() != self.images.len() {
+            return Err(format!(
+                "{} cameras, but cameras_file has {}",
+                model.cameras.len(),
+                self.images.len()
+            ));
+        }
+        for (i, (c, &(w, h))) in model.cameras.iter().zip(&self.images).enumerate() {
+            if (c.width, c.height) != (w, h) {
+                return Err(format!(
+                    "camera {}: image {}x{}, but cameras_file says {w}x{h}",
+                    i + 1,
+                    c.width,
+                    c.height
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Why buffered sample `i` does not fit, if it does not.
+    fn check_sample(&self, i: usize, s: &Sample) -> Result<(), String> {
+        if s.q.len() != self.joints {
+            return Err(format!("entries[{i}].q: {} readings for {} joints", s.q.len(), self.joints));
+        }
+        if s.pixels.len() != self.images.len() {
+            return Err(format!("entries[{i}].pixels: {} for {} cameras", s.pixels.len(), self.images.len()));
+        }
+        match s.tag {
+            Tag::Arc(j) if j >= self.joints => {
+                Err(format!("entries[{i}].tag: arc{j} names no joint of {} (0-based)", self.joints))
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
 /// The state directory.
 #[derive(Clone, Debug)]
 pub struct StateDir {
     dir: PathBuf,
+    /// The exclusive lock, when taken ([`StateDir::lock`]); released when the last clone goes.
+    _lock: Option<Arc<File>>,
 }
 
 impl StateDir {
-    /// Opens (creating if needed) `dir`.
+    /// Opens (creating if needed) `dir` without the lock: for reading what a daemon left
+    /// (tests, tools). The daemon itself uses [`StateDir::lock`].
     pub fn open(dir: &Path) -> Result<Self, PersistError> {
         fs::create_dir_all(dir).map_err(|source| PersistError::Io { path: dir.into(), source })?;
-        Ok(Self { dir: dir.into() })
+        Ok(Self { dir: dir.into(), _lock: None })
+    }
+
+    /// Opens (creating if needed) `dir` and takes its exclusive lock, before anything in it
+    /// is read or written; [`PersistError::Locked`] when another process holds it.
+    pub fn lock(dir: &Path) -> Result<Self, PersistError> {
+        let s = Self::open(dir)?;
+        let path = dir.join(LOCK_FILE);
+        // Opened for reading: a descriptor open for writing would keep the file system from
+        // being remounted read-only under a running daemon.
+        let file = File::open(&path)
+            .or_else(|e| match e.kind() {
+                std::io::ErrorKind::NotFound => File::create(&path).and_then(|_| File::open(&path)),
+                _ => Err(e),
+            })
+            .map_err(|source| PersistError::Io { path: path.clone(), source })?;
+        // SAFETY: flock on a descriptor this function owns.
+        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+            let source = std::io::Error::last_os_error();
+            return Err(match source.raw_os_error() {
+                Some(libc::EWOULDBLOCK) => PersistError::Locked { path },
+                _ => PersistError::Io { path, source },
+            });
+        }
+        Ok(Self { _lock: Some(Arc::new(file)), ..s })
     }
 
     pub fn path(&self, slot: Slot) -> PathBuf {
@@ -86,16 +185,58 @@ impl StateDir {
         version: u64,
         parent: u64,
     ) -> Result<(), PersistError> {
-        self.write_atomic(slot.file(), write_model(cal, version, parent).as_bytes())
+        self.commit(&[(slot, Some(ModelWrite { cal, version, parent }))])
+    }
+
+    /// Changes several model files as one step: each `(slot, Some(model))` is written,
+    /// each `(slot, None)` removed, in the order given. Every new file is written and
+    /// fsynced under a temporary name first; only then are they renamed into place (and the
+    /// removals done). A failure before the first rename (a full disk, a read-only file
+    /// system) changes nothing and leaves no temporary file; a crash between the renames
+    /// leaves a prefix of the steps done, so the order is the caller's crash contract.
+    pub fn commit(&self, changes: &[(Slot, Option<ModelWrite<'_>>)]) -> Result<(), PersistError> {
+        let mut staged: Vec<(PathBuf, PathBuf)> = Vec::new();
+        for (slot, model) in changes {
+            if let Some(m) = model {
+                let text = write_model(m.cal, m.version, m.parent);
+                match self.stage(slot.file(), text.as_bytes()) {
+                    Ok(tmp) => staged.push((tmp, self.path(*slot))),
+                    Err(e) => {
+                        for (tmp, _) in &staged {
+                            let _ = fs::remove_file(tmp);
+                        }
+                        return Err(e);
+                    }
+                }
+            }
+        }
+        let mut staged = staged.into_iter();
+        for (slot, model) in changes {
+            let path = self.path(*slot);
+            let done = if model.is_some() {
+                let (tmp, _) = staged.next().expect("one staged file per written slot");
+                fs::rename(&tmp, &path).inspect_err(|_| {
+                    let _ = fs::remove_file(&tmp);
+                })
+            } else {
+                fs::remove_file(&path).or_else(|e| match e.kind() {
+                    std::io::ErrorKind::NotFound => Ok(()),
+                    _ => Err(e),
+                })
+            };
+            if let Err(source) = done {
+                for (tmp, _) in staged.by_ref() {
+                    let _ = fs::remove_file(tmp);
+                }
+                return Err(PersistError::Io { path, source });
+            }
+        }
+        self.sync_dir()
     }
 
     /// Removes `slot`'s file (a candidate that was promoted or discarded).
     pub fn remove(&self, slot: Slot) -> Result<(), PersistError> {
-        let path = self.path(slot);
-        match fs::remove_file(&path) {
-            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(PersistError::Io { path, source: e }),
-            _ => self.sync_dir(),
-        }
+        self.commit(&[(slot, None)])
     }
 
     /// Writes the buffer's entries and its next sequence number.
@@ -106,27 +247,48 @@ impl StateDir {
             next_seq,
             entries: entries.iter().map(EntryJson::from).collect(),
         };
-        self.write_atomic(BUFFER_FILE, serde_json::to_string(&doc).expect("plain data serialises").as_bytes())
+        let text = serde_json::to_string(&doc).expect("plain data serialises");
+        let tmp = self.stage(BUFFER_FILE, text.as_bytes())?;
+        let path = self.dir.join(BUFFER_FILE);
+        fs::rename(&tmp, &path).map_err(|source| {
+            let _ = fs::remove_file(&tmp);
+            PersistError::Io { path, source }
+        })?;
+        self.sync_dir()
     }
 
-    /// Reads everything there is; refused files are listed with the reason.
+    /// Reads everything there is; refused files are listed with the reason. Without a
+    /// `shape` only the syntax is checked (tools reading what a daemon left).
     pub fn load(&self) -> Loaded {
+        self.load_checked(None)
+    }
+
+    /// [`StateDir::load`], also refusing models and buffered samples that do not fit `shape`.
+    pub fn load_checked(&self, shape: Option<&Shape>) -> Loaded {
         let mut loaded = Loaded::default();
         for slot in [Slot::Active, Slot::Previous, Slot::Candidate] {
             let path = self.path(slot);
             let model = match fs::read_to_string(&path) {
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
                 Err(e) => {
-                    loaded.refused.push(Refused { path, reason: e.to_string() });
+                    loaded.refused.push(Refused { path, reason: e.to_string(), version: None });
                     None
                 }
-                Ok(text) => match parse_model(&text) {
-                    Ok(m) => Some(m),
-                    Err(e) => {
-                        loaded.refused.push(Refused { path, reason: e.to_string() });
-                        None
+                Ok(text) => {
+                    let checked = parse_model(&text).map_err(|e| e.to_string()).and_then(|m| {
+                        match shape.map(|s| s.check_model(&m.calibration.model)) {
+                            Some(Err(reason)) => Err(reason),
+                            _ => Ok(m),
+                        }
+                    });
+                    match checked {
+                        Ok(m) => Some(m),
+                        Err(reason) => {
+                            loaded.refused.push(Refused { path, reason, version: claimed_version(&text) });
+                            None
+                        }
                     }
-                },
+                }
             };
             match slot {
                 Slot::Active => loaded.active = model,
@@ -137,28 +299,46 @@ impl StateDir {
         let path = self.dir.join(BUFFER_FILE);
         match fs::read_to_string(&path) {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => loaded.refused.push(Refused { path, reason: e.to_string() }),
-            Ok(text) => match parse_buffer(&text) {
+            Err(e) => loaded.refused.push(Refused { path, reason: e.to_string(), version: None }),
+            Ok(text) => match parse_buffer(&text, shape) {
                 Ok(b) => loaded.buffer = Some(b),
-                Err(reason) => loaded.refused.push(Refused { path, reason }),
+                Err(reason) => loaded.refused.push(Refused { path, reason, version: None }),
             },
         }
         loaded
     }
 
-    fn write_atomic(&self, name: &str, bytes: &[u8]) -> Result<(), PersistError> {
-        let path = self.dir.join(name);
+    /// Moves a refused file aside as `NAME.refused-YYYYMMDDTHHMMSSZ` (with `-2`, `-3`, …
+    /// when that exists), so that what replaces it never overwrites it; returns the new path.
+    pub fn set_aside(&self, path: &Path, unix_s: u64) -> Result<PathBuf, PersistError> {
+        let name = path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        let stamp = utc_stamp(unix_s);
+        let aside = (1..)
+            .map(|k| match k {
+                1 => self.dir.join(format!("{name}.refused-{stamp}")),
+                k => self.dir.join(format!("{name}.refused-{stamp}-{k}")),
+            })
+            .find(|p| fs::symlink_metadata(p).is_err())
+            .expect("some suffix is free");
+        fs::rename(path, &aside).map_err(|source| PersistError::Io { path: path.into(), source })?;
+        self.sync_dir()?;
+        Ok(aside)
+    }
+
+    /// Writes `bytes` to a fsynced temporary file for `name`; removed again on failure.
+    fn stage(&self, name: &str, bytes: &[u8]) -> Result<PathBuf, PersistError> {
         let tmp = self.dir.join(format!(".{name}.tmp"));
-        let io = |p: &Path| {
-            let p = p.to_path_buf();
-            move |source| PersistError::Io { path: p, source }
-        };
-        let mut f = File::create(&tmp).map_err(io(&tmp))?;
-        f.write_all(bytes).map_err(io(&tmp))?;
-        f.sync_all().map_err(io(&tmp))?;
-        drop(f);
-        fs::rename(&tmp, &path).map_err(io(&path))?;
-        self.sync_dir()
+        let written = File::create(&tmp).and_then(|mut f| {
+            f.write_all(bytes)?;
+            f.sync_all()
+        });
+        match written {
+            Ok(()) => Ok(tmp),
+            Err(source) => {
+                let _ = fs::remove_file(&tmp);
+                Err(PersistError::Io { path: tmp, source })
+            }
+        }
     }
 
     fn sync_dir(&self) -> Result<(), PersistError> {
@@ -166,6 +346,34 @@ impl StateDir {
             .and_then(|d| d.sync_all())
             .map_err(|source| PersistError::Io { path: self.dir.clone(), source })
     }
+}
+
+/// A model to write: the calibration with its place in the version history.
+#[derive(Clone, Copy)]
+pub struct ModelWrite<'a> {
+    pub cal: &'a Calibration,
+    pub version: u64,
+    pub parent: u64,
+}
+
+/// The `version` a model file that was refused claims, if its JSON gets that far.
+fn claimed_version(text: &str) -> Option<u64> {
+    serde_json::from_str::<serde_json::Value>(text).ok()?.get("version")?.as_u64()
+}
+
+/// `YYYYMMDDTHHMMSSZ` of a UNIX time (UTC; civil-from-days, H. Hinnant's algorithm).
+fn utc_stamp(unix_s: u64) -> String {
+    let (days, rem) = ((unix_s / 86_400) as i64, unix_s % 86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1_460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}{month:02}{day:02}T{:02}{:02}{:02}Z", rem / 3600, rem / 60 % 60, rem % 60)
 }
 
 #[derive(Serialize, Deserialize)]
@@ -205,7 +413,7 @@ impl From<&Entry> for EntryJson {
     }
 }
 
-fn parse_buffer(text: &str) -> Result<(Vec<Entry>, u64), String> {
+fn parse_buffer(text: &str, shape: Option<&Shape>) -> Result<(Vec<Entry>, u64), String> {
     let doc: BufferJson = serde_json::from_str(text).map_err(|e| e.to_string())?;
     if doc.format != BUFFER_FORMAT || doc.format_version != 1 {
         return Err(format!("not an {BUFFER_FORMAT} version 1 file"));
@@ -224,11 +432,11 @@ fn parse_buffer(text: &str) -> Result<(Vec<Entry>, u64), String> {
             return Err(format!("entries[{i}]: non-finite value"));
         }
         let pixels = e.pixels.iter().map(|p| p.map(|[u, v]| Point2::new(u, v))).collect();
-        entries.push(Entry {
-            seq: e.seq,
-            time_ns: e.time_ns,
-            sample: Sample { tag, q: e.q, point: None, pixels },
-        });
+        let sample = Sample { tag, q: e.q, point: None, pixels };
+        if let Some(shape) = shape {
+            shape.check_sample(i, &sample)?;
+        }
+        entries.push(Entry { seq: e.seq, time_ns: e.time_ns, sample });
     }
     Ok((entries, doc.next_seq))
 }

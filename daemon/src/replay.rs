@@ -96,7 +96,7 @@ impl Player {
         to: u64,
         camera_off: Option<(u64, u64)>,
         mut on_tick: impl FnMut(&MockLoop, &[Event]),
-    ) -> Result<(), PersistError> {
+    ) {
         let cameras = s.cameras().len();
         self.seq.resize(cameras, 0);
         let mut q = vec![0.0; s.joints()];
@@ -123,10 +123,10 @@ impl Player {
                     }
                 }
             }
-            let mut events = l.tick(Duration::ZERO)?;
+            let mut events = l.tick(Duration::ZERO);
             if self.pace == Pace::Virtual && l.supervisor().estimating() {
-                l.supervisor_mut().wait_estimator(Duration::from_secs(120))?;
-                events.extend(l.tick(Duration::ZERO)?);
+                l.supervisor_mut().wait_estimator(Duration::from_secs(120));
+                events.extend(l.tick(Duration::ZERO));
             }
             if self.pace == Pace::Virtual {
                 l.wait_latency(Duration::from_secs(60));
@@ -135,6 +135,5 @@ impl Player {
             let n = l.supervisor().samples_total();
             self.events.extend(events.into_iter().map(|e| (n, e)));
         }
-        Ok(())
     }
 }

@@ -140,9 +140,9 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
 
     /// Reads what arrived (waiting up to `timeout` for encoder input), forms and handles
     /// samples, collects a finished estimation and publishes a newly active model. Returns
-    /// what happened. Only a failure to persist state is an error: the daemon must not run
-    /// on with models that are not on disk.
-    pub fn tick(&mut self, timeout: Duration) -> Result<Vec<Event>, PersistError> {
+    /// what happened. A failure to persist state is one of the events (and counted): the
+    /// supervisor changes no model unless it is on disk, so the daemon serves on.
+    pub fn tick(&mut self, timeout: Duration) -> Vec<Event> {
         self.readings.clear();
         self.encoders.poll(timeout, &mut self.readings);
         for r in &self.readings {
@@ -158,15 +158,15 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         }
         self.aligner.drain(&mut self.aligned);
         for a in self.aligned.drain(..) {
-            self.supervisor.on_sample(a)?;
+            self.supervisor.on_sample(a);
         }
-        self.supervisor.poll_estimator()?;
+        self.supervisor.poll_estimator();
         if let Some(l) = &mut self.latency {
             l.update(&mut self.aligner, self.supervisor.active());
         }
         let mut events = std::mem::take(&mut self.carried);
         events.extend(self.publish_events());
-        Ok(events)
+        events
     }
 
     /// The supervisor's new events, the active model published if one of them activated it.
@@ -183,7 +183,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
     /// more CPU in context switches than the work itself; the aligner waits for the encoder
     /// frames after each capture anyway (half the speed window, 10 ms by default), so a
     /// period well below that adds no latency that matters.
-    pub fn paced_tick(&mut self, period: Duration) -> Result<Vec<Event>, PersistError> {
+    pub fn paced_tick(&mut self, period: Duration) -> Vec<Event> {
         if let Some(last) = self.last_tick {
             if let Some(rest) = period.checked_sub(last.elapsed()) {
                 std::thread::sleep(rest);
@@ -300,7 +300,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
     /// Shutdown: waits up to `grace` for an estimation in flight, then persists the buffer.
     pub fn drain(&mut self, grace: Duration) -> Result<(), PersistError> {
         if self.supervisor.estimating() {
-            self.supervisor.wait_estimator(grace)?;
+            self.supervisor.wait_estimator(grace);
             self.publish_events();
         }
         self.supervisor.persist_buffer()

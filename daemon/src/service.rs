@@ -148,7 +148,7 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     let commands = CommandServer::new(&node)?;
     let mut l =
         DaemonLoop::new(supervisor, config.alignment, joints, sizes.len(), encoders, detections, model_pub);
-    l.publish_active();
+    // The resumed model is published by the first tick (its `Activated` event), once.
     let mut watchdog_us = 0;
     let watchdog = sd_notify::watchdog_enabled(false, &mut watchdog_us);
     notify(&[NotifyState::Ready, NotifyState::Status(&format!("{:?}", l.supervisor().state()))]);
@@ -156,7 +156,7 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     let mut last_status = Instant::now() - STATUS_EVERY;
     let mut last_sweep = Instant::now();
     while !stop.load(Ordering::Relaxed) {
-        let events = l.paced_tick(TICK)?;
+        let events = l.paced_tick(TICK);
         if events.iter().any(|e| matches!(e, Event::Activated { .. })) {
             server.set_predictor(predictor(l.supervisor()));
         }

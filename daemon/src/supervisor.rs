@@ -3,7 +3,11 @@
 //! against the active model (CUSUM on its uncertainty-normalised pixel χ²), adapts after a
 //! drift alarm on the samples since the change point, and promotes a candidate only through
 //! the held-out gate. Estimation runs on the [`Estimator`] thread; nothing here blocks on it.
-//! Every model is on disk before it is reported as published.
+//! Every model is on disk before it is reported as published, and the models in memory
+//! change only after the state directory did: a write that fails (a full disk, a read-only
+//! file system) is reported, counted in [`Faults`] and changes nothing, and the daemon goes
+//! on serving the models it has. An estimation job that fails or panics returns the
+//! lifecycle to where it was before the job.
 
 use std::collections::VecDeque;
 use std::time::Duration;
@@ -23,8 +27,9 @@ use crate::arcs::{ArcTagger, Needs, Pose};
 use crate::buffer::SampleBuffer;
 use crate::config::Config;
 use crate::estimator::{Estimator, Job, Outcome};
-use crate::persist::{PersistError, Refused, Slot, StateDir};
+use crate::persist::{ModelWrite, PersistError, Refused, Shape, Slot, StateDir};
 use crate::state::State;
+use crate::worker::Done;
 
 /// Monitored sample sequence numbers remembered to map a CUSUM change point back to a sample.
 const CHANGE_POINT_MEMORY: usize = 4096;
@@ -86,10 +91,29 @@ pub struct Versioned {
     pub fitted: Option<Fitted>,
 }
 
+impl Versioned {
+    fn write(&self) -> ModelWrite<'_> {
+        ModelWrite { cal: &self.calibration, version: self.version, parent: self.parent }
+    }
+}
+
 impl From<ModelFile> for Versioned {
     fn from(f: ModelFile) -> Self {
         Versioned { calibration: f.calibration, version: f.version, parent: f.parent_version, fitted: None }
     }
+}
+
+/// Faults the daemon survived since start (published in the status).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Faults {
+    /// State-directory writes that failed; the models in memory stayed those on disk.
+    pub persist_failures: u64,
+    /// Estimation jobs that ended in an error (panics included).
+    pub estimation_failures: u64,
+    /// Estimation jobs that panicked.
+    pub estimation_panics: u64,
+    /// Estimator threads started again after one died.
+    pub estimator_restarts: u64,
 }
 
 /// Something that happened, for the loop (publishing) and for tests and the demo.
@@ -117,6 +141,15 @@ pub enum Event {
         version: u64,
     },
     EstimationFailed {
+        reason: String,
+    },
+    /// An estimation job panicked (also reported as [`Event::EstimationFailed`]).
+    EstimationPanicked {
+        job: String,
+        message: String,
+    },
+    /// A write to the state directory failed; nothing in memory changed.
+    PersistFailed {
         reason: String,
     },
 }
@@ -165,6 +198,9 @@ pub struct Supervisor {
     calibrate_after: u64,
     /// What the job in flight is fitted on.
     job_fitted: Fitted,
+    /// What the job in flight is ([`Job::describe`]), for its failure's log line.
+    job_what: String,
+    faults: Faults,
     since_persist: usize,
     samples_total: u64,
     residuals: VecDeque<f64>,
@@ -180,11 +216,20 @@ impl Supervisor {
         cameras: Vec<Camera>,
         nominal: Option<ModelFile>,
     ) -> Result<Self, PersistError> {
-        let store = StateDir::open(&config.state_dir)?;
-        let loaded = store.load();
-        for r in &loaded.refused {
-            tracing::error!(path = %r.path.display(), reason = %r.reason, "refusing a corrupt state file; the other files are used and this one is left for inspection");
+        let shape = Shape {
+            joints: config.can.joints.len(),
+            images: cameras.iter().map(|c| (c.width, c.height)).collect(),
+        };
+        let store = StateDir::lock(&config.state_dir)?;
+        let mut loaded = store.load_checked(Some(&shape));
+        let now = unix_now();
+        for r in &mut loaded.refused {
+            let aside = store.set_aside(&r.path, now)?;
+            tracing::error!(path = %r.path.display(), moved_to = %aside.display(), reason = %r.reason, "refusing a state file; it is moved aside for inspection and the other files are used");
+            r.path = aside;
         }
+        // Versions only increase: a refused model's version is never given out again.
+        let refused_versions = loaded.refused.iter().filter_map(|r| r.version).max().unwrap_or(0);
         let estimator = Estimator::spawn(Options {
             cpa: CpaOptions {
                 still_tolerance: config.calibration.still_tolerance_rad,
@@ -226,6 +271,8 @@ impl Supervisor {
             training: Vec::new(),
             calibrate_after: 0,
             job_fitted: Fitted::default(),
+            job_what: String::new(),
+            faults: Faults::default(),
             since_persist: 0,
             samples_total: buffer.next_seq(),
             buffer,
@@ -233,26 +280,52 @@ impl Supervisor {
             refused: loaded.refused,
             events: Vec::new(),
         };
-        if s.active.is_none() {
-            if let Some(n) = nominal {
-                let n = Versioned::from(n);
-                s.store.write_model(Slot::Active, &n.calibration, n.version, n.parent)?;
-                s.active = Some(n);
-            }
-        }
         s.last_version = [&s.active, &s.previous, &s.candidate]
             .iter()
             .filter_map(|m| m.as_ref())
             .map(|m| m.version)
             .max()
-            .unwrap_or(0);
-        if s.candidate.is_some() && !config.promotion.require_approval {
-            s.candidate = None;
-            s.store.remove(Slot::Candidate)?;
+            .unwrap_or(0)
+            .max(refused_versions);
+        if s.active.is_none() {
+            if let Some(n) = nominal {
+                let mut n = Versioned::from(n);
+                if n.version <= s.last_version && s.last_version > 0 {
+                    tracing::warn!(
+                        nominal = n.version,
+                        version = s.last_version + 1,
+                        "the nominal model's version was given out before; it starts as a new version"
+                    );
+                    n.version = s.last_version + 1;
+                }
+                s.last_version = s.last_version.max(n.version);
+                // The nominal model is the configuration's: it is used even when it cannot
+                // be written (it is read again at the next start).
+                if let Err(e) = s.store.write_model(Slot::Active, &n.calibration, n.version, n.parent) {
+                    s.persist_failed("the nominal model as active.json", &e);
+                }
+                s.active = Some(n);
+            }
+        }
+        if let Some(c) = s.candidate.clone().filter(|_| !config.promotion.require_approval) {
+            // Held for approval before `require_approval` was turned off: it passed the gate,
+            // so it is promoted now if it was adapted from the active model, else set aside.
+            if s.active.as_ref().is_some_and(|a| a.version == c.parent) {
+                let why = "held for approval, and promotion.require_approval is now off";
+                if let Err(e) = s.promote(c, why) {
+                    s.persist_failed("promoting the held candidate", &e);
+                }
+            } else {
+                let aside = s.store.set_aside(&s.store.path(Slot::Candidate), now)?;
+                tracing::warn!(version = c.version, parent = c.parent, moved_to = %aside.display(), "a held candidate was not adapted from the active model and require_approval is off: moved aside");
+                s.candidate = None;
+            }
         }
         if let Some(a) = &s.active {
             let version = a.version;
-            s.events.push(Event::Activated { version });
+            if s.state != State::Promoted {
+                s.events.push(Event::Activated { version });
+            }
             let (to, why) = if s.candidate.is_some() {
                 (State::Adapting, format!("resumed model {version}; a candidate waits for approval"))
             } else {
@@ -356,13 +429,18 @@ impl Supervisor {
         std::mem::take(&mut self.events)
     }
 
+    /// Faults survived since start.
+    pub fn faults(&self) -> Faults {
+        Faults { estimator_restarts: self.estimator.restarts(), ..self.faults }
+    }
+
     /// Whether an estimation job is in flight.
     pub fn estimating(&self) -> bool {
         self.estimator.busy()
     }
 
     /// Takes one aligned sample.
-    pub fn on_sample(&mut self, a: Aligned) -> Result<(), PersistError> {
+    pub fn on_sample(&mut self, a: Aligned) {
         let tag = if self.active.is_none() { self.tagger.tag(&a.q) } else { Tag::Random };
         let sample = Sample { tag, q: a.q, point: None, pixels: a.pixels };
         let seq = self.buffer.push(a.time_ns, sample.clone());
@@ -383,25 +461,24 @@ impl Supervisor {
         }
         self.since_persist += 1;
         if self.since_persist >= self.config.buffer.persist_every {
-            self.persist_buffer()?;
+            if let Err(e) = self.persist_buffer() {
+                self.persist_failed("the sample buffer", &e);
+            }
         }
-        Ok(())
     }
 
     /// Handles a finished estimation, if any; never blocks.
-    pub fn poll_estimator(&mut self) -> Result<(), PersistError> {
-        match self.estimator.try_result() {
-            Some(o) => self.finish(o),
-            None => Ok(()),
+    pub fn poll_estimator(&mut self) {
+        if let Some(done) = self.estimator.try_result() {
+            self.finish(done);
         }
     }
 
     /// Waits up to `timeout` for the estimation in flight and handles it (replay tests, which
     /// model an estimator faster than the sample rate; shutdown drain).
-    pub fn wait_estimator(&mut self, timeout: Duration) -> Result<(), PersistError> {
-        match self.estimator.wait_result(timeout) {
-            Some(o) => self.finish(o),
-            None => Ok(()),
+    pub fn wait_estimator(&mut self, timeout: Duration) {
+        if let Some(done) = self.estimator.wait_result(timeout) {
+            self.finish(done);
         }
     }
 
@@ -413,40 +490,50 @@ impl Supervisor {
 
     /// Promotes the candidate held for approval; returns its version. `expected` (0: any) is
     /// the candidate version the operator approves.
+    /// The promoted model's version is the candidate's, or a new one when a rollback gave
+    /// out a newer version meanwhile (versions only increase). Nothing changes unless the
+    /// state directory did.
     pub fn approve(&mut self, expected: u64) -> Result<u64, CommandError> {
-        let found = self.candidate.as_ref().ok_or(CommandError::NoCandidate)?.version;
-        if expected != 0 && expected != found {
-            return Err(CommandError::VersionMismatch { expected, found, what: "candidate" });
+        let c = self.candidate.as_ref().ok_or(CommandError::NoCandidate)?;
+        if expected != 0 && expected != c.version {
+            return Err(CommandError::VersionMismatch { expected, found: c.version, what: "candidate" });
         }
-        let c = self.candidate.take().expect("checked above");
-        self.promote(c, "approved by the operator")?;
-        Ok(found)
+        let c = c.clone();
+        self.promote(c, "approved by the operator").map_err(|e| {
+            self.persist_failed("the approved candidate", &e);
+            e.into()
+        })
     }
 
     /// Makes the previous model active again, as a new version; returns it. `expected` (0:
     /// any) is the active version the operator means to leave.
+    /// Nothing changes unless the state directory did.
     pub fn rollback(&mut self, expected: u64) -> Result<u64, CommandError> {
-        if self.previous.is_none() {
-            return Err(CommandError::NoPrevious);
-        }
+        let back = self.previous.as_ref().ok_or(CommandError::NoPrevious)?;
         let found = self.active.as_ref().map_or(0, |a| a.version);
         if expected != 0 && expected != found {
             return Err(CommandError::VersionMismatch { expected, found, what: "active model" });
         }
-        let back = self.previous.take().expect("checked above");
-        self.last_version += 1;
-        let restored = Versioned { version: self.last_version, parent: back.version, ..back.clone() };
-        let old = self.active.take().expect("a previous model implies an active one");
-        self.store.write_model(Slot::Previous, &old.calibration, old.version, old.parent)?;
-        self.store.write_model(Slot::Active, &restored.calibration, restored.version, restored.parent)?;
-        let version = restored.version;
-        self.previous = Some(old);
+        let version = self.last_version + 1;
+        let restored = Versioned { version, parent: back.version, ..back.clone() };
+        let mut changes: Vec<(Slot, Option<ModelWrite>)> = Vec::new();
+        if let Some(old) = &self.active {
+            changes.push((Slot::Previous, Some(old.write())));
+        }
+        changes.push((Slot::Active, Some(restored.write())));
+        if let Err(e) = self.store.commit(&changes) {
+            self.persist_failed("rollback", &e);
+            return Err(e.into());
+        }
+        let back_version = back.version;
+        self.last_version = version;
+        self.previous = self.active.take();
         self.active = Some(restored);
         self.events.push(Event::Activated { version });
         self.restart_monitoring();
         self.transition(
             State::Monitoring,
-            format!("rolled back: model {version} restores model {}", back.version),
+            format!("rolled back: model {version} restores model {back_version}"),
         );
         Ok(version)
     }
@@ -467,8 +554,9 @@ impl Supervisor {
         self.job_fitted = Fitted::of(self.buffer.entries());
         tracing::info!(samples = samples.len(), "calibrating from scratch");
         let job = Job::Calibrate { samples, joints: self.joints, cameras: self.cameras.clone() };
+        self.job_what = job.describe();
         if self.estimator.submit(job).is_err() {
-            tracing::error!("estimator thread is gone");
+            tracing::error!("estimator thread is gone and cannot be started again");
         }
     }
 
@@ -548,26 +636,36 @@ impl Supervisor {
             samples,
         };
         let n = train.len();
+        self.job_what = job.describe();
         if self.estimator.submit(job).is_err() {
-            tracing::error!("estimator thread is gone");
+            tracing::error!("estimator thread is gone and cannot be started again");
             return;
         }
         self.transition(State::Adapting, format!("adapting on {n} samples since the change point"));
     }
 
-    fn finish(&mut self, outcome: Outcome) -> Result<(), PersistError> {
-        let Outcome { result, seconds } = outcome;
+    fn finish(&mut self, done: Done<Outcome>) {
+        let job = std::mem::take(&mut self.job_what);
+        let Outcome { result, seconds } = match done {
+            Ok(outcome) => outcome,
+            Err(p) => {
+                self.faults.estimation_panics += 1;
+                tracing::error!(job = %job, state = ?self.state, error = %p, "estimation job panicked");
+                self.events.push(Event::EstimationPanicked { job: job.clone(), message: p.0.clone() });
+                self.estimation_failed(format!("{job}: {p}"));
+                return;
+            }
+        };
         match (self.state, result) {
             (State::Collecting, Ok(cal)) => {
-                self.last_version += 1;
-                let m = Versioned {
-                    calibration: cal,
-                    version: self.last_version,
-                    parent: 0,
-                    fitted: Some(self.job_fitted),
-                };
-                self.store.write_model(Slot::Active, &m.calibration, m.version, 0)?;
-                let version = m.version;
+                let version = self.last_version + 1;
+                if let Err(e) = self.store.write_model(Slot::Active, &cal, version, 0) {
+                    self.persist_failed("the first calibration", &e);
+                    self.calibrate_after = self.buffer.next_seq() + CALIBRATION_RETRY_SAMPLES;
+                    return;
+                }
+                self.last_version = version;
+                let m = Versioned { calibration: cal, version, parent: 0, fitted: Some(self.job_fitted) };
                 self.active = Some(m);
                 self.events.push(Event::Activated { version });
                 self.restart_monitoring();
@@ -576,28 +674,41 @@ impl Supervisor {
                     format!("first calibration, model {version} ({seconds:.2} s)"),
                 );
             }
-            (State::Adapting, Ok(cal)) => self.gate(cal, seconds)?,
+            (State::Adapting, Ok(cal)) => self.gate(cal, seconds),
             (state, Err(e)) => {
-                let reason = e.to_string();
-                tracing::warn!(?state, %reason, "estimation failed");
-                self.events.push(Event::EstimationFailed { reason: reason.clone() });
-                if state == State::Adapting {
-                    self.reject(format!("adaptation failed: {reason}"));
-                } else {
-                    self.calibrate_after = self.buffer.next_seq() + CALIBRATION_RETRY_SAMPLES;
-                }
+                tracing::warn!(?state, job = %job, reason = %e, "estimation failed");
+                self.estimation_failed(e.to_string());
             }
             (state, Ok(_)) => {
                 tracing::warn!(?state, "estimation result arrived in an unexpected state; dropped")
             }
         }
-        Ok(())
+    }
+
+    /// A job ended without a model: back to where the lifecycle was before it (collecting,
+    /// to retry later; drift, to try another candidate).
+    fn estimation_failed(&mut self, reason: String) {
+        self.faults.estimation_failures += 1;
+        self.events.push(Event::EstimationFailed { reason: reason.clone() });
+        if self.state == State::Adapting {
+            self.reject(format!("adaptation failed: {reason}"));
+        } else {
+            self.calibrate_after = self.buffer.next_seq() + CALIBRATION_RETRY_SAMPLES;
+        }
+    }
+
+    /// A state-directory write failed: reported, counted; the caller changes nothing.
+    fn persist_failed(&mut self, what: &str, e: &PersistError) {
+        self.faults.persist_failures += 1;
+        let reason = format!("writing {what}: {e}");
+        tracing::error!(%reason, "state directory write failed; the models in memory are those on disk");
+        self.events.push(Event::PersistFailed { reason });
     }
 
     /// The promotion gate: the candidate must predict the held-out recent samples better than
     /// the active model, and about as well as it fits its own training samples (median
     /// pixel errors, see [`median_pixel_error`]).
-    fn gate(&mut self, cal: Calibration, seconds: f64) -> Result<(), PersistError> {
+    fn gate(&mut self, cal: Calibration, seconds: f64) {
         let active = self.active.as_ref().expect("adapting implies an active model");
         let cand = median_pixel_error(&cal.model, &self.holdout);
         let act = median_pixel_error(&active.calibration.model, &self.holdout);
@@ -608,13 +719,13 @@ impl Supervisor {
             self.reject(format!(
                 "candidate predicts the held-out samples no better: median {cand:.2} px vs active {act:.2} px"
             ));
-            return Ok(());
+            return;
         }
         if !(train.is_finite() && cand <= ratio * train.max(sigma)) {
             self.reject(format!(
                 "candidate is inconsistent: held-out median {cand:.2} px vs training {train:.2} px"
             ));
-            return Ok(());
+            return;
         }
         // Trained across the change (an early change point), a candidate fits neither robot
         // and its training error is as poor as its held-out one: it must also be about as
@@ -624,12 +735,11 @@ impl Supervisor {
             self.reject(format!(
                 "candidate does not regain the accuracy before the change: held-out median {cand:.2} px vs {before:.2} px before"
             ));
-            return Ok(());
+            return;
         }
-        self.last_version += 1;
         let parent = active.version;
-        let c =
-            Versioned { calibration: cal, version: self.last_version, parent, fitted: Some(self.job_fitted) };
+        let version = self.last_version + 1;
+        let c = Versioned { calibration: cal, version, parent, fitted: Some(self.job_fitted) };
         let mut held: Vec<&str> = Vec::new();
         for p in c.calibration.stages.iter().flat_map(|s| &s.held) {
             if !held.contains(&p.as_str()) {
@@ -644,13 +754,21 @@ impl Supervisor {
             );
         }
         if self.config.promotion.require_approval {
-            self.store.write_model(Slot::Candidate, &c.calibration, c.version, parent)?;
+            if let Err(e) = self.store.write_model(Slot::Candidate, &c.calibration, c.version, parent) {
+                self.persist_failed("the candidate", &e);
+                self.reject(format!("the candidate could not be written: {e}"));
+                return;
+            }
+            self.last_version = version;
             self.events.push(Event::CandidateHeld { version: c.version });
             tracing::info!(version = c.version, %why, "candidate waits for approval");
             self.candidate = Some(c);
-            return Ok(());
+            return;
         }
-        self.promote(c, &why)
+        if let Err(e) = self.promote(c, &why) {
+            self.persist_failed("the promoted candidate", &e);
+            self.reject(format!("the candidate could not be written: {e}"));
+        }
     }
 
     fn reject(&mut self, reason: String) {
@@ -668,15 +786,24 @@ impl Supervisor {
         }
     }
 
-    fn promote(&mut self, c: Versioned, why: &str) -> Result<(), PersistError> {
-        // Order matters for a crash in between: previous first (then both hold the old
-        // model), active next, the candidate file last.
-        let old = self.active.take().expect("promotion implies an active model");
-        self.store.write_model(Slot::Previous, &old.calibration, old.version, old.parent)?;
-        self.store.write_model(Slot::Active, &c.calibration, c.version, c.parent)?;
-        self.store.remove(Slot::Candidate)?;
+    /// Makes `c` active (the active model becoming the previous one); returns its version,
+    /// a new one if `c`'s was overtaken (see [`Supervisor::approve`]). Nothing changes
+    /// unless the state directory did.
+    fn promote(&mut self, mut c: Versioned, why: &str) -> Result<u64, PersistError> {
+        if c.version < self.last_version {
+            c.version = self.last_version + 1;
+        }
+        let old = self.active.as_ref().expect("promotion implies an active model");
+        // Order matters for a crash between the renames: previous first (then both hold the
+        // old model), active next, the candidate file last.
+        self.store.commit(&[
+            (Slot::Previous, Some(old.write())),
+            (Slot::Active, Some(c.write())),
+            (Slot::Candidate, None),
+        ])?;
         let version = c.version;
-        self.previous = Some(old);
+        self.last_version = self.last_version.max(version);
+        self.previous = self.active.take();
         self.active = Some(c);
         self.candidate = None;
         // Samples before the change describe a robot that no longer exists; what they
@@ -685,7 +812,7 @@ impl Supervisor {
         self.events.push(Event::Activated { version });
         self.restart_monitoring();
         self.transition(State::Promoted, format!("model {version} promoted: {why}"));
-        Ok(())
+        Ok(version)
     }
 
     fn restart_monitoring(&mut self) {
@@ -696,6 +823,10 @@ impl Supervisor {
         self.holdout.clear();
         self.training.clear();
     }
+}
+
+fn unix_now() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
 }
 
 /// Median pixel error of `model` over `samples` (NaN when nothing is visible). The gate's

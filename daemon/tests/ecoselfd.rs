@@ -128,3 +128,75 @@ fn serves_model_status_and_predictions_then_drains_on_sigterm() {
     assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// Starts `ecoselfd` on `config` and waits for its first status on `ipc`.
+fn start_and_wait(config: &Path, ipc: &drivers::ipc::IpcConfig) -> std::process::Child {
+    let child = ecoselfd().arg("--config").arg(config).stderr(Stdio::piped()).spawn().unwrap();
+    let node = IpcNode::new(ipc, "ecoselfd-test").unwrap();
+    let status = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while status.latest().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "no status within 20 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
+}
+
+/// Sends `signal` and returns the exit status and the log.
+fn stop_with(mut child: std::process::Child, signal: libc::c_int) -> (std::process::ExitStatus, String) {
+    // SAFETY: plain kill(2) on our own child.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
+    let code = child.wait().unwrap();
+    let mut log = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
+    (code, log)
+}
+
+#[test]
+fn sighup_and_sigquit_drain_and_persist_like_sigterm() {
+    for (name, signal) in [("hup", libc::SIGHUP), ("quit", libc::SIGQUIT)] {
+        let d = dir(name);
+        let ipc = isolated_ipc(name);
+        let config = write_config(&d, &ipc, "");
+        let child = start_and_wait(&config, &ipc);
+        let (code, log) = stop_with(child, signal);
+        assert!(code.success(), "{name}: {code:?} {log}");
+        assert!(log.contains("draining"), "{name}: {log}");
+        assert!(d.join("state/buffer.json").exists(), "{name}: the buffer was persisted");
+        assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+}
+
+#[test]
+fn a_second_ecoselfd_on_the_state_dir_refuses_clearly_and_touches_nothing() {
+    let d = dir("second");
+    let (ipc, other) = (isolated_ipc("second-a"), isolated_ipc("second-b"));
+    let config = write_config(&d, &ipc, "");
+    let first = start_and_wait(&config, &ipc);
+    let snapshot = || {
+        let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(d.join("state"))
+            .unwrap()
+            .map(|e| e.unwrap())
+            .map(|e| (e.file_name().to_string_lossy().into_owned(), std::fs::read(e.path()).unwrap()))
+            .collect();
+        files.sort();
+        files
+    };
+    let before = snapshot();
+    // The same state directory under another iceoryx2 placement, with require_approval
+    // off and a nominal model: nothing stops it but the lock.
+    let second_config = d.join("second.toml");
+    let text = std::fs::read_to_string(&config).unwrap().replace(&ipc.prefix, &other.prefix);
+    std::fs::write(&second_config, text).unwrap();
+    let out = ecoselfd().arg("--config").arg(&second_config).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("state directory is in use by another process"), "{stderr}");
+    assert_eq!(snapshot(), before, "the second daemon changed the state directory");
+    let (code, log) = stop_with(first, libc::SIGTERM);
+    assert!(code.success(), "{log}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    assert_eq!(discard_isolated(&other), Vec::<String>::new());
+    std::fs::remove_dir_all(&d).unwrap();
+}

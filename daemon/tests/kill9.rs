@@ -40,8 +40,7 @@ fn child(dir: &str) {
                 println!("ACTIVE {version}");
             }
         }
-    })
-    .unwrap();
+    });
     println!("END");
 }
 

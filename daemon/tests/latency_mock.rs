@@ -57,10 +57,10 @@ fn run(tag: &str, estimate_latency: bool) -> Run {
         }
     };
     let mid = (START_NS + scenario.end_ns()) / 2;
-    p.play(&mut l, &scenario, START_NS, mid, None, &mut collect).unwrap();
+    p.play(&mut l, &scenario, START_NS, mid, None, &mut collect);
     let latency_at_mid_ns = l.camera_latency_ns();
     println!("{tag}: at mid {latency_at_mid_ns} ns, {:?}", l.latency_estimate());
-    p.play(&mut l, &scenario, mid, scenario.end_ns(), None, &mut collect).unwrap();
+    p.play(&mut l, &scenario, mid, scenario.end_ns(), None, &mut collect);
     assert!(l.supervisor().active().is_some(), "calibrated");
     let st = l.status(0);
     assert_eq!(st.camera_latency_ns, l.camera_latency_ns(), "published");
@@ -152,7 +152,7 @@ fn an_arm_too_slow_for_the_latency_to_show_leaves_it_as_configured() {
     let config = config_in(&dir, extra);
     let mut l = mock_loop(&config, rig.cameras.clone()).unwrap();
     let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
-    p.play(&mut l, &scenario, START_NS, scenario.end_ns(), None, |_, _| {}).unwrap();
+    p.play(&mut l, &scenario, START_NS, scenario.end_ns(), None, |_, _| {});
     let t = l.latency().expect("estimation configured");
     let (why, refusals) = t.refused();
     println!("refused {refusals}×: {why:?}; {:?}", l.align_counters());

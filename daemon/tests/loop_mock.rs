@@ -23,7 +23,7 @@ fn calibrates_detects_a_grip_and_adapts_through_the_driver_mocks_counting_bad_in
 
     // Calibration phase, with a flood of malformed detections and CAN frames in the middle.
     let mid = scenario.arrival_ns(60);
-    p.play(&mut l, &scenario, START_NS, mid, None, |_, _| {}).unwrap();
+    p.play(&mut l, &scenario, START_NS, mid, None, |_, _| {});
     for i in 0..1000u64 {
         let mut bad = CameraDetections::new((i % 3) as u32 * 5, 1, mid);
         bad.push(Marker::new(0, f64::NAN, 1.0));
@@ -34,7 +34,7 @@ fn calibrates_detects_a_grip_and_adapts_through_the_driver_mocks_counting_bad_in
         l.encoders_mut().push(RawFrame::new(0x020 | 0x009, &[1, 2], mid));
     }
     let before = l.supervisor().samples_total();
-    p.play(&mut l, &scenario, mid, scenario.arrival_ns(grip) - 1, None, |_, _| {}).unwrap();
+    p.play(&mut l, &scenario, mid, scenario.arrival_ns(grip) - 1, None, |_, _| {});
     let c = l.input_counters();
     assert_eq!(c.det_malformed + c.det_non_finite + c.det_unknown_camera, 1000, "{c:?}");
     assert_eq!(c.can_malformed, 1000, "{c:?}");
@@ -48,8 +48,7 @@ fn calibrates_detects_a_grip_and_adapts_through_the_driver_mocks_counting_bad_in
     // The grip, with a camera outage of 1 s a little later.
     let grip_sample = l.supervisor().samples_total();
     let outage = (scenario.arrival_ns(grip + 20), scenario.arrival_ns(grip + 20) + 1000 * MS);
-    p.play(&mut l, &scenario, scenario.arrival_ns(grip) - 1, scenario.end_ns(), Some(outage), |_, _| {})
-        .unwrap();
+    p.play(&mut l, &scenario, scenario.arrival_ns(grip) - 1, scenario.end_ns(), Some(outage), |_, _| {});
     let alarm = p.events.iter().find(|(_, e)| matches!(e, Event::Alarm { .. })).expect("drift detected").0;
     let promoted =
         p.events.iter().find(|(_, e)| matches!(e, Event::Activated { version: 2 })).expect("adapted").0;

@@ -62,9 +62,9 @@ impl Replay {
 
     fn feed(&mut self, s: &Sample) {
         let time_ns = 1_000_000_000 + self.fed.len() as u64 * SAMPLE_PERIOD_NS;
-        self.sup.on_sample(Aligned { time_ns, q: s.q.clone(), pixels: s.pixels.clone() }).unwrap();
+        self.sup.on_sample(Aligned { time_ns, q: s.q.clone(), pixels: s.pixels.clone() });
         if self.sup.estimating() {
-            self.sup.wait_estimator(Duration::from_secs(120)).unwrap();
+            self.sup.wait_estimator(Duration::from_secs(120));
         }
         self.fed.push(s.clone());
         let at = self.fed.len();
