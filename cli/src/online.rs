@@ -113,6 +113,10 @@ pub fn status(a: StatusArgs) -> Result<()> {
         "detections: {} accepted, {} malformed, {} non-finite, {} out of image, {} unknown camera, {} time backwards, {} time future",
         i.det_accepted, i.det_malformed, i.det_non_finite, i.det_out_of_image, i.det_unknown_camera, i.det_time_backwards, i.det_time_future
     );
+    println!(
+        "faults: {} state-directory writes failed, {} estimations failed ({} panicked), {} estimator restarts",
+        s.persist_failures, s.estimation_failures, s.estimation_panics, s.estimator_restarts
+    );
     if s.active_model_version == 0 {
         print_needs(&a.at.wait("calibration needs", || Ok(needs.latest()?))?);
     }

@@ -109,6 +109,10 @@ fn status_model_predict_approve_and_rollback_talk_to_the_running_daemon() {
     let (ok, text) = d.cli(&["status"]);
     assert!(ok && text.contains("state adapting  model 2  previous 1  candidate 3"), "{text}");
     assert!(text.contains("ecoself approve --version 3") && !text.contains("needs:"), "{text}");
+    assert!(
+        text.contains("faults: 0 state-directory writes failed, 0 estimations failed (0 panicked), 0 estimator restarts"),
+        "{text}"
+    );
     let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
     assert!(ok && text.contains(&predicted(&v2, 2, &q)), "{text}");
 

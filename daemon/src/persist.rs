@@ -1,6 +1,6 @@
 //! The state directory: `active.json`, `previous.json`, `candidate.json` (model files as
 //! `docs/formats.md` defines them) and `buffer.json`, guarded by an exclusive `flock` on
-//! `lock` that the daemon takes before it reads or writes anything there
+//! the directory that the daemon takes before it reads or writes anything there
 //! ([`StateDir::lock`]), so a second daemon on the same directory refuses and touches
 //! nothing. Every file is written to a temporary name, fsynced, renamed over the old one and
 //! the directory fsynced, so a crash at any moment leaves either the old or the new file,
@@ -45,15 +45,13 @@ impl Slot {
 
 const BUFFER_FILE: &str = "buffer.json";
 const BUFFER_FORMAT: &str = "ecoself-buffer";
-/// The lock file (`flock`, exclusive, held for the daemon's life).
-pub const LOCK_FILE: &str = "lock";
 
 /// A persistence failure, naming the file.
 #[derive(Debug, thiserror::Error)]
 pub enum PersistError {
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
-    #[error("{path}: the state directory is in use by another process (it holds the lock); refusing to start, nothing was read or written")]
+    #[error("{path}: the state directory is in use by another process (it holds the flock); refusing to start, nothing was read or written")]
     Locked { path: PathBuf },
 }
 
@@ -153,15 +151,11 @@ impl StateDir {
     /// is read or written; [`PersistError::Locked`] when another process holds it.
     pub fn lock(dir: &Path) -> Result<Self, PersistError> {
         let s = Self::open(dir)?;
-        let path = dir.join(LOCK_FILE);
-        // Opened for reading: a descriptor open for writing would keep the file system from
-        // being remounted read-only under a running daemon.
-        let file = File::open(&path)
-            .or_else(|e| match e.kind() {
-                std::io::ErrorKind::NotFound => File::create(&path).and_then(|_| File::open(&path)),
-                _ => Err(e),
-            })
-            .map_err(|source| PersistError::Io { path: path.clone(), source })?;
+        // The directory itself is locked, not a lock file in it: nothing has to be created,
+        // so a read-only state directory is locked too (and served from), and the read-only
+        // descriptor does not keep the file system from being remounted read-only.
+        let path = dir.to_path_buf();
+        let file = File::open(&path).map_err(|source| PersistError::Io { path: path.clone(), source })?;
         // SAFETY: flock on a descriptor this function owns.
         if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
             let source = std::io::Error::last_os_error();

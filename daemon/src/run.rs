@@ -224,6 +224,9 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             (alarms.count, alarms.last_seq, alarms.last_delay);
         st.camera_latency_ns = self.aligner.latency_ns();
         st.camera_latency_sigma_ns = self.latency_estimate().map_or(f64::NAN, |e| e.sigma_ns);
+        let f = s.faults();
+        (st.persist_failures, st.estimation_failures, st.estimation_panics, st.estimator_restarts) =
+            (f.persist_failures, f.estimation_failures, f.estimation_panics, f.estimator_restarts);
         st
     }
 

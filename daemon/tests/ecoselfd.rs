@@ -3,6 +3,8 @@
 //! process's ports, and SIGTERM drains, persists and leaves no shared memory behind. The CAN
 //! interface does not exist on the host; the driver keeps retrying and the daemon runs on.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -199,4 +201,40 @@ fn a_second_ecoselfd_on_the_state_dir_refuses_clearly_and_touches_nothing() {
     assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
     assert_eq!(discard_isolated(&other), Vec::<String>::new());
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_read_only_state_dir_is_reported_in_the_status_and_the_daemon_serves_on() {
+    let fs = common::Tmpfs::mount("ro-daemon", "4m");
+    let d = fs.path.clone();
+    let ipc = isolated_ipc("ro");
+    let config = write_config(&d, &ipc, "");
+    std::fs::create_dir_all(d.join("state")).unwrap();
+    fs.read_only(true);
+    let child = start_and_wait(&config, &ipc);
+    let node = IpcNode::new(&ipc, "ecoselfd-test").unwrap();
+    let status = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let st = loop {
+        match status.latest().unwrap() {
+            Some(st) => break st,
+            None if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+            None => panic!("no status within 20 s"),
+        }
+    };
+    assert_eq!(st.state, DaemonState::Monitoring as u32, "it serves the nominal model");
+    assert_eq!(st.active_model_version, 4);
+    assert_eq!(st.persist_failures, 1, "writing the nominal model as active.json failed and is counted");
+    let client = PredictionClient::new(&node).unwrap();
+    let q = [0.1, -0.2, 0.3, 0.4];
+    let reply =
+        client.request(&PredictionRequest::new(1, &q), Duration::from_secs(5)).unwrap().expect("a reply");
+    assert_eq!(reply.status, PredictionStatus::Ok as u32);
+    drop((status, client, node));
+    // The buffer cannot be persisted at the end: a failure exit that names the file.
+    let (code, log) = stop_with(child, libc::SIGTERM);
+    assert_eq!(code.code(), Some(1), "{log}");
+    assert!(log.contains("buffer.json") && log.contains("Read-only file system"), "{log}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    fs.read_only(false);
 }

@@ -211,6 +211,7 @@ fn commands_survive(tag: &str, fault: impl Fn(&Tmpfs, bool)) {
     assert!(l.supervisor_mut().persist_buffer().is_err(), "the buffer write fails too");
     assert_eq!(dir_snapshot(&dir), before, "no temporary file is left behind");
     assert_eq!(l.supervisor().faults().persist_failures, 2);
+    assert_eq!(l.status(0).persist_failures, 2, "published in the status");
     let events = l.tick(std::time::Duration::ZERO);
     assert_eq!(events.iter().filter(|e| matches!(e, Event::PersistFailed { .. })).count(), 2, "{events:?}");
     fault(&fs, false);

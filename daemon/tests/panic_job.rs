@@ -46,5 +46,7 @@ fn a_panicking_estimation_job_is_caught_counted_and_the_lifecycle_goes_on() {
     assert_eq!(state_after_panic, [State::Drift], "back to drift after the panic");
     assert!(l.supervisor().active().unwrap().version >= 2, "adapted on the next try");
     assert_eq!(l.supervisor().faults().estimation_panics, 2);
+    let st = l.status(0);
+    assert_eq!((st.estimation_panics, st.estimation_failures), (2, 2), "published in the status");
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -23,7 +23,7 @@
 
 #include <stdint.h>
 
-#define ECOSELF_FORMAT_VERSION 2u
+#define ECOSELF_FORMAT_VERSION 3u
 #define ECOSELF_MAX_JOINTS 16
 #define ECOSELF_MAX_CAMERAS 4
 #define ECOSELF_MAX_MARKERS 64
@@ -232,6 +232,10 @@ typedef struct ecoself_daemon_status {
     uint64_t last_alarm_delay_samples;
     int64_t camera_latency_ns;
     double camera_latency_sigma_ns; /* NaN when configured, not estimated */
+    uint64_t persist_failures;      /* state-directory writes that failed (nothing changed) */
+    uint64_t estimation_failures;   /* estimation jobs without a model, panics included */
+    uint64_t estimation_panics;     /* estimation jobs that panicked (caught) */
+    uint64_t estimator_restarts;    /* estimator threads started again after one died */
 } ecoself_daemon_status;
 
 /* type name "ecoself::CommandRequest" */

@@ -7,7 +7,7 @@ except ModelSnapshot.created_realtime_ns. Unknown floats are NaN.
 
 import ctypes
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 MAX_JOINTS = 16
 MAX_CAMERAS = 4
 MAX_MARKERS = 64
@@ -183,6 +183,10 @@ class DaemonStatus(_Payload):
         ("last_alarm_delay_samples", u64),
         ("camera_latency_ns", i64),
         ("camera_latency_sigma_ns", f64),
+        ("persist_failures", u64),
+        ("estimation_failures", u64),
+        ("estimation_panics", u64),
+        ("estimator_restarts", u64),
     ]
 
 

@@ -114,6 +114,15 @@ pub struct DaemonStatus {
     pub camera_latency_ns: i64,
     /// Standard deviation of an estimated latency (ns); NaN when it is configured.
     pub camera_latency_sigma_ns: f64,
+    /// Faults survived since start (`docs/reliability.md`): writes to the state directory
+    /// that failed (nothing changed; the daemon serves on with the models on disk).
+    pub persist_failures: u64,
+    /// Estimation jobs that ended without a model, panics included.
+    pub estimation_failures: u64,
+    /// Estimation jobs that panicked (caught; the lifecycle went back to where it was).
+    pub estimation_panics: u64,
+    /// Estimator threads started again after one died.
+    pub estimator_restarts: u64,
 }
 
 impl DaemonStatus {
@@ -135,6 +144,10 @@ impl DaemonStatus {
             last_alarm_delay_samples: 0,
             camera_latency_ns: 0,
             camera_latency_sigma_ns: f64::NAN,
+            persist_failures: 0,
+            estimation_failures: 0,
+            estimation_panics: 0,
+            estimator_restarts: 0,
         }
     }
 }

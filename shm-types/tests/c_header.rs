@@ -131,7 +131,11 @@ fn layouts() -> Vec<Layout> {
                 last_alarm_seq,
                 last_alarm_delay_samples,
                 camera_latency_ns,
-                camera_latency_sigma_ns
+                camera_latency_sigma_ns,
+                persist_failures,
+                estimation_failures,
+                estimation_panics,
+                estimator_restarts
             ]
         ),
         layout!(
