@@ -1,5 +1,6 @@
 //! The subcommands.
 
+use crate::stdout::{out, outln};
 use crate::{files, report};
 use anyhow::{bail, Context, Result};
 use calib::formats::{json, samples_csv};
@@ -120,9 +121,9 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     eprintln!("calibrating {} joints from {} samples…", file.joints, file.samples.len());
     let cal = pipeline::calibrate(&file.samples, file.joints, cameras.as_deref(), &opts)
         .map_err(|e| explain(e, &a.samples, &file.lines))?;
-    print!("{}", report::render(&cal));
-    files::write_atomic(&a.out, &json::write_model(&cal, 0, 0))?;
+    files::write_model(&a.out, &json::write_model(&cal, 0, 0))?;
     eprintln!("wrote {}", a.out.display());
+    out!("{}", report::render(&cal));
     Ok(())
 }
 
@@ -223,9 +224,9 @@ pub fn evaluate(a: EvaluateArgs) -> Result<()> {
     }
     let line = |name: &str, unit: &str, v: &[f64]| match summary(v) {
         Some((m, sd, max)) => {
-            println!("{name:<10} {m:>9.3} {unit} mean  (SD {sd:.3}, max {max:.3}, {} samples)", v.len())
+            outln!("{name:<10} {m:>9.3} {unit} mean  (SD {sd:.3}, max {max:.3}, {} samples)", v.len())
         }
-        None => println!("{name:<10} no measurements"),
+        None => outln!("{name:<10} no measurements"),
     };
     line("3D", "mm", &mm);
     for (c, v) in px.iter().enumerate() {
@@ -264,9 +265,9 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         &a.fit.options(),
     )
     .map_err(|e| explain(e, &a.samples, &file.lines))?;
-    print!("{}", report::render(&cal));
-    files::write_atomic(&a.out, &json::write_model(&cal, previous.version + 1, previous.version))?;
+    files::write_model(&a.out, &json::write_model(&cal, previous.version + 1, previous.version))?;
     eprintln!("wrote {}", a.out.display());
+    out!("{}", report::render(&cal));
     Ok(())
 }
 

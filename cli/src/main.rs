@@ -6,6 +6,7 @@ mod commands;
 mod files;
 mod online;
 mod report;
+mod stdout;
 mod stereo_calibrate;
 
 use clap::{Parser, Subcommand};
@@ -72,5 +73,9 @@ fn main() {
     if let Err(e) = result {
         eprintln!("ecoself: error: {e:#}");
         std::process::exit(1);
+    }
+    if let Some(e) = stdout::failure() {
+        eprintln!("ecoself: error: standard output: {e} (output files, if any, were written)");
+        std::process::exit(stdout::EXIT_STDOUT);
     }
 }

@@ -2,6 +2,7 @@
 //! model, ask it for predictions, and approve or roll back models, over iceoryx2 (the
 //! placement must match the daemon's `[ipc]` settings).
 
+use crate::stdout::outln;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -77,7 +78,7 @@ pub fn status(a: StatusArgs) -> Result<()> {
     let s = a.at.wait("status", || Ok(sub.latest()?))?;
     let i = &s.inputs;
     let version = |v: u64| if v == 0 { "none".to_string() } else { v.to_string() };
-    println!(
+    outln!(
         "state {}  model {}  previous {}  candidate {}",
         state_name(s.state),
         version(s.active_model_version),
@@ -85,9 +86,10 @@ pub fn status(a: StatusArgs) -> Result<()> {
         version(s.candidate_model_version)
     );
     if s.candidate_model_version != 0 {
-        println!(
+        outln!(
             "candidate {} waits: ecoself approve --version {}",
-            s.candidate_model_version, s.candidate_model_version
+            s.candidate_model_version,
+            s.candidate_model_version
         );
     }
     let latency = if s.camera_latency_sigma_ns.is_nan() {
@@ -95,25 +97,31 @@ pub fn status(a: StatusArgs) -> Result<()> {
     } else {
         format!("estimated, σ {:.2} ms", s.camera_latency_sigma_ns * 1e-6)
     };
-    println!(
+    outln!(
         "drift alarms {} (last detected {} samples after the change); camera latency {:.2} ms ({latency})",
         s.alarms,
         s.last_alarm_delay_samples,
         s.camera_latency_ns as f64 * 1e-6
     );
-    println!(
+    outln!(
         "samples {} formed, {} buffered; recent residual {:.2} px",
-        s.samples_total, s.samples_buffered, s.last_residuals.rms_px
+        s.samples_total,
+        s.samples_buffered,
+        s.last_residuals.rms_px
     );
-    println!(
+    outln!(
         "can: {} decoded, {} malformed, {} unknown id, {} error frames, {} interruptions",
-        i.can_decoded, i.can_malformed, i.can_unknown_id, i.can_error_frames, i.can_interruptions
+        i.can_decoded,
+        i.can_malformed,
+        i.can_unknown_id,
+        i.can_error_frames,
+        i.can_interruptions
     );
-    println!(
+    outln!(
         "detections: {} accepted, {} malformed, {} non-finite, {} out of image, {} unknown camera, {} time backwards, {} time future",
         i.det_accepted, i.det_malformed, i.det_non_finite, i.det_out_of_image, i.det_unknown_camera, i.det_time_backwards, i.det_time_future
     );
-    println!(
+    outln!(
         "faults: {} state-directory writes failed, {} estimations failed ({} panicked), {} estimator restarts",
         s.persist_failures, s.estimation_failures, s.estimation_panics, s.estimator_restarts
     );
@@ -132,7 +140,7 @@ fn print_needs(n: &CalibrationNeeds) {
         .filter(|(_, m)| **m > 0)
         .map(|(j, m)| format!("joint {} ×{m}", j + 1))
         .collect();
-    println!(
+    outln!(
         "needs: home {}, arcs [{}], {} samples elsewhere",
         if n.home_needed == 1 { "yes" } else { "no" },
         arcs.join(", "),
@@ -140,10 +148,10 @@ fn print_needs(n: &CalibrationNeeds) {
     );
     let q = |v: &[f64]| v[..joints].iter().map(|x| format!("{x:.4}")).collect::<Vec<_>>().join(",");
     match NextPose::from_code(n.next_kind) {
-        Some(NextPose::Home) => println!("next pose: home q {}", q(&n.next_q)),
-        Some(NextPose::Arc) => println!("next pose: joint {} alone, q {}", n.next_joint + 1, q(&n.next_q)),
-        Some(NextPose::Anywhere) => println!("next pose: anywhere away from home, several joints moved"),
-        Some(NextPose::None) | None => println!("next pose: none (calibrating)"),
+        Some(NextPose::Home) => outln!("next pose: home q {}", q(&n.next_q)),
+        Some(NextPose::Arc) => outln!("next pose: joint {} alone, q {}", n.next_joint + 1, q(&n.next_q)),
+        Some(NextPose::Anywhere) => outln!("next pose: anywhere away from home, several joints moved"),
+        Some(NextPose::None) | None => outln!("next pose: none (calibrating)"),
     }
 }
 
@@ -157,13 +165,18 @@ pub fn model(a: ModelArgs) -> Result<()> {
     let node = a.at.node()?;
     let w = ModelWatcher::new(&node)?;
     let m = a.at.wait("model", || Ok(w.latest()?))?;
-    println!(
+    outln!(
         "model {} (from {}), {} joints, {} cameras, fitted on {} samples, {:.2} px",
-        m.model_version, m.parent_version, m.n_joints, m.n_cameras, m.samples_fitted, m.fit.rms_px
+        m.model_version,
+        m.parent_version,
+        m.n_joints,
+        m.n_cameras,
+        m.samples_fitted,
+        m.fit.rms_px
     );
-    println!("joint  d_mm  r_mm  alpha_rad  beta_rad  offset_rad  gear");
+    outln!("joint  d_mm  r_mm  alpha_rad  beta_rad  offset_rad  gear");
     for (k, j) in m.joints[..m.n_joints as usize].iter().enumerate() {
-        println!(
+        outln!(
             "{:5} {:.3} {:.3} {:.5} {:.5} {:.5} {:.5}",
             k + 1,
             j.d_mm,
@@ -174,7 +187,7 @@ pub fn model(a: ModelArgs) -> Result<()> {
             j.gear
         );
     }
-    println!("tool_mm {:.3} {:.3} {:.3}", m.tool_mm[0], m.tool_mm[1], m.tool_mm[2]);
+    outln!("tool_mm {:.3} {:.3} {:.3}", m.tool_mm[0], m.tool_mm[1], m.tool_mm[2]);
     Ok(())
 }
 
@@ -194,15 +207,21 @@ pub fn query(q: &[f64], at: &Placement) -> Result<()> {
     }
     let sd = reply.xyz_sigma_mm();
     let x = reply.xyz_mm;
-    println!(
+    outln!(
         "model {}: x {:.3} y {:.3} z {:.3} mm (σ {:.3} {:.3} {:.3})",
-        reply.model_version, x[0], x[1], x[2], sd[0], sd[1], sd[2]
+        reply.model_version,
+        x[0],
+        x[1],
+        x[2],
+        sd[0],
+        sd[1],
+        sd[2]
     );
     for (c, p) in reply.cameras[..reply.n_cameras as usize].iter().enumerate() {
         if p.visible == 1 {
-            println!("camera {}: u {:.2} v {:.2} px (σ {:.2} {:.2})", c + 1, p.u, p.v, p.sigma_u, p.sigma_v);
+            outln!("camera {}: u {:.2} v {:.2} px (σ {:.2} {:.2})", c + 1, p.u, p.v, p.sigma_u, p.sigma_v);
         } else {
-            println!("camera {}: not visible", c + 1);
+            outln!("camera {}: not visible", c + 1);
         }
     }
     Ok(())
@@ -228,7 +247,7 @@ pub fn command(kind: CommandKind, a: CommandArgs) -> Result<()> {
     let (active, candidate) = (reply.active_model_version, reply.candidate_model_version);
     match CommandStatus::from_code(reply.status) {
         Some(CommandStatus::Ok) => {
-            println!("model {active} is active");
+            outln!("model {active} is active");
             Ok(())
         }
         Some(CommandStatus::NoCandidate) => {

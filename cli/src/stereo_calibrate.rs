@@ -5,6 +5,7 @@
 //! path runs without a camera.
 
 use crate::files::{read, write_atomic};
+use crate::stdout::outln;
 use anyhow::{bail, Context, Result};
 use calib::camera::N_INTRINSICS;
 use calib::formats::json;
@@ -147,15 +148,20 @@ pub fn run_simulate_board(args: SimulateBoardArgs) -> Result<()> {
     if let Some(path) = &args.cameras {
         write_atomic(path, &json::write_cameras(&truth))?;
     }
-    println!("{} corners in {} views of {} cameras", views.corners.len(), args.views, truth.len());
+    outln!("{} corners in {} views of {} cameras", views.corners.len(), args.views, truth.len());
     Ok(())
 }
 
 fn print_summary(cal: &stereo::StereoCalibration) {
     let r = &cal.report;
-    println!(
+    outln!(
         "{} views ({} dropped), {} iterations ({}), RMS {:.3} px -> {:.3} px",
-        r.views, r.views_dropped, r.iterations, r.termination, r.initial_rms, r.final_rms
+        r.views,
+        r.views_dropped,
+        r.iterations,
+        r.termination,
+        r.initial_rms,
+        r.final_rms
     );
     for (k, (cam, rep)) in cal.cameras.iter().zip(&r.cameras).enumerate() {
         let sigma = rep.intrinsics_sigma.unwrap_or([f64::NAN; N_INTRINSICS]);
@@ -163,7 +169,7 @@ fn print_summary(cal: &stereo::StereoCalibration) {
         let fields: Vec<String> = (0..N_INTRINSICS)
             .map(|c| format!("{} {:.4} ± {:.4}", INTRINSIC_NAMES[c], values[c], sigma[c]))
             .collect();
-        println!(
+        outln!(
             "camera {}: {} corners, RMS {:.3} px; {}",
             k + 1,
             rep.detections,
@@ -172,9 +178,11 @@ fn print_summary(cal: &stereo::StereoCalibration) {
         );
     }
     if let Some(sw) = r.square_widths {
-        println!(
+        outln!(
             "reconstructed square sides: mean {:.3} mm, SD {:.3} mm over {} sides",
-            sw.mean, sw.sd, sw.count
+            sw.mean,
+            sw.sd,
+            sw.count
         );
     }
 }

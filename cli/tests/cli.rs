@@ -260,3 +260,95 @@ fn camera_files_round_trip_through_opencv_and_ros() {
         &out,
     );
 }
+
+/// Runs `ecoself` with its stdout going to `stdout`.
+fn ecoself_to(args: &[&str], stdout: std::process::Stdio) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ecoself")).args(args).stdout(stdout).output().expect("runs")
+}
+
+#[test]
+fn a_full_or_closed_stdout_is_an_error_exit_not_a_panic_and_the_model_is_written() {
+    let d = tmp("stdout");
+    ok(ecoself(&[
+        "simulate",
+        "--robot",
+        "random",
+        "--joints",
+        "3",
+        "--sensor",
+        "tracker",
+        "--out-dir",
+        s(&d),
+    ]));
+    let train = d.join("train.csv");
+    for (what, stdout) in [
+        ("/dev/full", std::process::Stdio::from(std::fs::File::create("/dev/full").unwrap())),
+        ("a closed pipe", {
+            let (reader, writer) = std::io::pipe().unwrap();
+            drop(reader);
+            std::process::Stdio::from(writer)
+        }),
+    ] {
+        let model = d.join("m.json");
+        let _ = std::fs::remove_file(&model);
+        let out = ecoself_to(&["calibrate", "--samples", s(&train), "--out", s(&model)], stdout);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(3), "{what}: {err}");
+        assert!(
+            err.contains("ecoself: error: standard output:") && !err.contains("panicked"),
+            "{what}: {err}"
+        );
+        let text =
+            std::fs::read_to_string(&model).unwrap_or_else(|e| panic!("{what}: model not written: {e}"));
+        calib::formats::json::parse_model(&text).unwrap();
+    }
+}
+
+#[test]
+fn out_refuses_to_replace_what_is_not_a_regular_file_and_keeps_the_mode() {
+    use std::os::unix::fs::PermissionsExt;
+    let d = tmp("out-kinds");
+    ok(ecoself(&[
+        "simulate",
+        "--robot",
+        "random",
+        "--joints",
+        "3",
+        "--sensor",
+        "tracker",
+        "--out-dir",
+        s(&d),
+    ]));
+    let train = d.join("train.csv");
+    let target = d.join("target.json");
+    std::fs::write(&target, "keep me").unwrap();
+    let link = d.join("link.json");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let fifo = d.join("fifo.json");
+    assert!(Command::new("mkfifo").arg(&fifo).status().unwrap().success());
+    let dir = d.join("dir.json");
+    std::fs::create_dir(&dir).unwrap();
+    for (path, kind) in [
+        (&link, "a symbolic link"),
+        (&fifo, "a FIFO"),
+        (&dir, "a directory"),
+        (&PathBuf::from("/dev/null"), "a character device"),
+    ] {
+        let out = ecoself(&["calibrate", "--samples", s(&train), "--out", s(path)]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{}: {err}", path.display());
+        assert!(err.contains(&format!("is {kind}; refusing to replace it")), "{err}");
+    }
+    assert!(std::fs::symlink_metadata(&link).unwrap().file_type().is_symlink());
+    assert_eq!(std::fs::read_to_string(&target).unwrap(), "keep me");
+    use std::os::unix::fs::FileTypeExt;
+    assert!(std::fs::symlink_metadata(&fifo).unwrap().file_type().is_fifo());
+    assert!(std::fs::metadata("/dev/null").unwrap().file_type().is_char_device());
+    // A regular file is replaced and keeps its mode.
+    let model = d.join("m.json");
+    std::fs::write(&model, "old").unwrap();
+    std::fs::set_permissions(&model, std::fs::Permissions::from_mode(0o640)).unwrap();
+    ok(ecoself(&["calibrate", "--samples", s(&train), "--out", s(&model)]));
+    assert_eq!(std::fs::metadata(&model).unwrap().permissions().mode() & 0o777, 0o640);
+    assert!(std::fs::read_to_string(&model).unwrap().contains("\"version\""));
+}
