@@ -157,19 +157,22 @@ impl Report {
     }
 }
 
-/// Robust cost and per-residual square-root weights of residual vector `r`.
+/// Robust cost and per-residual square-root weights of residual vector `r`. The residuals
+/// outside every block are summed on their own, never as the total minus the blocks': with
+/// huge residuals that difference is all rounding error, can be negative, and then reads as
+/// an exact fit and as a decrease for any step.
 fn robust_cost(loss: Loss, blocks: &[Range<usize>], r: &DVector<f64>, sqrt_w: &mut DVector<f64>) -> f64 {
     sqrt_w.fill(1.0);
-    let mut covered = 0.0;
+    let mut in_block = vec![false; r.len()];
     let mut cost = 0.0;
     for b in blocks {
         let s: f64 = r.rows_range(b.clone()).norm_squared();
-        covered += s;
         cost += loss.rho(s);
-        let w = loss.weight(s).sqrt();
-        sqrt_w.rows_range_mut(b.clone()).fill(w);
+        sqrt_w.rows_range_mut(b.clone()).fill(loss.weight(s).sqrt());
+        in_block[b.clone()].fill(true);
     }
-    0.5 * (cost + r.norm_squared() - covered)
+    cost += r.iter().zip(&in_block).filter(|(_, &b)| !b).map(|(ri, _)| ri * ri).sum::<f64>();
+    0.5 * cost
 }
 
 /// Minimises the problem in place; `pinned[i]` keeps parameter `i` fixed.
@@ -376,6 +379,30 @@ pub(crate) fn assert_jacobian_matches_finite_differences<P: Problem>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Residuals far larger than the loss scale (an adaptation on pixels it cannot fit):
+    /// the cost must be the sum of the blocks' ρ, not the rounding error of subtracting the
+    /// covered squared norm from the total, which went negative, read as an exact fit and
+    /// let every step that "lowered" it through (RMS 9370 px → 6.6e15 px, `ExactFit`).
+    #[test]
+    fn the_robust_cost_of_huge_residuals_is_exact_and_positive() {
+        let m = 2000;
+        let r = DVector::from_fn(m, |i, _| 1e16 * (1.0 + ((i * 7919) % 997) as f64 / 997.0));
+        let blocks: Vec<Range<usize>> = (0..m / 2).map(|b| 2 * b..2 * b + 2).collect();
+        for loss in [Loss::Huber(1.0), Loss::Cauchy(1.0)] {
+            let expected: f64 =
+                0.5 * blocks.iter().map(|b| loss.rho(r.rows_range(b.clone()).norm_squared())).sum::<f64>();
+            let cost = robust_cost(loss, &blocks, &r, &mut DVector::zeros(m));
+            assert!(
+                cost > 0.0 && ((cost - expected) / expected).abs() < 1e-12,
+                "{loss:?}: {cost} vs {expected}"
+            );
+        }
+        // Residuals outside every block count in full.
+        let cost = robust_cost(Loss::Huber(1.0), &blocks[1..], &r, &mut DVector::zeros(m));
+        let outside = 0.5 * r.rows(0, 2).norm_squared();
+        assert!(cost > outside, "{cost} vs {outside}");
+    }
 
     /// Fits y = a·exp(b·x) + c: a classic small nonlinear test with known answer.
     #[derive(Clone)]
