@@ -73,17 +73,31 @@ fn layout(header: &[&str]) -> Result<Layout, CsvError> {
     Ok(Layout { tag, q, xyz, uv })
 }
 
-fn number(line: usize, column: &str, cell: &str) -> Result<f64, CsvError> {
+/// Largest magnitude of a joint reading (rad, motor units): 1e4 rad is 1600 turns, beyond
+/// any encoder a calibration could use. Finite but absurd values (`1e308`) overflow the
+/// estimation's squares to infinity and gave models that could not be read back.
+const MAX_READING_RAD: f64 = 1e4;
+/// Largest magnitude of a tracker coordinate (mm): a kilometre.
+const MAX_POINT_MM: f64 = 1e6;
+/// Largest magnitude of a pixel coordinate: far outside any image, yet squares stay finite.
+const MAX_PIXEL: f64 = 1e6;
+
+fn number(line: usize, column: &str, cell: &str, bound: f64) -> Result<f64, CsvError> {
     let v: f64 =
         cell.trim().parse().map_err(|_| err(line, Some(column), format!("not a number: `{cell}`")))?;
     if !v.is_finite() {
         return Err(err(line, Some(column), format!("not a finite number: `{cell}`")));
+    }
+    if v.abs() > bound {
+        return Err(err(line, Some(column), format!("`{cell}` is outside ±{bound:e}")));
     }
     Ok(v)
 }
 
 /// Parses a samples file.
 pub fn parse(text: &str) -> Result<SamplesFile, CsvError> {
+    // A UTF-8 byte-order mark (spreadsheet exports) is not part of the first column's name.
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim_end_matches('\r')));
     let (_, header_line) = lines.next().ok_or_else(|| err(1, None, "empty file: expected a header row"))?;
     let header: Vec<&str> = header_line.split(',').map(str::trim).collect();
@@ -116,11 +130,15 @@ pub fn parse(text: &str) -> Result<SamplesFile, CsvError> {
                 }
             },
         };
-        let q = lay.q.iter().map(|&c| number(line, header[c], cells[c])).collect::<Result<Vec<f64>, _>>()?;
+        let q = lay
+            .q
+            .iter()
+            .map(|&c| number(line, header[c], cells[c], MAX_READING_RAD))
+            .collect::<Result<Vec<f64>, _>>()?;
         let point = match lay.xyz {
             Some(cols) if cols.iter().all(|&c| cells[c].is_empty()) => None,
             Some(cols) => {
-                let v = cols.map(|c| number(line, header[c], cells[c]));
+                let v = cols.map(|c| number(line, header[c], cells[c], MAX_POINT_MM));
                 Some(Vector3::new(v[0].clone()?, v[1].clone()?, v[2].clone()?))
             }
             None => None,
@@ -130,8 +148,8 @@ pub fn parse(text: &str) -> Result<SamplesFile, CsvError> {
             pixels.push(match (cells[*u].is_empty(), cells[*v].is_empty()) {
                 (true, true) => None,
                 (false, false) => Some(Point2::new(
-                    number(line, header[*u], cells[*u])?,
-                    number(line, header[*v], cells[*v])?,
+                    number(line, header[*u], cells[*u], MAX_PIXEL)?,
+                    number(line, header[*v], cells[*v], MAX_PIXEL)?,
                 )),
                 _ => return Err(err(line, Some(header[*u]), "a pixel needs both u and v (or neither)")),
             });
@@ -183,6 +201,31 @@ pub fn write(samples: &[Sample], joints: usize, cameras: usize) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn finite_but_absurd_values_are_refused_naming_line_and_column() {
+        let head = "tag,q1,q2,x,y,z,u1,v1\n";
+        for (row, column) in [
+            ("home,1e308,0,1,2,3,4,5", "q1"),
+            ("home,0,-2e4,1,2,3,4,5", "q2"),
+            ("home,0,0,1,1e308,3,4,5", "y"),
+            ("home,0,0,1,2,3,4,-1e308", "v1"),
+        ] {
+            let e = parse(&format!("{head}home,0,0,1,2,3,4,5\n{row}\n")).unwrap_err();
+            assert_eq!((e.line, e.column.as_deref()), (3, Some(column)), "{e}");
+            assert!(e.reason.contains("is outside ±"), "{e}");
+        }
+        assert!(
+            parse(&format!("{head}home,1e4,-1e4,-1e6,0,1e6,1e6,-1e6\n")).is_ok(),
+            "the bounds are inclusive"
+        );
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_not_part_of_the_first_column() {
+        let f = parse("\u{feff}tag,q1\nhome,0.5\n").unwrap();
+        assert_eq!(f.samples[0].q, vec![0.5]);
+    }
 
     #[test]
     fn round_trip_is_exact() {
