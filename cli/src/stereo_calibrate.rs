@@ -59,7 +59,10 @@ pub struct Args {
 
 fn parse_pair(s: &str) -> Result<(u32, u32), String> {
     let (a, b) = s.split_once(['x', 'X']).ok_or_else(|| format!("`{s}`: expected AxB, e.g. 7x9"))?;
-    let n = |t: &str| t.trim().parse::<u32>().map_err(|_| format!("`{s}`: `{t}` is not a positive integer"));
+    let n = |t: &str| match t.trim().parse::<u32>() {
+        Ok(n) if n > 0 => Ok(n),
+        _ => Err(format!("`{s}`: `{t}` is not a positive integer")),
+    };
     Ok((n(a)?, n(b)?))
 }
 
@@ -71,6 +74,10 @@ fn parse_fix(s: &str) -> Result<(usize, f64), String> {
         .position(|n| *n == name.trim())
         .ok_or_else(|| format!("`{name}` is not one of {}", INTRINSIC_NAMES.join(", ")))?;
     let value = value.trim().parse::<f64>().map_err(|_| format!("`{value}` is not a number"))?;
+    // A NaN or infinite intrinsic was written as `null` in the cameras file.
+    if !(value.is_finite() && value.abs() <= 1e6) {
+        return Err(format!("`{name}={value}`: the value must be a finite number within ±1e6"));
+    }
     Ok((index, value))
 }
 
@@ -86,6 +93,24 @@ pub fn run(args: Args) -> Result<()> {
     };
     if args.world_camera == 0 {
         bail!("--world-camera numbers cameras from 1");
+    }
+    // Corners outside the image are not detections of it (a wrong --image-size, or another
+    // camera's data); degenerate sizes made the initial estimate never return.
+    for c in &corners {
+        let Some(size) = sizes.get(c.camera) else { continue };
+        let (u, v) = (c.pixel.x, c.pixel.y);
+        if !(0.0..f64::from(size.width)).contains(&u) || !(0.0..f64::from(size.height)).contains(&v) {
+            bail!(
+                "{}: view {}, camera {}, corner ({}, {}): pixel ({u}, {v}) is outside the {}x{} image (--image-size)",
+                args.corners.display(),
+                c.view,
+                c.camera + 1,
+                c.i,
+                c.j,
+                size.width,
+                size.height
+            );
+        }
     }
     let mut opts = Options { world_camera: args.world_camera - 1, ..Options::default() };
     if let Some(c) = args.huber {
@@ -221,6 +246,25 @@ mod tests {
         assert!(parse_pair("7*9").unwrap_err().contains("expected AxB"));
         assert_eq!(parse_fix("skew=0"), Ok((2, 0.0)));
         assert!(parse_fix("k3=0").unwrap_err().contains("not one of"));
+    }
+
+    #[test]
+    fn degenerate_sizes_non_finite_fixes_and_corners_outside_the_image_are_refused() {
+        for size in ["0x0", "640x0", "0x480"] {
+            assert!(parse_pair(size).unwrap_err().contains("is not a positive integer"), "{size}");
+        }
+        for fix in ["fx=nan", "fx=inf", "cx=-inf", "fy=1e308"] {
+            assert!(parse_fix(fix).unwrap_err().contains("finite number within ±1e6"), "{fix}");
+        }
+        let d = tmp("outside");
+        let (k, out) = (d.join("k.csv"), d.join("c.json"));
+        std::fs::write(&k, "view,camera,i,j,u,v\n0,1,0,0,10,20\n0,1,0,1,700,20\n").unwrap();
+        let e = format!("{:#}", run(calibrate_args(k, (7, 9), out.clone())).unwrap_err());
+        assert!(
+            e.contains("view 0, camera 1, corner (0, 1): pixel (700, 20) is outside the 640x480 image"),
+            "{e}"
+        );
+        assert!(!out.exists());
     }
 
     #[test]
