@@ -33,7 +33,12 @@ pub fn snapshot(m: &Versioned, realtime_ns: u64) -> Result<ModelSnapshot, Snapsh
     if nc > MAX_CAMERAS {
         return Err(SnapshotError::TooLarge { what: "cameras", found: nc, max: MAX_CAMERAS });
     }
-    let sd = |i: usize| cal.covariance.as_ref().map_or(f64::NAN, |c| c[(i, i)].max(0.0).sqrt());
+    // A pinned parameter was not estimated: its σ is unknown (NaN, docs/io.md), not the 0
+    // its zero row in the covariance would give.
+    let sd = |i: usize| match &cal.covariance {
+        Some(c) if !cal.pinned.get(i).copied().unwrap_or(false) => c[(i, i)].max(0.0).sqrt(),
+        _ => f64::NAN,
+    };
     let mut s = ModelSnapshot::empty(m.version);
     s.parent_version = m.parent;
     s.created_realtime_ns = realtime_ns;
@@ -152,7 +157,9 @@ mod tests {
         };
         let dim = model.dim();
         let cov = DMatrix::from_fn(dim, dim, |a, b| if a == b { (a + 1) as f64 } else { 0.0 });
-        let cal = Calibration { model, stages: vec![], covariance: Some(cov), pinned: vec![false; dim] };
+        let mut pinned = vec![false; dim];
+        pinned[Chain::joint_index(0, BETA)] = true;
+        let cal = Calibration { model, stages: vec![], covariance: Some(cov), pinned };
         let v = Versioned { calibration: cal, version: 9, parent: 8, fitted: None };
         let s = snapshot(&v, 5).unwrap();
         assert_eq!((s.model_version, s.parent_version, s.n_joints, s.n_cameras), (9, 8, 3, 0));
@@ -161,6 +168,7 @@ mod tests {
         assert_eq!(s.tool_mm, [4.0, 5.0, 6.0]);
         assert_eq!(s.tool_sigma_mm[0], ((v.calibration.model.chain.tool_index(0) + 1) as f64).sqrt());
         assert_eq!(s.base_sigma[5], 6f64.sqrt());
+        assert!(s.joints_sigma[0].beta_rad.is_nan(), "a pinned parameter's σ is unknown, not 0");
         let mut p = ModelPredictor::new(9, &v.calibration);
         let r = p.predict(&[0.1, 0.2, 0.3]);
         let want = v.calibration.model.predict_point(&[0.1, 0.2, 0.3]);
