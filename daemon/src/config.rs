@@ -185,10 +185,37 @@ impl Default for PromotionConfig {
 pub enum ConfigError {
     #[error("{path}: {source}")]
     Read { path: PathBuf, source: std::io::Error },
-    #[error("{path}: {message}")]
-    Parse { path: PathBuf, message: String },
     #[error("{path}: {key}: {reason}")]
     Invalid { path: PathBuf, key: String, reason: String },
+}
+
+/// The key a TOML error is about (`drift.false_alarm_interval`; the table for a missing key)
+/// and the reason on one line with its line number: the parser's own message spans several
+/// lines with a source excerpt, and the service's log and `--check-config` print one
+/// `FILE: key: reason` line.
+fn locate(text: &str, e: &toml::de::Error) -> (String, String) {
+    let message = e.message().lines().map(str::trim).filter(|l| !l.is_empty()).collect::<Vec<_>>().join("; ");
+    let Some(span) = e.span() else { return ("(file)".into(), message) };
+    let start = span.start.min(text.len());
+    let line_no = text[..start].matches('\n').count() + 1;
+    let before = &text[..start];
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("").trim();
+    let table = before[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    let key = match line.split_once('=') {
+        _ if line.starts_with('[') => line.trim_matches(|c| c == '[' || c == ']').trim().to_string(),
+        Some((k, _)) => {
+            let k = k.trim().trim_matches('"');
+            table.map_or_else(|| k.to_string(), |t| format!("{t}.{k}"))
+        }
+        None => table.unwrap_or_else(|| "(top level)".into()),
+    };
+    (key, format!("{message} (line {line_no})"))
 }
 
 impl Config {
@@ -201,8 +228,10 @@ impl Config {
 
     /// Parses and validates `text` (`path` names it in errors).
     pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
-        let config: Config = toml::from_str(text)
-            .map_err(|e| ConfigError::Parse { path: path.into(), message: e.to_string() })?;
+        let config: Config = toml::from_str(text).map_err(|e| {
+            let (key, reason) = locate(text, &e);
+            ConfigError::Invalid { path: path.into(), key, reason }
+        })?;
         config.validate().map_err(|(key, reason)| ConfigError::Invalid { path: path.into(), key, reason })?;
         Ok(config)
     }
@@ -214,6 +243,19 @@ impl Config {
             return Err(("can".into(), e.to_string()));
         }
         let joints = self.can.joints.len();
+        // iceoryx2 puts the prefix into file names under /dev/shm and `ipc.root_path`.
+        let prefix = &self.ipc.prefix;
+        if prefix.is_empty()
+            || prefix.len() > 64
+            || !prefix.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+        {
+            return bad(
+                "ipc.prefix",
+                format!(
+                    "must be 1..=64 characters of A-Z a-z 0-9 _ - . (a file name prefix), got {prefix:?}"
+                ),
+            );
+        }
         let a = &self.alignment;
         if a.camera_latency_ns.unsigned_abs() > 1_000_000_000 {
             return bad(
@@ -390,10 +432,38 @@ node_id = 2
             ("[calibration]\narc_limits_rad = [[0.0, 1.0], [2.0, -2.0]]", "calibration.arc_limits_rad"),
             ("[drift]\nfalse_alarm_interval = 10.0", "drift.false_alarm_interval"),
             ("[promotion]\nmax_holdout_ratio = 0.5", "promotion.max_holdout_ratio"),
+            ("[ipc]\nprefix = \"\"", "ipc.prefix"),
+            ("[ipc]\nprefix = \"a/b\"", "ipc.prefix"),
+            (
+                "[ipc]\nprefix = \"ecoself_ecoself_ecoself_ecoself_ecoself_ecoself_ecoself_ecoself_ecoself_\"",
+                "ipc.prefix",
+            ),
         ] {
             let e = parse(&format!("{MINIMAL}\n{extra}\n")).unwrap_err().to_string();
             assert!(e.contains(&format!("test.toml: {key}:")), "{extra}: {e}");
         }
+    }
+
+    #[test]
+    fn parse_errors_are_one_line_naming_the_key() {
+        for (text, start) in [
+            (
+                format!("{MINIMAL}\n[drift]\nfalse_alarm_intervall = 5.0\n"),
+                "test.toml: drift.false_alarm_intervall: unknown field",
+            ),
+            (
+                format!("{MINIMAL}\n[buffer]\ncapacity = \"many\"\n"),
+                "test.toml: buffer.capacity: invalid type",
+            ),
+            (format!("bogus = 1\n{MINIMAL}"), "test.toml: bogus: unknown field"),
+            (MINIMAL.replace("state_dir", "#state_dir"), "test.toml: "),
+            ("state_dir = [\n".to_string(), "test.toml: "),
+        ] {
+            let e = parse(&text).unwrap_err().to_string();
+            assert!(e.starts_with(start) && !e.contains('\n') && e.contains("(line "), "{e}");
+        }
+        let e = parse(&MINIMAL.replace("state_dir", "#state_dir")).unwrap_err().to_string();
+        assert!(e.contains("state_dir"), "{e}");
     }
 
     #[test]

@@ -9,12 +9,15 @@ use std::time::{Duration, Instant};
 
 use calib::camera::Camera;
 use calib::formats::json::{parse_cameras, parse_model, ModelFile};
+use calib::kinematics::{Chain, Joint, Pose};
+use calib::model::{resolve_pins, Model};
 use drivers::can::CanEncoderDriver;
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{
     CommandServer, DetectionSubscriber, DetectionValidator, ImageSize, IpcNode, LatestPublisher,
     ModelPublisher, PredictionServer, Predictor,
 };
+use nalgebra::Vector3;
 use sd_notify::NotifyState;
 use shm_types::{
     service_names, CalibrationNeeds, CommandStatus, DaemonStatus, PredictionReply, PredictionStatus,
@@ -48,6 +51,8 @@ pub enum ServiceError {
     Persist(#[from] crate::persist::PersistError),
     #[error(transparent)]
     Ipc(#[from] drivers::ipc::IpcError),
+    #[error("ipc.prefix `{prefix}` (ipc.root_path {root}) is in use by another ecoselfd: give each daemon its own prefix ({source})")]
+    PrefixInUse { prefix: String, root: PathBuf, source: drivers::ipc::IpcError },
     #[error("can: {0}")]
     Can(#[from] drivers::can::ConfigError),
 }
@@ -100,8 +105,50 @@ impl Startup {
                 Some(m)
             }
         };
+        let invalid = |key: &str, reason: String| {
+            ServiceError::Config(ConfigError::Invalid { path: path.into(), key: key.into(), reason })
+        };
+        // The pins resolve against the model the daemon will fit: its parameter names
+        // depend only on the joint and camera counts.
+        let shape = match &nominal {
+            Some(m) => m.calibration.model.clone(),
+            None => Model {
+                chain: Chain {
+                    base: Pose::identity(),
+                    joints: vec![
+                        Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: 0.0, gear: 1.0 };
+                        config.can.joints.len()
+                    ],
+                    tool: Vector3::zeros(),
+                },
+                cameras: cameras.clone(),
+            },
+        };
+        resolve_pins(&shape.parameter_names(), &config.calibration.pins).map_err(|spec| {
+            invalid(
+                "calibration.pins",
+                format!("`{spec}` names no parameter or group of this robot and cameras"),
+            )
+        })?;
+        writable(&config.state_dir).map_err(|reason| invalid("state_dir", reason))?;
         Ok(Startup { config, cameras, nominal })
     }
+}
+
+/// Whether the daemon can create and write `dir`: it, or the nearest ancestor that exists,
+/// is a directory this process may write (access(2), which also sees a read-only mount).
+fn writable(dir: &Path) -> Result<(), String> {
+    let existing = dir.ancestors().find(|p| p.exists()).unwrap_or(Path::new("/"));
+    if !existing.is_dir() {
+        return Err(format!("{} is not a directory", existing.display()));
+    }
+    let c = std::ffi::CString::new(existing.as_os_str().as_encoded_bytes())
+        .map_err(|_| format!("{} contains a NUL byte", existing.display()))?;
+    // SAFETY: access(2) on a NUL-terminated path this function owns.
+    if unsafe { libc::access(c.as_ptr(), libc::W_OK | libc::X_OK) } != 0 {
+        return Err(format!("{}: not writable: {}", existing.display(), std::io::Error::last_os_error()));
+    }
+    Ok(())
 }
 
 /// Answers "no model" until the first calibration.
@@ -141,7 +188,19 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     let node = IpcNode::new(&config.ipc, "ecoselfd")?;
     let encoders = CanEncoderDriver::new(config.can.clone())?;
     let detections = DetectionSubscriber::new(&node, DetectionValidator::new(&sizes, MAX_FUTURE_NS))?;
-    let model_pub = ModelPublisher::new(&node)?;
+    // The model service takes one publisher: a second daemon on the same placement is
+    // refused here, before it publishes anything.
+    let model_pub = ModelPublisher::new(&node).map_err(|source| {
+        if source.detail.contains("ExceedsMaxSupportedPublishers") {
+            ServiceError::PrefixInUse {
+                prefix: config.ipc.prefix.clone(),
+                root: config.ipc.root_path.clone(),
+                source,
+            }
+        } else {
+            source.into()
+        }
+    })?;
     let status_pub = LatestPublisher::<DaemonStatus>::new(&node, service_names::STATUS)?;
     let needs_pub = LatestPublisher::<CalibrationNeeds>::new(&node, service_names::NEEDS)?;
     let mut server = PredictionServer::new(&node, predictor(&supervisor))?;

@@ -204,37 +204,117 @@ fn a_second_ecoselfd_on_the_state_dir_refuses_clearly_and_touches_nothing() {
 }
 
 #[test]
-fn a_read_only_state_dir_is_reported_in_the_status_and_the_daemon_serves_on() {
+fn a_state_dir_gone_read_only_is_reported_in_the_status_and_the_daemon_serves_on() {
     let fs = common::Tmpfs::mount("ro-daemon", "4m");
     let d = fs.path.clone();
     let ipc = isolated_ipc("ro");
-    let config = write_config(&d, &ipc, "");
-    std::fs::create_dir_all(d.join("state")).unwrap();
+    let config = write_config(&d, &ipc, "[promotion]\nrequire_approval = true\n");
+    let text = std::fs::read_to_string(&config).unwrap();
+    // A TOML table cannot be reopened later: the [promotion] table goes to the end.
+    let (table, rest) = text.split_at(text.find("state_dir").unwrap());
+    std::fs::write(&config, format!("{rest}{table}")).unwrap();
+    let state = daemon::persist::StateDir::open(&d.join("state")).unwrap();
+    state.write_model(daemon::persist::Slot::Active, &nominal(), 5, 4).unwrap();
+    state.write_model(daemon::persist::Slot::Candidate, &nominal(), 6, 5).unwrap();
+    // Refused at start while read-only: --check-config and the daemon run the same checks.
     fs.read_only(true);
+    let out = ecoselfd().arg("--config").arg(&config).arg("--check-config").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains(": state_dir: ") && stderr.contains("Read-only file system"), "{stderr}");
+    fs.read_only(false);
+
     let child = start_and_wait(&config, &ipc);
+    fs.read_only(true);
     let node = IpcNode::new(&ipc, "ecoselfd-test").unwrap();
+    let commands = drivers::ipc::CommandClient::new(&node).unwrap();
+    let request = shm_types::CommandRequest::new(1, shm_types::CommandKind::Approve, 6);
+    let reply = commands.request(&request, Duration::from_secs(5)).unwrap().expect("a reply");
+    assert_eq!(reply.status, shm_types::CommandStatus::PersistFailed as u32);
+    assert_eq!((reply.active_model_version, reply.candidate_model_version), (5, 6), "nothing changed");
     let status = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS).unwrap();
     let deadline = Instant::now() + Duration::from_secs(20);
     let st = loop {
         match status.latest().unwrap() {
-            Some(st) => break st,
-            None if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
-            None => panic!("no status within 20 s"),
+            Some(st) if st.persist_failures > 0 => break st,
+            _ if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+            _ => panic!("no status with the failure within 20 s"),
         }
     };
-    assert_eq!(st.state, DaemonState::Monitoring as u32, "it serves the nominal model");
-    assert_eq!(st.active_model_version, 4);
-    assert_eq!(st.persist_failures, 1, "writing the nominal model as active.json failed and is counted");
+    assert_eq!((st.persist_failures, st.active_model_version, st.candidate_model_version), (1, 5, 6));
     let client = PredictionClient::new(&node).unwrap();
     let q = [0.1, -0.2, 0.3, 0.4];
     let reply =
         client.request(&PredictionRequest::new(1, &q), Duration::from_secs(5)).unwrap().expect("a reply");
-    assert_eq!(reply.status, PredictionStatus::Ok as u32);
-    drop((status, client, node));
+    assert_eq!((reply.status, reply.model_version), (PredictionStatus::Ok as u32, 5), "it serves on");
+    drop((status, client, commands, node));
     // The buffer cannot be persisted at the end: a failure exit that names the file.
     let (code, log) = stop_with(child, libc::SIGTERM);
     assert_eq!(code.code(), Some(1), "{log}");
     assert!(log.contains("buffer.json") && log.contains("Read-only file system"), "{log}");
     assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
     fs.read_only(false);
+}
+
+#[test]
+fn check_config_refuses_what_the_daemon_would_an_unknown_pin_and_a_bad_prefix_on_one_line() {
+    let d = dir("check-parity");
+    let ipc = isolated_ipc("parity");
+    for (extra, needle) in [
+        ("[calibration]\npins = [\"joint9\"]\n", ": calibration.pins: `joint9` names no parameter or group"),
+        ("[calibration]\npins = [\"camera1.fx\", \"tool\"]\n", ""),
+    ] {
+        let config = write_config(&d, &ipc, extra);
+        let text = std::fs::read_to_string(&config).unwrap();
+        let (table, rest) = text.split_at(text.find("state_dir").unwrap());
+        std::fs::write(&config, format!("{rest}{table}")).unwrap();
+        let out = ecoselfd().arg("--config").arg(&config).arg("--check-config").output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        if needle.is_empty() {
+            assert!(out.status.success(), "{extra}: {stderr}");
+        } else {
+            assert_eq!(out.status.code(), Some(2), "{stderr}");
+            assert!(stderr.contains(needle) && stderr.trim().lines().count() == 1, "{stderr}");
+        }
+    }
+    for prefix in ["", "a/b", &"p".repeat(300)] {
+        let bad = drivers::ipc::IpcConfig { prefix: prefix.to_string(), ..ipc.clone() };
+        let config = write_config(&d, &bad, "");
+        let out = ecoselfd().arg("--config").arg(&config).arg("--check-config").output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{prefix:?}: {stderr}");
+        assert!(stderr.contains(": ipc.prefix: must be") && stderr.trim().lines().count() == 1, "{stderr}");
+    }
+    // A TOML syntax error is one `FILE: key: reason` line too.
+    let config = write_config(&d, &ipc, "");
+    let text = std::fs::read_to_string(&config).unwrap().replace("node_id = 2", "node_id = \"two\"");
+    std::fs::write(&config, text).unwrap();
+    let out = ecoselfd().arg("--config").arg(&config).arg("--check-config").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.trim().lines().count() == 1 && stderr.contains("ecoselfd.toml: can.joints: invalid type: string \"two\""),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_second_ecoselfd_on_the_ipc_prefix_is_refused_with_a_clear_message() {
+    let (d1, d2) = (dir("prefix-a"), dir("prefix-b"));
+    let ipc = isolated_ipc("prefix");
+    let first = start_and_wait(&write_config(&d1, &ipc, ""), &ipc);
+    let out = ecoselfd().arg("--config").arg(write_config(&d2, &ipc, "")).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains(&format!("ipc.prefix `{}`", ipc.prefix))
+            && stderr.contains("is in use by another ecoselfd"),
+        "{stderr}"
+    );
+    let (code, log) = stop_with(first, libc::SIGTERM);
+    assert!(code.success(), "the first daemon ran on: {log}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    std::fs::remove_dir_all(&d1).unwrap();
+    std::fs::remove_dir_all(&d2).unwrap();
 }
