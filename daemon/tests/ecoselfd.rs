@@ -293,7 +293,8 @@ fn check_config_refuses_what_the_daemon_would_an_unknown_pin_and_a_bad_prefix_on
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
-        stderr.trim().lines().count() == 1 && stderr.contains("ecoselfd.toml: can.joints: invalid type: string \"two\""),
+        stderr.trim().lines().count() == 1
+            && stderr.contains("ecoselfd.toml: can.joints: invalid type: string \"two\""),
         "{stderr}"
     );
     std::fs::remove_dir_all(&d).unwrap();
