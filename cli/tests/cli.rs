@@ -261,14 +261,9 @@ fn camera_files_round_trip_through_opencv_and_ros() {
     );
 }
 
-/// Runs `ecoself` with its stdout going to `stdout`.
-fn ecoself_to(args: &[&str], stdout: std::process::Stdio) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_ecoself")).args(args).stdout(stdout).output().expect("runs")
-}
-
-#[test]
-fn a_full_or_closed_stdout_is_an_error_exit_not_a_panic_and_the_model_is_written() {
-    let d = tmp("stdout");
+/// A fresh directory `name` with the training samples of a small 3-joint tracker robot.
+fn small_samples(name: &str) -> (PathBuf, PathBuf) {
+    let d = tmp(name);
     ok(ecoself(&[
         "simulate",
         "--robot",
@@ -281,6 +276,17 @@ fn a_full_or_closed_stdout_is_an_error_exit_not_a_panic_and_the_model_is_written
         s(&d),
     ]));
     let train = d.join("train.csv");
+    (d, train)
+}
+
+/// Runs `ecoself` with its stdout going to `stdout`.
+fn ecoself_to(args: &[&str], stdout: std::process::Stdio) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ecoself")).args(args).stdout(stdout).output().expect("runs")
+}
+
+#[test]
+fn a_full_or_closed_stdout_is_an_error_exit_not_a_panic_and_the_model_is_written() {
+    let (d, train) = small_samples("stdout");
     for (what, stdout) in [
         ("/dev/full", std::process::Stdio::from(std::fs::File::create("/dev/full").unwrap())),
         ("a closed pipe", {
@@ -307,19 +313,7 @@ fn a_full_or_closed_stdout_is_an_error_exit_not_a_panic_and_the_model_is_written
 #[test]
 fn out_refuses_to_replace_what_is_not_a_regular_file_and_keeps_the_mode() {
     use std::os::unix::fs::PermissionsExt;
-    let d = tmp("out-kinds");
-    ok(ecoself(&[
-        "simulate",
-        "--robot",
-        "random",
-        "--joints",
-        "3",
-        "--sensor",
-        "tracker",
-        "--out-dir",
-        s(&d),
-    ]));
-    let train = d.join("train.csv");
+    let (d, train) = small_samples("out-kinds");
     let target = d.join("target.json");
     std::fs::write(&target, "keep me").unwrap();
     let link = d.join("link.json");

@@ -176,16 +176,7 @@ fn a_second_ecoselfd_on_the_state_dir_refuses_clearly_and_touches_nothing() {
     let (ipc, other) = (isolated_ipc("second-a"), isolated_ipc("second-b"));
     let config = write_config(&d, &ipc, "");
     let first = start_and_wait(&config, &ipc);
-    let snapshot = || {
-        let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(d.join("state"))
-            .unwrap()
-            .map(|e| e.unwrap())
-            .map(|e| (e.file_name().to_string_lossy().into_owned(), std::fs::read(e.path()).unwrap()))
-            .collect();
-        files.sort();
-        files
-    };
-    let before = snapshot();
+    let before = common::dir_snapshot(&d.join("state"));
     // The same state directory under another iceoryx2 placement, with require_approval
     // off and a nominal model: nothing stops it but the lock.
     let second_config = d.join("second.toml");
@@ -195,7 +186,11 @@ fn a_second_ecoselfd_on_the_state_dir_refuses_clearly_and_touches_nothing() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("state directory is in use by another process"), "{stderr}");
-    assert_eq!(snapshot(), before, "the second daemon changed the state directory");
+    assert_eq!(
+        common::dir_snapshot(&d.join("state")),
+        before,
+        "the second daemon changed the state directory"
+    );
     let (code, log) = stop_with(first, libc::SIGTERM);
     assert!(code.success(), "{log}");
     assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
