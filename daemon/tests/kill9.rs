@@ -1,6 +1,10 @@
 //! `kill -9` at random moments, 50 times: a child process (this test, re-executed with
 //! `ECOSELF_KILL9_STATE` set) runs the daemon loop on the mock drivers over the grip scenario, persisting
-//! the buffer every 5 samples, and prints each model it activates (after it is on disk).
+//! the buffer every 5 samples, and prints each model it activates (after it is on disk) and
+//! each adaptation it starts. Every other kill lands at a random moment after an adaptation
+//! started (during the fit, the gate or the promotion's writes), the others at a random
+//! moment of the run; waiting for the adaptation, not a fixed time, keeps the test the same
+//! on a loaded machine.
 //! After each kill the state directory must load without a refused file, and its active model
 //! must be the last one the child reported (or the one it was writing when killed); the next
 //! child must resume with exactly that version.
@@ -15,6 +19,7 @@ use std::time::Duration;
 use common::{grip_scenario, START_NS};
 use daemon::persist::StateDir;
 use daemon::replay::{mock_loop, Pace, Player};
+use daemon::state::State;
 use daemon::supervisor::Event;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,9 +40,13 @@ fn child(dir: &str) {
     let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
     p.play(&mut l, &scenario, START_NS, scenario.end_ns(), None, |l, events| {
         for e in events {
-            if let Event::Activated { version } = e {
-                assert_eq!(l.supervisor().active().unwrap().version, *version);
-                println!("ACTIVE {version}");
+            match e {
+                Event::Activated { version } => {
+                    assert_eq!(l.supervisor().active().unwrap().version, *version);
+                    println!("ACTIVE {version}");
+                }
+                Event::Transition { to: State::Adapting, .. } => println!("ADAPTING"),
+                _ => {}
             }
         }
     });
@@ -53,6 +62,7 @@ fn kill_9_never_corrupts_state_and_restart_resumes_the_last_model() {
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let mut on_disk = 0;
     let mut kills_mid_run = 0;
+    let mut kills_adapting = 0;
     for trial in 0..TRIALS {
         let mut child = Command::new(std::env::current_exe().unwrap())
             .args([
@@ -81,11 +91,36 @@ fn kill_9_never_corrupts_state_and_restart_resumes_the_last_model() {
             }
         };
         assert_eq!(first, format!("RESUMED {on_disk}"), "trial {trial}: restart resumes the model on disk");
-        std::thread::sleep(Duration::from_millis(rng.gen_range(0..800)));
+        let mut seen = Vec::new();
+        // The first child runs until its first calibration is on disk: every child replays
+        // the protocol from its start, and killed before that on a loaded machine they fill
+        // the buffer with home and arc samples until the random ones a calibration needs no
+        // longer fit (reported with issue 11; not what this test is about).
+        let wait_for = match trial {
+            0 => Some("ACTIVE 1"),
+            t if t % 2 == 1 => Some("ADAPTING"),
+            _ => None,
+        };
+        if let Some(wanted) = wait_for {
+            while let Ok(line) = rx.recv_timeout(Duration::from_secs(300)) {
+                let (hit, end) = (line == wanted, line == "END");
+                seen.push(line);
+                if hit {
+                    kills_adapting += usize::from(wanted == "ADAPTING");
+                    std::thread::sleep(Duration::from_millis(rng.gen_range(0..300)));
+                    break;
+                }
+                if end {
+                    break;
+                }
+            }
+        } else {
+            std::thread::sleep(Duration::from_millis(rng.gen_range(0..800)));
+        }
         child.kill().unwrap();
         child.wait().unwrap();
         reader.join().unwrap();
-        let lines: Vec<String> = rx.try_iter().collect();
+        let lines: Vec<String> = seen.into_iter().chain(rx.try_iter()).collect();
         if !lines.iter().any(|l| l == "END") {
             kills_mid_run += 1;
         }
@@ -110,8 +145,11 @@ fn kill_9_never_corrupts_state_and_restart_resumes_the_last_model() {
         }
         on_disk = active;
     }
-    println!("{TRIALS} kills ({kills_mid_run} mid-run), final model version {on_disk}");
+    println!(
+        "{TRIALS} kills ({kills_mid_run} mid-run, {kills_adapting} after an adaptation started), final model version {on_disk}"
+    );
     assert!(kills_mid_run >= TRIALS / 2, "most kills must land while the daemon works");
+    assert!(kills_adapting >= TRIALS / 3, "kills during adaptation: {kills_adapting}");
     assert!(on_disk >= 1, "the children calibrated");
     std::fs::remove_dir_all(&dir).unwrap();
 }
