@@ -346,3 +346,16 @@ fn out_refuses_to_replace_what_is_not_a_regular_file_and_keeps_the_mode() {
     assert_eq!(std::fs::metadata(&model).unwrap().permissions().mode() & 0o777, 0o640);
     assert!(std::fs::read_to_string(&model).unwrap().contains("\"version\""));
 }
+
+#[test]
+fn a_json_error_is_printed_once() {
+    let (d, train) = small_samples("json-once");
+    let model = d.join("m.json");
+    std::fs::write(&model, r#"{"format": "ecoself-model", "version": "x"}"#).unwrap();
+    let out =
+        ecoself(&["predict", "--model", s(&model), "--samples", s(&train), "--out", s(&d.join("p.csv"))]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.matches("invalid type: string \"x\", expected u64").count(), 1, "{err}");
+    assert!(err.contains("m.json: "), "{err}");
+}

@@ -15,7 +15,9 @@ pub const MODEL_FORMAT_VERSION: u32 = 1;
 /// A JSON document that does not describe a valid camera set or model.
 #[derive(Debug, thiserror::Error)]
 pub enum JsonError {
-    #[error("{0}")]
+    /// Transparent: with its own message and serde's as the source, an error chain printed
+    /// serde's message twice.
+    #[error(transparent)]
     Syntax(#[from] serde_json::Error),
     #[error("{place}: {reason}")]
     Invalid { place: String, reason: String },
