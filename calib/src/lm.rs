@@ -506,6 +506,47 @@ pub(crate) fn residuals<P: Problem>(p: &P) -> DVector<f64> {
 mod tests {
     use super::*;
 
+    /// Residuals far larger than the loss scale (an adaptation on pixels it cannot fit):
+    /// the cost must be the sum of the blocks' ρ and the prior rows' squares, each summed on
+    /// its own — subtracting the blocks' squared norm from the total, as the dense solver
+    /// did, left only rounding error, went negative, read as an exact fit and let every step
+    /// that "lowered" it through (RMS 9370 px → 6.6e15 px, `ExactFit`).
+    #[test]
+    fn the_robust_cost_of_huge_residuals_is_exact_and_positive() {
+        #[derive(Clone)]
+        struct Huge(Vec<f64>);
+        impl Problem for Huge {
+            fn dim(&self) -> usize {
+                1
+            }
+            fn residual_count(&self) -> usize {
+                self.0.len()
+            }
+            fn visit(&self, _: bool, visitor: &mut dyn FnMut(Block<'_>)) {
+                // Pairs of observations, and the last two residuals a prior row each.
+                let (obs, prior) = self.0.split_at(self.0.len() - 2);
+                for pair in obs.chunks(2) {
+                    visitor(Block { residuals: pair, columns: &[], jacobian: &[], robust: true });
+                }
+                for row in prior.chunks(1) {
+                    visitor(Block { residuals: row, columns: &[], jacobian: &[], robust: false });
+                }
+            }
+            fn retract(&mut self, _: &DVector<f64>) {}
+        }
+        let r: Vec<f64> = (0..2000).map(|i| 1e16 * (1.0 + ((i * 7919) % 997) as f64 / 997.0)).collect();
+        let problem = Huge(r.clone());
+        for loss in [Loss::Huber(1.0), Loss::Cauchy(1.0)] {
+            let blocks: f64 = r[..1998].chunks(2).map(|p| loss.rho(p[0] * p[0] + p[1] * p[1])).sum();
+            let expected = 0.5 * (blocks + r[1998] * r[1998] + r[1999] * r[1999]);
+            let cost = evaluate(&problem, loss).cost;
+            assert!(
+                cost > 0.0 && ((cost - expected) / expected).abs() < 1e-12,
+                "{loss:?}: {cost} vs {expected}"
+            );
+        }
+    }
+
     /// Fits y = a·exp(b·x) + c: a classic small nonlinear test with known answer.
     #[derive(Clone)]
     struct ExpFit {

@@ -3,6 +3,8 @@
 //! process's ports, and SIGTERM drains, persists and leaves no shared memory behind. The CAN
 //! interface does not exist on the host; the driver keeps retrying and the daemon runs on.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -127,4 +129,188 @@ fn serves_model_status_and_predictions_then_drains_on_sigterm() {
     drop((status, watcher, client, node));
     assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// Starts `ecoselfd` on `config` and waits for its first status on `ipc`.
+fn start_and_wait(config: &Path, ipc: &drivers::ipc::IpcConfig) -> std::process::Child {
+    let child = ecoselfd().arg("--config").arg(config).stderr(Stdio::piped()).spawn().unwrap();
+    let node = IpcNode::new(ipc, "ecoselfd-test").unwrap();
+    let status = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while status.latest().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "no status within 20 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child
+}
+
+/// Sends `signal` and returns the exit status and the log.
+fn stop_with(mut child: std::process::Child, signal: libc::c_int) -> (std::process::ExitStatus, String) {
+    // SAFETY: plain kill(2) on our own child.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
+    let code = child.wait().unwrap();
+    let mut log = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
+    (code, log)
+}
+
+#[test]
+fn sighup_and_sigquit_drain_and_persist_like_sigterm() {
+    for (name, signal) in [("hup", libc::SIGHUP), ("quit", libc::SIGQUIT)] {
+        let d = dir(name);
+        let ipc = isolated_ipc(name);
+        let config = write_config(&d, &ipc, "");
+        let child = start_and_wait(&config, &ipc);
+        let (code, log) = stop_with(child, signal);
+        assert!(code.success(), "{name}: {code:?} {log}");
+        assert!(log.contains("draining"), "{name}: {log}");
+        assert!(d.join("state/buffer.json").exists(), "{name}: the buffer was persisted");
+        assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+}
+
+#[test]
+fn a_second_ecoselfd_on_the_state_dir_refuses_clearly_and_touches_nothing() {
+    let d = dir("second");
+    let (ipc, other) = (isolated_ipc("second-a"), isolated_ipc("second-b"));
+    let config = write_config(&d, &ipc, "");
+    let first = start_and_wait(&config, &ipc);
+    let before = common::dir_snapshot(&d.join("state"));
+    // The same state directory under another iceoryx2 placement, with require_approval
+    // off and a nominal model: nothing stops it but the lock.
+    let second_config = d.join("second.toml");
+    let text = std::fs::read_to_string(&config).unwrap().replace(&ipc.prefix, &other.prefix);
+    std::fs::write(&second_config, text).unwrap();
+    let out = ecoselfd().arg("--config").arg(&second_config).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("state directory is in use by another process"), "{stderr}");
+    assert_eq!(
+        common::dir_snapshot(&d.join("state")),
+        before,
+        "the second daemon changed the state directory"
+    );
+    let (code, log) = stop_with(first, libc::SIGTERM);
+    assert!(code.success(), "{log}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    assert_eq!(discard_isolated(&other), Vec::<String>::new());
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_state_dir_gone_read_only_is_reported_in_the_status_and_the_daemon_serves_on() {
+    let fs = common::Tmpfs::mount("ro-daemon", "4m");
+    let d = fs.path.clone();
+    let ipc = isolated_ipc("ro");
+    let config = write_config(&d, &ipc, "[promotion]\nrequire_approval = true\n");
+    let text = std::fs::read_to_string(&config).unwrap();
+    // A TOML table cannot be reopened later: the [promotion] table goes to the end.
+    let (table, rest) = text.split_at(text.find("state_dir").unwrap());
+    std::fs::write(&config, format!("{rest}{table}")).unwrap();
+    let state = daemon::persist::StateDir::open(&d.join("state")).unwrap();
+    state.write_model(daemon::persist::Slot::Active, &nominal(), 5, 4).unwrap();
+    state.write_model(daemon::persist::Slot::Candidate, &nominal(), 6, 5).unwrap();
+    // Refused at start while read-only: --check-config and the daemon run the same checks.
+    fs.read_only(true);
+    let out = ecoselfd().arg("--config").arg(&config).arg("--check-config").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains(": state_dir: ") && stderr.contains("Read-only file system"), "{stderr}");
+    fs.read_only(false);
+
+    let child = start_and_wait(&config, &ipc);
+    fs.read_only(true);
+    let node = IpcNode::new(&ipc, "ecoselfd-test").unwrap();
+    let commands = drivers::ipc::CommandClient::new(&node).unwrap();
+    let request = shm_types::CommandRequest::new(1, shm_types::CommandKind::Approve, 6);
+    let reply = commands.request(&request, Duration::from_secs(5)).unwrap().expect("a reply");
+    assert_eq!(reply.status, shm_types::CommandStatus::PersistFailed as u32);
+    assert_eq!((reply.active_model_version, reply.candidate_model_version), (5, 6), "nothing changed");
+    let status = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let st = loop {
+        match status.latest().unwrap() {
+            Some(st) if st.persist_failures > 0 => break st,
+            _ if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(20)),
+            _ => panic!("no status with the failure within 20 s"),
+        }
+    };
+    assert_eq!((st.persist_failures, st.active_model_version, st.candidate_model_version), (1, 5, 6));
+    let client = PredictionClient::new(&node).unwrap();
+    let q = [0.1, -0.2, 0.3, 0.4];
+    let reply =
+        client.request(&PredictionRequest::new(1, &q), Duration::from_secs(5)).unwrap().expect("a reply");
+    assert_eq!((reply.status, reply.model_version), (PredictionStatus::Ok as u32, 5), "it serves on");
+    drop((status, client, commands, node));
+    // The buffer cannot be persisted at the end: a failure exit that names the file.
+    let (code, log) = stop_with(child, libc::SIGTERM);
+    assert_eq!(code.code(), Some(1), "{log}");
+    assert!(log.contains("buffer.json") && log.contains("Read-only file system"), "{log}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    fs.read_only(false);
+}
+
+#[test]
+fn check_config_refuses_what_the_daemon_would_an_unknown_pin_and_a_bad_prefix_on_one_line() {
+    let d = dir("check-parity");
+    let ipc = isolated_ipc("parity");
+    for (extra, needle) in [
+        ("[calibration]\npins = [\"joint9\"]\n", ": calibration.pins: `joint9` names no parameter or group"),
+        ("[calibration]\npins = [\"camera1.fx\", \"tool\"]\n", ""),
+    ] {
+        let config = write_config(&d, &ipc, extra);
+        let text = std::fs::read_to_string(&config).unwrap();
+        let (table, rest) = text.split_at(text.find("state_dir").unwrap());
+        std::fs::write(&config, format!("{rest}{table}")).unwrap();
+        let out = ecoselfd().arg("--config").arg(&config).arg("--check-config").output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        if needle.is_empty() {
+            assert!(out.status.success(), "{extra}: {stderr}");
+        } else {
+            assert_eq!(out.status.code(), Some(2), "{stderr}");
+            assert!(stderr.contains(needle) && stderr.trim().lines().count() == 1, "{stderr}");
+        }
+    }
+    for prefix in ["", "a/b", &"p".repeat(300)] {
+        let bad = drivers::ipc::IpcConfig { prefix: prefix.to_string(), ..ipc.clone() };
+        let config = write_config(&d, &bad, "");
+        let out = ecoselfd().arg("--config").arg(&config).arg("--check-config").output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{prefix:?}: {stderr}");
+        assert!(stderr.contains(": ipc.prefix: must be") && stderr.trim().lines().count() == 1, "{stderr}");
+    }
+    // A TOML syntax error is one `FILE: key: reason` line too.
+    let config = write_config(&d, &ipc, "");
+    let text = std::fs::read_to_string(&config).unwrap().replace("node_id = 2", "node_id = \"two\"");
+    std::fs::write(&config, text).unwrap();
+    let out = ecoselfd().arg("--config").arg(&config).arg("--check-config").output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.trim().lines().count() == 1
+            && stderr.contains("ecoselfd.toml: can.joints: invalid type: string \"two\""),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_second_ecoselfd_on_the_ipc_prefix_is_refused_with_a_clear_message() {
+    let (d1, d2) = (dir("prefix-a"), dir("prefix-b"));
+    let ipc = isolated_ipc("prefix");
+    let first = start_and_wait(&write_config(&d1, &ipc, ""), &ipc);
+    let out = ecoselfd().arg("--config").arg(write_config(&d2, &ipc, "")).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains(&format!("ipc.prefix `{}`", ipc.prefix))
+            && stderr.contains("is in use by another ecoselfd"),
+        "{stderr}"
+    );
+    let (code, log) = stop_with(first, libc::SIGTERM);
+    assert!(code.success(), "the first daemon ran on: {log}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    std::fs::remove_dir_all(&d1).unwrap();
+    std::fs::remove_dir_all(&d2).unwrap();
 }

@@ -186,6 +186,10 @@ class DaemonStatus(_Payload):
         ("last_alarm_delay_samples", u64),
         ("camera_latency_ns", i64),
         ("camera_latency_sigma_ns", f64),
+        ("persist_failures", u64),
+        ("estimation_failures", u64),
+        ("estimation_panics", u64),
+        ("estimator_restarts", u64),
     ]
 
 
