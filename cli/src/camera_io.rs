@@ -1,11 +1,11 @@
 //! `ecoself import-cameras` / `export-cameras`: the camera files integrators already have
-//! (OpenCV FileStorage YAML, OpenCV's stereo_calib pair, ROS camera_info) to and from the
-//! cameras JSON the estimator reads.
+//! (OpenCV FileStorage YAML, OpenCV's stereo_calib pair, ROS camera_info, Kalibr camchain)
+//! to and from the cameras JSON the estimator reads.
 
 use crate::files::{read, write_atomic};
 use anyhow::{bail, Context, Result};
 use calib::camera::Camera;
-use calib::camera_files::{opencv, ros};
+use calib::camera_files::{kalibr, opencv, ros};
 use calib::formats::json;
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -24,6 +24,9 @@ pub struct ImportArgs {
     /// A ROS camera_info YAML. It carries no pose, so it describes one camera at the origin.
     #[arg(long, value_name = "FILE", conflicts_with_all = ["opencv", "opencv_stereo"])]
     ros: Option<PathBuf>,
+    /// A Kalibr camchain.yaml (pinhole-radtan): every camera, the world frame is cam0's.
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["opencv", "opencv_stereo", "ros"])]
+    kalibr: Option<PathBuf>,
     /// Image size WIDTHxHEIGHT for --opencv-stereo (once for both cameras, or once each).
     #[arg(long, value_name = "WxH")]
     image_size: Vec<String>,
@@ -59,8 +62,11 @@ pub fn import(a: ImportArgs) -> Result<()> {
     if let Some(path) = &a.ros {
         cameras.push(ros::read(&read(path)?).map_err(|e| named(path, e))?.0);
     }
+    if let Some(path) = &a.kalibr {
+        cameras.extend(kalibr::read(&read(path)?).map_err(|e| named(path, e))?);
+    }
     if cameras.is_empty() {
-        bail!("nothing to import: give --opencv, --opencv-stereo or --ros");
+        bail!("nothing to import: give --opencv, --opencv-stereo, --ros or --kalibr");
     }
     write_atomic(&a.out, &json::write_cameras(&cameras))?;
     eprintln!("wrote {} camera(s) to {}", cameras.len(), a.out.display());
@@ -78,12 +84,19 @@ pub struct ExportArgs {
     /// Write ROS camera_info YAML files PREFIX1.yaml, PREFIX2.yaml, … (intrinsics only).
     #[arg(long, value_name = "PREFIX")]
     ros: Option<String>,
+    /// Write a Kalibr camchain.yaml (pinhole-radtan; cameras need k3 = 0 and skew = 0).
+    #[arg(long, value_name = "FILE")]
+    kalibr: Option<PathBuf>,
 }
 
 pub fn export(a: ExportArgs) -> Result<()> {
     let cameras = crate::files::cameras(&a.cameras)?;
-    if a.opencv.is_none() && a.ros.is_none() {
-        bail!("nothing to export: give --opencv and/or --ros");
+    if a.opencv.is_none() && a.ros.is_none() && a.kalibr.is_none() {
+        bail!("nothing to export: give --opencv, --ros and/or --kalibr");
+    }
+    if let Some(path) = &a.kalibr {
+        let text = kalibr::write(&cameras).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        write_atomic(path, &text)?;
     }
     write_camera_files(&cameras, a.opencv.as_deref(), a.ros.as_deref())
 }

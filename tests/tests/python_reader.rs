@@ -2,9 +2,11 @@
 //! joins after the daemon published its model, receives it at once, and reads every field
 //! the same as Rust wrote it; its ctypes mirror has the Rust sizes for every payload.
 
-use std::path::PathBuf;
+mod support;
+
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use support::{python, workspace};
 
 use drivers::ipc::{IpcNode, ModelPublisher};
 use drivers::mock::{discard_isolated, isolated_ipc};
@@ -34,24 +36,6 @@ fn rust_payloads() -> Vec<(&'static str, usize)> {
         CommandReply => "ecoself::CommandReply",
         CalibrationNeeds => "ecoself::CalibrationNeeds",
     )
-}
-
-fn workspace() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
-}
-
-/// The Python with iceoryx2 installed: $ECOSELF_PYTHON, or the venv scripts/test.sh makes.
-fn python() -> PathBuf {
-    let p = std::env::var_os("ECOSELF_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| workspace().join("target/py-venv/bin/python"));
-    assert!(
-        p.exists(),
-        "{} not found: run scripts/test.sh (it creates target/py-venv with `pip install iceoryx2`) \
-         or set ECOSELF_PYTHON to a Python that has iceoryx2 0.10",
-        p.display()
-    );
-    p
 }
 
 #[test]
