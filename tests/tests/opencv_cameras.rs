@@ -129,3 +129,135 @@ fn projection_and_undistortion_equal_opencv() {
     assert!(worst_und < 1e-9, "undistortion differs from cv2.undistortPointsIter by {worst_und} px");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Held-out points of the arm's working volume: uniform in the box x, y ∈ [−150, 150] mm,
+/// z ∈ [250, 700] mm of camera 1's frame (the Nico arm's base is 200 mm in front of the rig,
+/// the random robots' 600 mm), kept where both true cameras see them.
+fn working_volume(truth: &[Camera], rng: &mut ChaCha8Rng) -> Vec<Vector3<f64>> {
+    let mut points = Vec::new();
+    while points.len() < 500 {
+        let x = Vector3::new(
+            rng.gen_range(-150.0..150.0),
+            rng.gen_range(-150.0..150.0),
+            rng.gen_range(250.0..700.0),
+        );
+        if truth.iter().all(|c| c.project(&x).is_some_and(|p| c.in_image(&p))) {
+            points.push(x);
+        }
+    }
+    points
+}
+
+/// The working-volume reprojection error (`docs/stereo.md`): RMS over the held-out points
+/// and both cameras of the distance between the pixel the true camera sees and the pixel the
+/// estimated camera predicts, both rigs with camera 1 as the world frame.
+fn working_volume_rms(truth: &[Camera], estimate: &[Camera], points: &[Vector3<f64>]) -> f64 {
+    let mut sum = 0.0;
+    for x in points {
+        for (t, e) in truth.iter().zip(estimate) {
+            sum += (t.project(x).unwrap() - e.project(x).unwrap()).norm_squared();
+        }
+    }
+    (sum / (points.len() * truth.len()) as f64).sqrt()
+}
+
+/// The corners as OpenCV's calibrateCamera takes them: per view, the board points and, per
+/// camera, the ids of the corners detected and their pixels.
+fn opencv_views(corners: &[calib::stereo::Corner], board: &calib::stereo::Board, views: usize) -> Value {
+    let object: Vec<[f64; 3]> = (0..board.rows)
+        .flat_map(|i| (0..board.cols).map(move |j| (i, j)))
+        .map(|(i, j)| board.point(i, j).into())
+        .collect();
+    let views: Vec<Value> = (0..views as u32)
+        .map(|v| {
+            let per_camera = |k: usize| corners.iter().filter(move |c| c.view == v && c.camera == k);
+            json!({
+                "object": object,
+                "ids": (0..2).map(|k| per_camera(k).map(|c| c.i * board.cols + c.j).collect::<Vec<_>>()).collect::<Vec<_>>(),
+                "image": (0..2).map(|k| per_camera(k).map(|c| [c.pixel.x, c.pixel.y]).collect::<Vec<_>>()).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    json!(views)
+}
+
+/// Twenty views covering the whole image, as a careful calibration does (boards near the
+/// edges are cut by the image border), 0.2 px detection noise.
+fn placement() -> sim::board::Placement {
+    sim::board::Placement {
+        views: 20,
+        noise_px: 0.2,
+        lateral: 0.5,
+        distance: (350.0, 700.0),
+        ..Default::default()
+    }
+}
+
+/// OpenCV's model: the five plumb-bob coefficients, no skew.
+fn opencv_model() -> calib::stereo::Options {
+    let mut opts = calib::stereo::Options::default();
+    opts.fixed_intrinsics[2] = Some(0.0);
+    opts
+}
+
+#[test]
+fn stereo_calibration_with_tangential_distortion_is_no_worse_than_opencv() {
+    let truth = sim::cameras::radtan_rig();
+    let board = sim::cameras::BOARD;
+    let dir = tmp("stereo");
+    let (mut log_ours, mut log_cv) = (0.0, 0.0);
+    let mut opencv_folding = 0;
+    const SEEDS: u64 = 10;
+    for seed in 0..SEEDS {
+        let mut rng = ChaCha8Rng::seed_from_u64(500 + seed);
+        let views = sim::board::render(&truth, &board, &placement(), &mut rng);
+        let sizes = sim::board::image_sizes(&truth);
+        let ours = calib::stereo::calibrate(&views.corners, &board, &sizes, &opencv_model()).unwrap().cameras;
+        let request = json!({
+            "image_size": [truth[0].width, truth[0].height],
+            "cameras": 2,
+            "views": opencv_views(&views.corners, &board, placement().views),
+        });
+        let answer = opencv("stereo", &request, &dir);
+        // Built directly, not through `to_camera`: OpenCV's free k3 sometimes makes the map
+        // fold just inside the image corner, which `Intrinsics::check` refuses; the forward
+        // projection of the working volume is still defined.
+        let theirs: Vec<Camera> = answer["cameras"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(&truth)
+            .map(|(c, t)| {
+                let v = |k: &str| c[k].as_f64().unwrap();
+                let r: Vec<f64> = c["R"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+                let tr: Vec<f64> = c["t"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+                let names = calib::camera::INTRINSIC_NAMES;
+                Camera {
+                    width: t.width,
+                    height: t.height,
+                    intrinsics: Intrinsics::from_array(std::array::from_fn(|k| v(names[k]))),
+                    rotation: Matrix3::from_row_slice(&r),
+                    translation: Vector3::from_column_slice(&tr),
+                }
+            })
+            .collect();
+        let folds = theirs.iter().filter(|c| c.intrinsics.check(c.width, c.height).is_err()).count();
+        opencv_folding += folds;
+        let points = working_volume(&truth, &mut rng);
+        let (a, b) =
+            (working_volume_rms(&truth, &ours, &points), working_volume_rms(&truth, &theirs, &points));
+        eprintln!(
+            "seed {seed}: working-volume RMS ecoself {a:.4} px, OpenCV {b:.4} px (OpenCV stereo RMS {})",
+            answer["rms"]
+        );
+        log_ours += a.ln();
+        log_cv += b.ln();
+    }
+    let (ours, theirs) = ((log_ours / SEEDS as f64).exp(), (log_cv / SEEDS as f64).exp());
+    eprintln!(
+        "geometric mean over {SEEDS} seeds: ecoself {ours:.4} px, OpenCV {theirs:.4} px; \
+         {opencv_folding} OpenCV cameras fold inside the image"
+    );
+    assert!(ours <= theirs, "ecoself {ours} px is worse than OpenCV {theirs} px");
+    let _ = std::fs::remove_dir_all(&dir);
+}
