@@ -1,12 +1,12 @@
 //! With pixel noise, the calibrated intrinsics scatter around the truth as their reported
 //! covariance says, and boards partly out of view are used.
 
-use calib::camera::N_INTRINSICS;
+use calib::camera::{INTRINSIC_NAMES, N_INTRINSICS};
 use calib::stereo::{calibrate, Board, Options};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use sim::board::{image_sizes, render, Placement};
-use sim::cameras::stereo_rig;
+use sim::cameras::{radtan_rig, stereo_rig};
 
 const BOARD: Board = Board { rows: 5, cols: 6, square: 28.0 };
 const NOISE_PX: f64 = 0.2;
@@ -41,6 +41,40 @@ fn intrinsics_errors_match_reported_covariance_across_seeds() {
     let within = z.iter().filter(|v| v.abs() < 2.0).count() as f64 / n;
     assert!((0.8..1.25).contains(&rms), "normalised error RMS {rms} over {n} values");
     assert!((0.9..0.99).contains(&within), "{within} of normalised errors within 2σ");
+}
+
+/// With tangential distortion and k3 (a real lens), every intrinsic of both cameras lies
+/// within 2σ of its reported σ in at least 90 % of 30 seeds (20 views of the 7×9 board).
+#[test]
+fn every_plumb_bob_intrinsic_is_recovered_within_two_sigma() {
+    let truth = radtan_rig();
+    let mut within = vec![[0usize; N_INTRINSICS]; truth.len()];
+    for seed in 0..SEEDS {
+        let placement = Placement { views: 20, noise_px: NOISE_PX, ..Placement::default() };
+        let views =
+            render(&truth, &sim::cameras::BOARD, &placement, &mut ChaCha8Rng::seed_from_u64(3000 + seed));
+        let cal = calibrate(&views.corners, &sim::cameras::BOARD, &image_sizes(&truth), &Options::default())
+            .unwrap();
+        for (k, cam) in truth.iter().enumerate() {
+            let sigma = cal.report.cameras[k].intrinsics_sigma.expect("regular covariance");
+            let (est, tru) = (cal.cameras[k].intrinsics.to_array(), cam.intrinsics.to_array());
+            for c in 0..N_INTRINSICS {
+                within[k][c] += usize::from((est[c] - tru[c]).abs() < 2.0 * sigma[c]);
+            }
+        }
+    }
+    let fewest = within.iter().flatten().min().copied().unwrap_or(0);
+    eprintln!("fewest seeds within 2σ for any intrinsic: {fewest} of {SEEDS}; per camera {within:?}");
+    for (k, counts) in within.iter().enumerate() {
+        for (c, &n) in counts.iter().enumerate() {
+            assert!(
+                n as f64 >= 0.9 * SEEDS as f64,
+                "camera {} {}: within 2σ in {n} of {SEEDS} seeds",
+                k + 1,
+                INTRINSIC_NAMES[c]
+            );
+        }
+    }
 }
 
 #[test]
