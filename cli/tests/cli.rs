@@ -246,17 +246,17 @@ fn camera_files_round_trip_through_opencv_and_ros() {
     let one = d.join("one.json");
     ok(ecoself(&["import-cameras", "--ros", s(&d.join("cam2.yaml")), "--out", s(&one)]));
     assert_eq!(parse(&one)[0].intrinsics, parse(&json)[1].intrinsics, "ROS keeps the intrinsics");
-    // A distortion model ecoself cannot represent is refused, naming the file.
-    // k3 = 0.05: the fifth plumb-bob coefficient.
+    // A distortion model ecoself cannot represent is refused, naming the file: k4 = 0.05,
+    // the first term of OpenCV's rational model.
     let text = std::fs::read_to_string(&c1).unwrap();
-    let k3 = text.replacen("0., 0., 0. ]", "0., 0., 0.05 ]", 1);
-    assert_ne!(k3, text);
-    let bad = d.join("k3.yml");
-    std::fs::write(&bad, k3).unwrap();
+    let k4 = text.replacen("cols: 5", "cols: 8", 1).replacen("0., 0., 0. ]", "0., 0., 0., 0.05, 0., 0. ]", 1);
+    assert_ne!(k4, text);
+    let bad = d.join("k4.yml");
+    std::fs::write(&bad, k4).unwrap();
     let out = d.join("never.json");
     fails(
         ecoself(&["import-cameras", "--opencv", s(&bad), "--out", s(&out)]),
-        "k3.yml: `distortion_coefficients`: distortion term k3",
+        "k4.yml: `distortion_coefficients`: distortion term k4 = 0.05 of OpenCV's rational model",
         &out,
     );
 }

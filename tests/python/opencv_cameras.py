@@ -78,13 +78,15 @@ def stereo(req):
 
 def write_files(req):
     cams = req["cameras"]
-    fs = cv2.FileStorage(req["opencv"], cv2.FILE_STORAGE_WRITE)
-    c = cams[0]
-    fs.write("image_width", c["width"])
-    fs.write("image_height", c["height"])
-    fs.write("camera_matrix", k_matrix(c))
-    fs.write("distortion_coefficients", dist(c).reshape(5, 1))
-    fs.release()
+    for c, path in zip(cams, req["opencv"]):
+        fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE)
+        fs.write("image_width", c["width"])
+        fs.write("image_height", c["height"])
+        fs.write("camera_matrix", k_matrix(c))
+        fs.write("distortion_coefficients", dist(c).reshape(5, 1))
+        fs.write("R", np.array(c["R"]).reshape(3, 3))
+        fs.write("T", np.array(c["t"]).reshape(3, 1))
+        fs.release()
     chain = {}
     for n, c in enumerate(cams):
         entry = {
@@ -97,31 +99,38 @@ def write_files(req):
             "cam_overlaps": [m for m in range(len(cams)) if m != n],
         }
         if n > 0:
-            p = cams[n - 1]
-            rp, rc = np.array(p["R"]).reshape(3, 3), np.array(c["R"]).reshape(3, 3)
-            rot = rc @ rp.T
-            tr = (np.array(c["t"]) - rot @ np.array(p["t"])) / 1000.0
-            t = np.eye(4)
-            t[:3, :3], t[:3, 3] = rot, tr
-            entry["T_cn_cnm1"] = t.tolist()
+            entry["T_cn_cnm1"] = relative(cams[n - 1], c).tolist()
         chain["cam%d" % n] = entry
     with open(req["kalibr"], "w") as f:
         # Kalibr's own style: flow lists inside block mappings.
         yaml.safe_dump(chain, f, default_flow_style=None)
     with open(req["kalibr_block"], "w") as f:
         yaml.safe_dump(chain, f, default_flow_style=False)
-    return {}
+    return {"kalibr": chain}
+
+
+def relative(prev, cam):
+    """T_cn_cnm1: camera `cam` from camera `prev`, translation in metres."""
+    rp, rc = np.array(prev["R"]).reshape(3, 3), np.array(cam["R"]).reshape(3, 3)
+    rot = rc @ rp.T
+    t = np.eye(4)
+    t[:3, :3] = rot
+    t[:3, 3] = (np.array(cam["t"]) - rot @ np.array(prev["t"])) / 1000.0
+    return t
 
 
 def read_files(req):
-    fs = cv2.FileStorage(req["opencv"], cv2.FILE_STORAGE_READ)
-    k = fs.getNode("camera_matrix").mat()
-    d = fs.getNode("distortion_coefficients").mat().reshape(-1)
-    opencv = {
-        "width": int(fs.getNode("image_width").real()), "height": int(fs.getNode("image_height").real()),
-        "K": k.reshape(-1).tolist(), "D": d.tolist(),
-    }
-    fs.release()
+    opencv = []
+    for path in req["opencv"]:
+        fs = cv2.FileStorage(path, cv2.FILE_STORAGE_READ)
+        opencv.append({
+            "width": int(fs.getNode("image_width").real()), "height": int(fs.getNode("image_height").real()),
+            "K": fs.getNode("camera_matrix").mat().reshape(-1).tolist(),
+            "D": fs.getNode("distortion_coefficients").mat().reshape(-1).tolist(),
+            "R": fs.getNode("R").mat().reshape(-1).tolist(),
+            "T": fs.getNode("T").mat().reshape(-1).tolist(),
+        })
+        fs.release()
     with open(req["kalibr"]) as f:
         chain = yaml.safe_load(f)
     return {"opencv": opencv, "kalibr": chain}
