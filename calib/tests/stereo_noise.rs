@@ -31,7 +31,8 @@ fn intrinsics_errors_match_reported_covariance_across_seeds() {
             let sigma = report.intrinsics_sigma.expect("regular covariance");
             let est = cal.cameras[k].intrinsics.to_array();
             let tru = cam.intrinsics.to_array();
-            for c in 0..N_INTRINSICS {
+            // Held intrinsics (k3 by default) have σ = 0 and no error to normalise.
+            for c in (0..N_INTRINSICS).filter(|&c| sigma[c] > 0.0) {
                 z.push((est[c] - tru[c]) / sigma[c]);
             }
         }
@@ -53,8 +54,13 @@ fn every_plumb_bob_intrinsic_is_recovered_within_two_sigma() {
         let placement = Placement { views: 20, noise_px: NOISE_PX, ..Placement::default() };
         let views =
             render(&truth, &sim::cameras::BOARD, &placement, &mut ChaCha8Rng::seed_from_u64(3000 + seed));
-        let cal = calibrate(&views.corners, &sim::cameras::BOARD, &image_sizes(&truth), &Options::default())
-            .unwrap();
+        let cal = calibrate(
+            &views.corners,
+            &sim::cameras::BOARD,
+            &image_sizes(&truth),
+            &Options { fixed_intrinsics: [None; N_INTRINSICS], ..Options::default() },
+        )
+        .unwrap();
         for (k, cam) in truth.iter().enumerate() {
             let sigma = cal.report.cameras[k].intrinsics_sigma.expect("regular covariance");
             let (est, tru) = (cal.cameras[k].intrinsics.to_array(), cam.intrinsics.to_array());

@@ -31,11 +31,14 @@ pub struct Args {
     /// Camera (from 1) whose frame is the world frame.
     #[arg(long, default_value_t = 1)]
     pub world_camera: usize,
-    /// Hold an intrinsic at a value in every camera, e.g. `--fix skew=0`, `--fix k3=0`
-    /// (fx, fy, skew, cx, cy, k1, k2, p1, p2, k3). Repeatable. By default all are estimated,
-    /// as OpenCV's stereoCalibrate does (plus skew, which OpenCV holds at 0).
+    /// Hold an intrinsic at a value in every camera, e.g. `--fix skew=0` (fx, fy, skew, cx,
+    /// cy, k1, k2, p1, p2, k3). Repeatable. By default all are estimated except k3 = 0.
     #[arg(long = "fix", value_parser = parse_fix)]
     pub fix: Vec<(usize, f64)>,
+    /// Estimate an intrinsic held by default, e.g. `--free k3` (with boards reaching the
+    /// image corners). Repeatable.
+    #[arg(long = "free", value_parser = parse_name)]
+    pub free: Vec<usize>,
     /// Huber loss with this threshold (px) instead of plain least squares, to resist
     /// misdetected corners.
     #[arg(long)]
@@ -60,13 +63,17 @@ fn parse_pair(s: &str) -> Result<(u32, u32), String> {
     Ok((n(a)?, n(b)?))
 }
 
+fn parse_name(name: &str) -> Result<usize, String> {
+    INTRINSIC_NAMES
+        .iter()
+        .position(|n| *n == name.trim())
+        .ok_or_else(|| format!("`{name}` is not one of {}", INTRINSIC_NAMES.join(", ")))
+}
+
 fn parse_fix(s: &str) -> Result<(usize, f64), String> {
     let (name, value) =
         s.split_once('=').ok_or_else(|| format!("`{s}`: expected NAME=VALUE, e.g. skew=0"))?;
-    let index = INTRINSIC_NAMES
-        .iter()
-        .position(|n| *n == name.trim())
-        .ok_or_else(|| format!("`{name}` is not one of {}", INTRINSIC_NAMES.join(", ")))?;
+    let index = parse_name(name)?;
     let value = value.trim().parse::<f64>().map_err(|_| format!("`{value}` is not a number"))?;
     Ok((index, value))
 }
@@ -90,6 +97,9 @@ pub fn run(args: Args) -> Result<()> {
             bail!("--huber must be a positive number of pixels");
         }
         opts.lm.loss = calib::lm::Loss::Huber(c);
+    }
+    for index in args.free {
+        opts.fixed_intrinsics[index] = None;
     }
     for (index, value) in args.fix {
         opts.fixed_intrinsics[index] = Some(value);
@@ -197,6 +207,7 @@ mod tests {
             image_size: vec![(640, 480)],
             world_camera: 1,
             fix: vec![],
+            free: vec![],
             huber: None,
             out,
             report: None,
@@ -210,7 +221,9 @@ mod tests {
         assert_eq!(parse_pair("7x9"), Ok((7, 9)));
         assert!(parse_pair("7*9").unwrap_err().contains("expected AxB"));
         assert_eq!(parse_fix("skew=0"), Ok((2, 0.0)));
-        assert!(parse_fix("k3=0").unwrap_err().contains("not one of"));
+        assert_eq!(parse_fix("k3=0"), Ok((9, 0.0)));
+        assert_eq!(parse_fix("p1 = 0"), Ok((7, 0.0)));
+        assert!(parse_fix("k4=0").unwrap_err().contains("not one of"));
     }
 
     #[test]

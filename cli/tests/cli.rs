@@ -153,9 +153,9 @@ fn bad_input_is_refused_with_its_place() {
     // Config typo: an unknown pin.
     fails(calib(&d.join("train.csv"), &cams, &["--pin", "intrinsic"]), "unknown pin `intrinsic`", &out);
     // A distortion model ecoself cannot represent.
-    let k3 = std::fs::read_to_string(&cams).unwrap().replace("\"k2\"", "\"k3\": 0.01, \"k2\"");
-    let p3 = write("k3.json", &k3);
-    fails(calib(&d.join("train.csv"), s(&p3), &[]), "unknown field `k3`", &out);
+    let k4 = std::fs::read_to_string(&cams).unwrap().replace("\"k2\"", "\"k4\": 0.01, \"k2\"");
+    let p4 = write("k4.json", &k4);
+    fails(calib(&d.join("train.csv"), s(&p4), &[]), "unknown field `k4`", &out);
     // Data that cannot identify a parameter: joint 2 never moved on its arc.
     let still: String = train.lines().filter(|l| !l.starts_with("arc2,")).map(|l| format!("{l}\n")).collect();
     let p = write("still.csv", &still);

@@ -195,9 +195,9 @@ fn placement() -> sim::board::Placement {
 
 /// OpenCV's model: the five plumb-bob coefficients, no skew.
 fn opencv_model() -> calib::stereo::Options {
-    let mut opts = calib::stereo::Options::default();
-    opts.fixed_intrinsics[2] = Some(0.0);
-    opts
+    let mut fixed_intrinsics = [None; calib::camera::N_INTRINSICS];
+    fixed_intrinsics[2] = Some(0.0);
+    calib::stereo::Options { fixed_intrinsics, ..Default::default() }
 }
 
 #[test]

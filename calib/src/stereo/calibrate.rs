@@ -13,6 +13,9 @@ use nalgebra::{DMatrix, Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashSet};
 
+/// Index of k3 in `Intrinsics::to_array`.
+const K3: usize = N_INTRINSICS - 1;
+
 /// Fewest corners of one view in one camera for a homography.
 const MIN_CORNERS_PER_VIEW: usize = 4;
 
@@ -20,8 +23,10 @@ const MIN_CORNERS_PER_VIEW: usize = 4;
 #[derive(Clone, Debug)]
 pub struct Options {
     /// Intrinsics held at a given value in every camera, in `Intrinsics::to_array` order
-    /// `[fx, fy, skew, cx, cy, k1, k2]`; e.g. `[None, None, Some(0.0), None, None, None,
-    /// None]` for zero skew. The others are estimated.
+    /// `[fx, fy, skew, cx, cy, k1, k2, p1, p2, k3]`; `Some(0.0)` at index 2 for zero skew.
+    /// The others are estimated. Default: k3 held at 0 (`docs/stereo.md`): boards rarely
+    /// reach the image corners, and a free k3 then extrapolates into a lens that folds the
+    /// image over there.
     pub fixed_intrinsics: [Option<f64>; N_INTRINSICS],
     /// Camera (0-based) whose frame is the world frame of the result.
     pub world_camera: usize,
@@ -30,7 +35,9 @@ pub struct Options {
 
 impl Default for Options {
     fn default() -> Self {
-        Options { fixed_intrinsics: [None; N_INTRINSICS], world_camera: 0, lm: lm::Options::default() }
+        let mut fixed_intrinsics = [None; N_INTRINSICS];
+        fixed_intrinsics[K3] = Some(0.0);
+        Options { fixed_intrinsics, world_camera: 0, lm: lm::Options::default() }
     }
 }
 
