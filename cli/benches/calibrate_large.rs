@@ -1,7 +1,7 @@
 //! `ecoself calibrate` at scale: simulated stereo samples of the Nico arm (60 CPA poses, the
 //! rest random, realistic noise, cameras from a simulated chessboard calibration) written
 //! through the samples CSV format, then the release `ecoself calibrate` run on them pinned to
-//! one core (`taskset -c 0`), with the CLI's defaults. Prints the wall time and the peak
+//! one core (`taskset -c 0`), with the CLI's defaults. Prints the wall and CPU time and the peak
 //! resident set of the calibrating process (`getrusage(RUSAGE_CHILDREN).ru_maxrss`, which
 //! covers only the child: the generator's own memory does not count).
 //!
@@ -29,12 +29,14 @@ fn generate(dir: &Path, count: usize) {
     std::fs::write(dir.join("cameras.json"), json::write_cameras(&cameras)).expect("write cameras");
 }
 
-/// Peak resident set (MiB) of the largest child waited for so far.
-fn children_max_rss_mib() -> f64 {
+/// Peak resident set (MiB) of the largest child waited for so far, and the children's CPU
+/// time (s, user + system): on a shared machine the wall time also counts waiting for the core.
+fn children_usage() -> (f64, f64) {
     // SAFETY: getrusage only writes the struct it is given.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
     assert_eq!(unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut usage) }, 0, "getrusage");
-    usage.ru_maxrss as f64 / 1024.0
+    let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    (usage.ru_maxrss as f64 / 1024.0, seconds(usage.ru_utime) + seconds(usage.ru_stime))
 }
 
 fn main() {
@@ -85,10 +87,10 @@ fn main() {
             .map(str::trim)
             .map(String::from)
             .collect();
+        let (rss, cpu) = children_usage();
         println!(
-            "calibrate, {count} samples ({}): wall {wall:.2} s, peak RSS {:.0} MiB",
-            bin.display(),
-            children_max_rss_mib()
+            "calibrate, {count} samples ({}): wall {wall:.2} s, CPU {cpu:.2} s, peak RSS {rss:.0} MiB",
+            bin.display()
         );
         for s in stages {
             println!("    {s}");
