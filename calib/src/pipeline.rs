@@ -31,7 +31,7 @@ pub struct Options {
     /// against distance) is weakly observed from an arm's small workspace and the 3D fit
     /// can drift while the 2D fit improves.
     pub camera_prior: Option<CameraPrior>,
-    /// Whether the camera prior is taken at its stated scale or inflated until the data
+    /// Whether the camera prior is taken at its stated scale or scaled until the data
     /// agree with it (`PriorScale`).
     pub prior_scale: PriorScale,
 }
@@ -41,9 +41,10 @@ pub struct Options {
 pub enum PriorScale {
     /// As stated, against pixels weighted by the noise the data show.
     Stated,
-    /// Inflated until the prior is consistent with the data (variance-component estimation,
+    /// Scaled until the prior is consistent with the data (variance-component estimation,
     /// `docs/architecture.md`): a given calibration worse than its stated uncertainty is
-    /// then overruled by the pixels instead of holding the fit to its errors.
+    /// then overruled by the pixels instead of holding the fit to its errors, and one
+    /// better than stated holds the weakly seen depth scale more firmly.
     Estimated,
 }
 
@@ -67,7 +68,8 @@ fn prior_group(p: usize) -> usize {
 /// `PRIOR_GROUPS`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PriorFit {
-    /// The σ multiplier applied to the stated prior (1 where the data agree with it).
+    /// The σ multiplier applied to the stated prior (1 where the data agree with it, or
+    /// cannot check it; down to [`MIN_PRIOR_SCALE`] where they agree better than stated).
     pub scale: [f64; PRIOR_GROUPS.len()],
     /// The prior's residual `‖S·δ‖²` in units of the stated σ: how far the fitted cameras
     /// moved from the given ones.
@@ -439,8 +441,9 @@ pub fn refine_pixels(
 /// calibration is often worse than the σ it reports. Both are estimated from the fit by
 /// variance components (Förstner 1979): a group's variance is its weighted squared
 /// residual over its redundancy, the part of its observations the other group checks
-/// (`rᵍ = nᵍ − tr(N⁻¹·Nᵍ)`). The prior's factor is floored at 1, so the prior is only ever
-/// loosened, never trusted beyond what its maker stated; the pixel σ is taken robustly (the
+/// (`rᵍ = nᵍ − tr(N⁻¹·Nᵍ)`). The prior's σ factor may fall to [`MIN_PRIOR_SCALE`] where the
+/// data agree with the prior better than stated, and rises without bound where they do
+/// not; the pixel σ is taken robustly (the
 /// median squared residual), so gross detection errors do not loosen the pixels. The fit is
 /// repeated, warm-started, until the weights settle.
 #[allow(clippy::too_many_arguments)]
@@ -486,6 +489,15 @@ pub fn refine_pixels_with_camera_prior(
     unreachable!("the loop returns in its last round")
 }
 
+/// The smallest σ multiplier the data may give a prior group. Calibration tools state
+/// conservative σ (ecoself's own stereo calibration, and a chessboard-grade σ for cameras
+/// that are in fact exact), and a prior held at a pessimistic σ lets the pixels pull the
+/// cameras along the depth scale they barely see: the Nico arm with exact cameras lost
+/// 2.3× in 3D with the factor floored at 1. Below 1/2 the estimate rests on too little
+/// redundancy to be believed (a group's χ² over a few degrees of freedom), and the prior
+/// would be trusted far beyond what its maker claimed.
+pub const MIN_PRIOR_SCALE: f64 = 0.5;
+
 /// The `PRIOR_GROUPS` entry of each prior row (a row of `CameraPrior::rows` constrains one
 /// camera parameter).
 fn prior_row_groups(model: &Model, prior: &DMatrix<f64>) -> Vec<usize> {
@@ -501,7 +513,8 @@ fn prior_row_groups(model: &Model, prior: &DMatrix<f64>) -> Vec<usize> {
 
 /// The variance components of a fit held to a camera prior whose rows of group `g` carry
 /// `weights[g]` (pixels weigh 1): the pixel σ, and per group the prior's χ², redundancy and
-/// the σ multiplier that makes it consistent (≥ 1; 1 where the data cannot check it).
+/// the σ multiplier that makes it consistent (≥ [`MIN_PRIOR_SCALE`]; 1 where the data cannot
+/// check it).
 fn prior_consistency(
     problem: &WithPrior<ImageProblem<'_>>,
     prior: &DMatrix<f64>,
@@ -531,7 +544,7 @@ fn prior_consistency(
     // Below one row's worth of redundancy the χ² says nothing about the prior.
     let scale = std::array::from_fn(|g| {
         if redundancy[g] >= 1.0 {
-            (chi2[g] / redundancy[g]).max(1.0).sqrt()
+            (chi2[g] / redundancy[g]).sqrt().max(MIN_PRIOR_SCALE)
         } else {
             1.0
         }

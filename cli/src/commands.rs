@@ -33,12 +33,13 @@ pub struct FitArgs {
     /// Let the pixels move the cameras freely (the paper's method). By default the
     /// full-model refinement holds them to the given calibration by a chessboard-grade
     /// prior (or `--camera-report`'s covariance), which keeps the weakly observed depth
-    /// scale from drifting, loosened where the pixels show the calibration is worse than
-    /// that.
+    /// scale from drifting, its σ scaled per parameter group to what the pixels show
+    /// (loosened where the calibration is worse than stated, tightened down to half where
+    /// it is better).
     #[arg(long)]
     no_camera_prior: bool,
     /// Hold the cameras to the prior at its stated σ even where the pixels disagree with it
-    /// (by default each group's σ is inflated until prior and pixels agree).
+    /// (by default each group's σ is scaled until prior and pixels agree).
     #[arg(long, conflicts_with = "no_camera_prior")]
     stated_camera_prior: bool,
 }
