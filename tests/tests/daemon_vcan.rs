@@ -165,10 +165,21 @@ impl Observer {
 
     /// The newest status (waiting up to 2 s for the first).
     fn status(&mut self) -> DaemonStatus {
+        self.status_within(Duration::from_secs(2))
+    }
+
+    /// Waits for the service's first status. Under the VM's emulated CPU the service takes
+    /// seconds to start, so a scenario's clock starts only after it: an arm that left home
+    /// before the service was up would leave the first calibration without a home sample.
+    fn ready(&mut self) -> DaemonStatus {
+        self.status_within(Duration::from_secs(60))
+    }
+
+    fn status_within(&mut self, timeout: Duration) -> DaemonStatus {
         let s = &self.status;
-        let fresh = wait_for(Duration::from_secs(2), || s.latest().unwrap().or(self.latest_status));
+        let fresh = wait_for(timeout, || s.latest().unwrap().or(self.latest_status));
         self.latest_status = fresh;
-        fresh.expect("a status within 2 s")
+        fresh.unwrap_or_else(|| panic!("a status within {timeout:?}"))
     }
 
     /// Waits up to `timeout` for a status satisfying `f`.
@@ -225,12 +236,15 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
     // Calibrate the cameras before the scenario's clock starts: under the VM's emulated CPU
     // the bundle adjustment takes seconds.
     let cameras = sim::cameras::chessboard_calibration(&rig.cameras, &mut rng).cameras;
-    let grip = NicoGrip {
+    let mut grip = NicoGrip {
         seed: 5,
-        per_joint: 15,
+        // 20 poses an arc: under a loaded emulated CPU a pose near a move can lose its
+        // samples, and each arc needs `arc_samples` = 10.
+        per_joint: 20,
         // Long enough before the grip for the faults below, after a first calibration that
-        // takes 3–7 s under the emulated CPU.
-        random: 250,
+        // takes 10–30 s under the emulated CPU (the camera prior's variance components refit
+        // a few times; debug build).
+        random: 400,
         tool_poses: 80,
         tool_mm: 100.0,
         // 100 ms rests: with the 60 ms speed window a camera at 60 Hz gives 2–3 samples a
@@ -238,27 +252,36 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
         // adapt to a tool up to 1.4× worse than the same adaptation from the truth.
         rest_ms: 100,
         move_ms: 40,
-        start_ns: monotonic_ns() + 1_500_000_000,
+        start_ns: 0,
     };
-    let (scenario, grip_pose) = grip.scenario();
-    let scenario = Arc::new(scenario);
     // The home pose is configured, as an integrator would: taking the first sample's pose
     // instead depends on the daemon being up before the arm leaves home.
     let mut home = vec![0.0; JOINTS];
-    sim::publish::Scenario::joints_at(&*scenario, grip.start_ns, &mut home);
+    sim::publish::Scenario::joints_at(&grip.scenario().0, grip.start_ns, &mut home);
     let extra = format!(
         "[buffer]\npersist_every = 5\n[calibration]\narc_samples = 10\nrandom_samples = 40\nhome_q = {home:?}"
     );
     let bench = Bench::start("vcand0", &cameras, None, &extra);
+    let mut obs = Observer::new(&bench.ipc);
+    obs.ready();
+    // The camera process, started below, takes a second or two to publish under the
+    // emulated CPU, and the arm rests at home for only 100 ms.
+    grip.start_ns = monotonic_ns() + 5_000_000_000;
+    let (scenario, grip_pose) = grip.scenario();
+    let scenario = Arc::new(scenario);
     let can = bench.play_can(scenario.clone());
     let mut camera = cameras_process(&grip, &bench.ipc);
-    let mut obs = Observer::new(&bench.ipc);
 
     // 1. From scratch, within 1.2× of the oracle (LM from the truth under the same camera
     //    prior) on exactly the samples the daemon fitted, read back from its state directory.
     let grip_ns = scenario.arrival_ns(grip_pose);
-    let v1 =
-        obs.model(1, Duration::from_nanos(grip_ns - monotonic_ns())).expect("calibrated before the grip");
+    let Some(v1) = obs.model(1, Duration::from_nanos(grip_ns.saturating_sub(monotonic_ns()))) else {
+        let mut tags = std::collections::BTreeMap::new();
+        for e in bench.state().load().buffer.map(|b| b.0).unwrap_or_default() {
+            *tags.entry(format!("{:?}", e.sample.tag)).or_insert(0) += 1;
+        }
+        panic!("no model before the grip; buffered samples by tag {tags:?}; {:?}", obs.status());
+    };
     assert_eq!((v1.model_version, v1.parent_version, v1.n_joints, v1.n_cameras), (1, 0, 4, 2));
     let fitted = bench.buffer_reaching(v1.samples_last_ns);
     let fitted = between(&fitted, v1.samples_first_ns, v1.samples_last_ns);
@@ -266,9 +289,9 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
     let model1 = bench.state().load().active.expect("active.json").calibration;
     let test = rig.random(&mut rng, 100);
     let ours = Errors::of(&model1.model, &test);
-    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
-    let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cameras, &samples(&fitted), &opts), &test);
-    ours.assert_within(&oracle, 1.2, &format!("from scratch on {} samples", fitted.len()));
+    let fitted = samples(&fitted);
+    // The oracle is computed at the end: under the emulated CPU it takes as long as the
+    // daemon's own fit, and the faults below must come before the grip.
 
     // 2. Faults before the grip: the bus goes down and up; the camera process is killed and
     //    restarted; a flood of malformed detections. Each is counted and sampling resumes.
@@ -411,6 +434,10 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
     );
     drop(obs);
     bench.stop(can);
+
+    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cameras, &fitted, &opts), &test);
+    ours.assert_within(&oracle, 1.2, &format!("from scratch on {} samples", fitted.len()));
 }
 
 #[test]
@@ -429,8 +456,10 @@ fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
     let nominal = ModelFile { version: 1, parent_version: 0, calibration: cal, stages: Vec::new() };
     let poses = rig.random(&mut rng, 900).samples.into_iter().map(|s| s.q).collect();
     let timing = Timing { rest_ns: 400_000_000, move_ns: 40_000_000 };
-    let scenario = Arc::new(RobotScenario::new(&rig, poses, timing, monotonic_ns() + 1_000_000_000, 8));
     let bench = Bench::start("vcand1", &calibration.cameras, Some(nominal), "");
+    let mut obs = Observer::new(&bench.ipc);
+    obs.ready();
+    let scenario = Arc::new(RobotScenario::new(&rig, poses, timing, monotonic_ns() + 1_000_000_000, 8));
     let can = bench.play_can(scenario.clone());
     let ipc = bench.ipc.clone();
     let playing = Arc::new(AtomicBool::new(true));
@@ -444,7 +473,6 @@ fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
         }
         frames
     });
-    let mut obs = Observer::new(&bench.ipc);
     let start = obs.status();
     let budget = Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns()));
     let done = obs.status_until(budget, |s| s.samples_total >= start.samples_total + 10_000 || s.alarms > 0);
