@@ -15,7 +15,7 @@ use drivers::can::CanEncoderDriver;
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{
     CommandServer, DetectionSubscriber, DetectionValidator, ImageSize, IpcNode, LatestPublisher,
-    ModelPublisher, PredictionServer, Predictor,
+    ModelPublisher, PredictionService, Predictor,
 };
 use nalgebra::Vector3;
 use sd_notify::NotifyState;
@@ -203,7 +203,9 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     })?;
     let status_pub = LatestPublisher::<DaemonStatus>::new(&node, service_names::STATUS)?;
     let needs_pub = LatestPublisher::<CalibrationNeeds>::new(&node, service_names::NEEDS)?;
-    let mut server = PredictionServer::new(&node, predictor(&supervisor))?;
+    // Predictions are answered on a thread of their own as each request arrives; the loop
+    // only hands it a new predictor when the active model changes.
+    let predictions = PredictionService::spawn(&config.ipc, "ecoselfd-predictions", predictor(&supervisor))?;
     let commands = CommandServer::new(&node)?;
     let mut l =
         DaemonLoop::new(supervisor, config.alignment, joints, sizes.len(), encoders, detections, model_pub);
@@ -217,20 +219,16 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     while !stop.load(Ordering::Relaxed) {
         let events = l.paced_tick(TICK);
         if events.iter().any(|e| matches!(e, Event::Activated { .. })) {
-            server.set_predictor(predictor(l.supervisor()));
+            predictions.set_predictor(predictor(l.supervisor()));
         }
         if events.iter().any(|e| matches!(e, Event::Transition { .. })) {
             notify(&[NotifyState::Status(&format!("{:?}", l.supervisor().state()))]);
-        }
-        if let Err(e) = server.serve_pending() {
-            l.io_errors += 1;
-            tracing::warn!(error = %e, "prediction server");
         }
         let served = commands.serve_pending(|kind, expected| {
             let o = l.execute(kind, expected);
             // The reply says which model is active: from now on predictions come from it.
             if o.status == CommandStatus::Ok {
-                server.set_predictor(predictor(l.supervisor()));
+                predictions.set_predictor(predictor(l.supervisor()));
             }
             o
         });

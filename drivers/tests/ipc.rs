@@ -7,7 +7,7 @@ use drivers::clock::monotonic_ns;
 use drivers::ipc::{
     CommandClient, CommandOutcome, CommandServer, DetectionPublisher, DetectionRejection,
     DetectionSubscriber, DetectionValidator, ImageSize, IpcConfig, IpcNode, LatestPublisher,
-    LatestSubscriber, ModelPublisher, ModelWatcher, PredictionClient, PredictionServer, Predictor,
+    LatestSubscriber, ModelPublisher, ModelWatcher, PredictionClient, PredictionService, Predictor,
 };
 use drivers::mock::{discard_isolated, isolated_ipc};
 use shm_types::*;
@@ -173,25 +173,8 @@ impl Predictor for SumPredictor {
 #[test]
 fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
     isolated("predict", |config| {
-        let server_config = config.clone();
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let (stop_tx, stop_rx) = std::sync::mpsc::channel::<()>();
-        let server = std::thread::spawn(move || {
-            let node = IpcNode::new(&server_config, "daemon").unwrap();
-            let mut server = PredictionServer::new(&node, Box::new(SumPredictor { version: 0 })).unwrap();
-            ready_tx.send(()).unwrap();
-            let mut promoted = false;
-            while stop_rx.try_recv().is_err() {
-                let served = server.serve_pending().unwrap();
-                if served > 0 && !promoted {
-                    // After the first query (answered "no model"), a model is promoted.
-                    server.set_predictor(Box::new(SumPredictor { version: 4 }));
-                    promoted = true;
-                }
-                std::thread::sleep(Duration::from_micros(200));
-            }
-        });
-        ready_rx.recv().unwrap();
+        let service =
+            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 0 })).unwrap();
         let node = IpcNode::new(config, "controller").unwrap();
         let client = PredictionClient::new(&node).unwrap();
         let ask = |req: PredictionRequest| {
@@ -202,6 +185,8 @@ fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
         let r = ask(PredictionRequest::new(1, &[0.1, 0.2, 0.3]));
         assert_eq!((r.request_id, status(&r), r.model_version), (1, Some(PredictionStatus::NoModel), 0));
 
+        // A model is promoted: the next request is answered by it.
+        service.set_predictor(Box::new(SumPredictor { version: 4 }));
         let r = ask(PredictionRequest::new(2, &[1.0, 2.0, 3.0]));
         assert_eq!((r.request_id, status(&r), r.model_version), (2, Some(PredictionStatus::Ok), 4));
         assert_eq!(r.xyz_mm, [6.0, 12.0, 3.0]);
@@ -221,8 +206,45 @@ fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
 
         drop(client);
         drop(node);
-        stop_tx.send(()).unwrap();
-        server.join().unwrap();
+        drop(service);
+    });
+}
+
+#[test]
+fn a_plain_iceoryx2_client_that_signals_nothing_is_answered_too() {
+    use iceoryx2::prelude::*;
+    isolated("predict-plain", |config| {
+        let service =
+            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 7 })).unwrap();
+        // What a C or Python client does with iceoryx2 alone: no "requested" event.
+        let node = NodeBuilder::new()
+            .config(&config.iceoryx2().unwrap())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .unwrap();
+        let rr = node
+            .service_builder(&service_names::PREDICT.try_into().unwrap())
+            .request_response::<PredictionRequest, PredictionReply>()
+            .max_clients(16)
+            .max_servers(1)
+            .open()
+            .unwrap();
+        let client = rr.client_builder().create().unwrap();
+        let pending = client.send_copy(PredictionRequest::new(9, &[1.0, 1.0, 1.0])).unwrap();
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        let reply = loop {
+            if let Some(r) = pending.receive().unwrap() {
+                break *r.payload();
+            }
+            assert!(std::time::Instant::now() < deadline, "no reply within 5 s");
+            std::thread::sleep(Duration::from_micros(100));
+        };
+        assert_eq!((reply.request_id, reply.model_version, reply.xyz_mm), (9, 7, [3.0, 6.0, 3.0]));
+        drop(pending);
+        drop(client);
+        drop(rr);
+        drop(node);
+        drop(service);
     });
 }
 

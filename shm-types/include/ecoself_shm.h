@@ -35,8 +35,14 @@
 #define ECOSELF_SERVICE_MODEL "ecoself/model"
 #define ECOSELF_SERVICE_MODEL_CHANGED "ecoself/model/changed"
 #define ECOSELF_SERVICE_PREDICT "ecoself/predict"
+/* Events paired with a request-response service: notify REQUESTED after sending a request
+ * (the daemon answers at once; without it, within 5 ms), wait on ANSWERED for the reply. */
+#define ECOSELF_SERVICE_PREDICT_REQUESTED "ecoself/predict/requested"
+#define ECOSELF_SERVICE_PREDICT_ANSWERED "ecoself/predict/answered"
 #define ECOSELF_SERVICE_STATUS "ecoself/status"
 #define ECOSELF_SERVICE_COMMAND "ecoself/command"
+#define ECOSELF_SERVICE_COMMAND_REQUESTED "ecoself/command/requested"
+#define ECOSELF_SERVICE_COMMAND_ANSWERED "ecoself/command/answered"
 #define ECOSELF_SERVICE_NEEDS "ecoself/needs"
 
 /* ecoself_model_snapshot.flags bits */

@@ -16,8 +16,14 @@ SERVICE_DETECTIONS = "ecoself/detections"
 SERVICE_MODEL = "ecoself/model"
 SERVICE_MODEL_CHANGED = "ecoself/model/changed"
 SERVICE_PREDICT = "ecoself/predict"
+# Events paired with a request-response service: notify *_REQUESTED after sending a request
+# (the daemon answers at once; without it, within 5 ms), wait on *_ANSWERED for the reply.
+SERVICE_PREDICT_REQUESTED = "ecoself/predict/requested"
+SERVICE_PREDICT_ANSWERED = "ecoself/predict/answered"
 SERVICE_STATUS = "ecoself/status"
 SERVICE_COMMAND = "ecoself/command"
+SERVICE_COMMAND_REQUESTED = "ecoself/command/requested"
+SERVICE_COMMAND_ANSWERED = "ecoself/command/answered"
 SERVICE_NEEDS = "ecoself/needs"
 
 f64 = ctypes.c_double

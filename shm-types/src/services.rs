@@ -13,11 +13,21 @@ pub mod service_names {
     pub const MODEL_CHANGED: &str = "ecoself/model/changed";
     /// Request-response: [`crate::PredictionRequest`] → [`crate::PredictionReply`].
     pub const PREDICT: &str = "ecoself/predict";
+    /// Event a prediction client notifies after sending a request: the daemon's server
+    /// thread sleeps on it and answers at once (without it, within 5 ms).
+    pub const PREDICT_REQUESTED: &str = "ecoself/predict/requested";
+    /// Event the daemon notifies after answering prediction requests: a waiting client
+    /// sleeps on it instead of polling for its reply.
+    pub const PREDICT_ANSWERED: &str = "ecoself/predict/answered";
     /// Publish-subscribe of [`crate::DaemonStatus`] with history 1.
     pub const STATUS: &str = "ecoself/status";
     /// Request-response: [`crate::CommandRequest`] → [`crate::CommandReply`] (approve,
     /// rollback).
     pub const COMMAND: &str = "ecoself/command";
+    /// Event a command client notifies after sending a request (as [`PREDICT_REQUESTED`]).
+    pub const COMMAND_REQUESTED: &str = "ecoself/command/requested";
+    /// Event the daemon notifies after answering commands (as [`PREDICT_ANSWERED`]).
+    pub const COMMAND_ANSWERED: &str = "ecoself/command/answered";
     /// Publish-subscribe of [`crate::CalibrationNeeds`] with history 1.
     pub const NEEDS: &str = "ecoself/needs";
 }

@@ -246,8 +246,12 @@ fn constants() -> (IntConstants, StrConstants) {
         ("ECOSELF_SERVICE_MODEL", service_names::MODEL),
         ("ECOSELF_SERVICE_MODEL_CHANGED", service_names::MODEL_CHANGED),
         ("ECOSELF_SERVICE_PREDICT", service_names::PREDICT),
+        ("ECOSELF_SERVICE_PREDICT_REQUESTED", service_names::PREDICT_REQUESTED),
+        ("ECOSELF_SERVICE_PREDICT_ANSWERED", service_names::PREDICT_ANSWERED),
         ("ECOSELF_SERVICE_STATUS", service_names::STATUS),
         ("ECOSELF_SERVICE_COMMAND", service_names::COMMAND),
+        ("ECOSELF_SERVICE_COMMAND_REQUESTED", service_names::COMMAND_REQUESTED),
+        ("ECOSELF_SERVICE_COMMAND_ANSWERED", service_names::COMMAND_ANSWERED),
         ("ECOSELF_SERVICE_NEEDS", service_names::NEEDS),
     ];
     (ints, strings)

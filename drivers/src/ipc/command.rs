@@ -8,6 +8,7 @@ use shm_types::{service_names, CommandKind, CommandReply, CommandRequest, Comman
 
 use super::config::{IpcError, IpcNode};
 use super::request::{Requester, Responder};
+use super::services;
 
 /// What the daemon did with a command: the reply's status and the versions after it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -24,7 +25,7 @@ pub struct CommandServer {
 
 impl CommandServer {
     pub fn new(node: &IpcNode) -> Result<Self, IpcError> {
-        Ok(Self { responder: Responder::new(node, service_names::COMMAND)? })
+        Ok(Self { responder: Responder::new(node, service_names::COMMAND, services::COMMAND_WAKE)? })
     }
 
     /// Answers every pending command: a request of another format version or with an unknown
@@ -55,7 +56,7 @@ pub struct CommandClient {
 
 impl CommandClient {
     pub fn new(node: &IpcNode) -> Result<Self, IpcError> {
-        Ok(Self { requester: Requester::new(node, service_names::COMMAND)? })
+        Ok(Self { requester: Requester::new(node, service_names::COMMAND, services::COMMAND_WAKE)? })
     }
 
     /// Sends `request` and waits up to `timeout` for the reply (`None` on timeout).

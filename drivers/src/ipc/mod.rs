@@ -21,4 +21,4 @@ pub use detections::{
     DetectionPublisher, DetectionRejection, DetectionSubscriber, DetectionValidator, ImageSize,
 };
 pub use latest::{LatestPublisher, LatestSubscriber, ModelPublisher, ModelWatcher};
-pub use predict::{PredictionClient, PredictionServer, Predictor};
+pub use predict::{PredictionClient, PredictionService, Predictor};

@@ -5,6 +5,14 @@ use iceoryx2::service::port_factory::{event, publish_subscribe, request_response
 use shm_types::{service_names, CameraDetections};
 
 use super::config::{ipc_err, IpcError, IpcNode};
+use super::request::Wake;
+
+/// The prediction service's events.
+pub(crate) const PREDICT_WAKE: Wake =
+    Wake { requested: service_names::PREDICT_REQUESTED, answered: service_names::PREDICT_ANSWERED };
+/// The command service's events.
+pub(crate) const COMMAND_WAKE: Wake =
+    Wake { requested: service_names::COMMAND_REQUESTED, answered: service_names::COMMAND_ANSWERED };
 
 fn name(n: &str) -> Result<ServiceName, IpcError> {
     ServiceName::new(n).map_err(ipc_err(format!("service name {n:?}")))
@@ -54,6 +62,21 @@ pub(crate) fn model_changed(node: &IpcNode) -> Result<event::PortFactory<ipc::Se
         .max_listeners(16)
         .open_or_create()
         .map_err(ipc_err(format!("open service {}", service_names::MODEL_CHANGED)))
+}
+
+/// One of the events that wake a request-response service's server or its clients
+/// (`request.rs`).
+pub(crate) fn wake_event(
+    node: &IpcNode,
+    service: &str,
+) -> Result<event::PortFactory<ipc::Service>, IpcError> {
+    node.node
+        .service_builder(&name(service)?)
+        .event()
+        .max_listeners(16)
+        .max_notifiers(16)
+        .open_or_create()
+        .map_err(ipc_err(format!("open service {service}")))
 }
 
 /// A request-response service (predictions, commands): one server (the daemon), any client.
