@@ -110,16 +110,17 @@ pub fn status(a: StatusArgs) -> Result<()> {
         s.last_residuals.rms_px
     );
     outln!(
-        "can: {} decoded, {} malformed, {} unknown id, {} error frames, {} interruptions",
+        "can: {} decoded, {} malformed, {} unknown id, {} error frames, {} interruptions, {} dropped (receive queue full)",
         i.can_decoded,
         i.can_malformed,
         i.can_unknown_id,
         i.can_error_frames,
-        i.can_interruptions
+        i.can_interruptions,
+        i.can_rx_overflow
     );
     outln!(
-        "detections: {} accepted, {} malformed, {} non-finite, {} out of image, {} unknown camera, {} time backwards, {} time future",
-        i.det_accepted, i.det_malformed, i.det_non_finite, i.det_out_of_image, i.det_unknown_camera, i.det_time_backwards, i.det_time_future
+        "detections: {} accepted, {} malformed, {} non-finite, {} out of image, {} unknown camera, {} time backwards, {} time future, {} lost (sequence gaps)",
+        i.det_accepted, i.det_malformed, i.det_non_finite, i.det_out_of_image, i.det_unknown_camera, i.det_time_backwards, i.det_time_future, i.det_seq_lost
     );
     outln!(
         "faults: {} state-directory writes failed, {} estimations failed ({} panicked), {} estimator restarts",

@@ -135,6 +135,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         c.det_unknown_camera = d.det_unknown_camera;
         c.det_time_backwards = d.det_time_backwards;
         c.det_time_future = d.det_time_future;
+        c.det_seq_lost = d.det_seq_lost;
         c
     }
 

@@ -139,6 +139,50 @@ fn only_valid_detections_pass_and_each_rejection_is_counted() {
             ),
             (3, 1, 1, 1, 1, 1, 1)
         );
+        assert_eq!(
+            c.det_seq_lost, 0,
+            "every camera's run is unbroken (the malformed frame's number is not used)"
+        );
+    });
+}
+
+#[test]
+fn frames_a_full_subscriber_buffer_lost_are_counted_from_the_sequence_numbers() {
+    isolated("det-lost", |config| {
+        let node = IpcNode::new(config, "daemon").unwrap();
+        let cameras = [ImageSize { width: 640, height: 480 }; 2];
+        let mut subscriber =
+            DetectionSubscriber::new(&node, DetectionValidator::new(&cameras, 50_000_000)).unwrap();
+        let camera_node = IpcNode::new(config, "camera").unwrap();
+        let publisher = DetectionPublisher::new(&camera_node).unwrap();
+        publisher.tick().unwrap();
+        let t = monotonic_ns();
+        let frame = |camera, seq: u64| CameraDetections::new(camera, seq, t + seq);
+        // Each camera's run begins with the first frame received.
+        let mut out = Vec::new();
+        publisher.publish(&frame(0, 0)).unwrap();
+        publisher.publish(&frame(1, 0)).unwrap();
+        assert_eq!(subscriber.poll(&mut out).unwrap(), 2);
+        // A daemon that reads too late: 200 frames of camera 0 and 3 of camera 1 arrive
+        // before it polls, more than the subscriber buffer holds.
+        for seq in 1..=200 {
+            publisher.publish(&frame(0, seq)).unwrap();
+        }
+        for seq in 1..=3 {
+            publisher.publish(&frame(1, seq)).unwrap();
+        }
+        let received = subscriber.poll(&mut out).unwrap() as u64;
+        assert!(received < 203, "the buffer must have overflowed ({received} received)");
+        let c = subscriber.counters();
+        assert_eq!(c.det_seq_lost, 203 - received, "every frame sent was received or counted lost");
+        assert_eq!(c.det_accepted, 2 + received);
+        // A camera pipeline that restarts numbers from 0 again: not a loss. Then it skips 3..=9.
+        let lost_before = c.det_seq_lost;
+        for seq in [0, 1, 2, 10] {
+            publisher.publish(&CameraDetections::new(1, seq, t + 1000 + seq)).unwrap();
+        }
+        assert_eq!(subscriber.poll(&mut out).unwrap(), 4);
+        assert_eq!(subscriber.counters().det_seq_lost - lost_before, 7);
     });
 }
 

@@ -1,5 +1,5 @@
 /*
- * ecoself shared-memory payloads (iceoryx2), format version 3.
+ * ecoself shared-memory payloads (iceoryx2), format version 4.
  *
  * Mirrors shm-types/src (Rust, #[repr(C)]); tests/c_header.rs in that crate compiles this
  * header and compares every sizeof/offsetof with the Rust definitions. All padding is
@@ -26,7 +26,7 @@
 
 #include <stdint.h>
 
-#define ECOSELF_FORMAT_VERSION 3u
+#define ECOSELF_FORMAT_VERSION 4u
 #define ECOSELF_MAX_JOINTS 16
 #define ECOSELF_MAX_CAMERAS 4
 #define ECOSELF_MAX_MARKERS 64
@@ -225,6 +225,8 @@ typedef struct ecoself_input_counters {
     uint64_t det_unknown_camera;
     uint64_t det_time_backwards;
     uint64_t det_time_future;
+    uint64_t can_rx_overflow; /* frames the kernel dropped: socket receive queue full (SO_RXQ_OVFL) */
+    uint64_t det_seq_lost;    /* frames missing from a camera's frame_seq run (subscriber buffer full) */
 } ecoself_input_counters;
 
 /* type name "ecoself::DaemonStatus" */

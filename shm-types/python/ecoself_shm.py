@@ -7,7 +7,7 @@ except ModelSnapshot.created_realtime_ns. Unknown floats are NaN.
 
 import ctypes
 
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 MAX_JOINTS = 16
 MAX_CAMERAS = 4
 MAX_MARKERS = 64
@@ -170,6 +170,8 @@ class InputCounters(_Payload):
             "det_unknown_camera",
             "det_time_backwards",
             "det_time_future",
+            "can_rx_overflow",
+            "det_seq_lost",
         )
     ]
 

@@ -99,7 +99,7 @@ payloads!(
 );
 
 /// Layout version carried in every payload; bump it on any layout change.
-pub const FORMAT_VERSION: u32 = 3;
+pub const FORMAT_VERSION: u32 = 4;
 /// Most revolute joints a kinematic chain may have.
 pub const MAX_JOINTS: usize = 16;
 /// Most cameras a model may have.

@@ -56,6 +56,12 @@ pub struct InputCounters {
     pub det_time_backwards: u64,
     /// Camera frames whose capture time lies too far in the future.
     pub det_time_future: u64,
+    /// CAN frames the kernel dropped because the socket's receive queue was full (the daemon
+    /// read too late): `SO_RXQ_OVFL`'s count.
+    pub can_rx_overflow: u64,
+    /// Camera frames missing from a camera's `frame_seq` run: dropped by the daemon's full
+    /// subscriber buffer (the oldest go first), or never published by the camera.
+    pub det_seq_lost: u64,
 }
 
 impl InputCounters {
@@ -74,6 +80,8 @@ impl InputCounters {
         self.det_unknown_camera += o.det_unknown_camera;
         self.det_time_backwards += o.det_time_backwards;
         self.det_time_future += o.det_time_future;
+        self.can_rx_overflow += o.can_rx_overflow;
+        self.det_seq_lost += o.det_seq_lost;
     }
 }
 

@@ -145,7 +145,9 @@ fn layouts() -> Vec<Layout> {
                 det_out_of_image,
                 det_unknown_camera,
                 det_time_backwards,
-                det_time_future
+                det_time_future,
+                can_rx_overflow,
+                det_seq_lost
             ]
         ),
         layout!(

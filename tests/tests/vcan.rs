@@ -350,3 +350,44 @@ fn the_can_socket_wakes_an_iceoryx2_waitset() {
     assert!(close(out[0].q_rad, TAU), "{out:?}");
     assert_eq!(d.generation(), generation, "same socket");
 }
+
+#[test]
+fn frames_the_kernel_drops_on_a_full_receive_queue_are_counted() {
+    use sim::publish::CanPublisher;
+    let bus = Vcan::new("vcano");
+    let config = config(&bus.0, vec![odrive(1)]);
+    let mut d = connected(config.clone());
+    // The smallest receive buffer the kernel allows (it floors the request), so a few frames
+    // fill it.
+    let fd = d.raw_fd().expect("connected");
+    let small: libc::c_int = 1;
+    // SAFETY: an int option on the driver's open socket.
+    let rc = unsafe {
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_RCVBUF,
+            (&small as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    assert_eq!(rc, 0, "SO_RCVBUF: {}", std::io::Error::last_os_error());
+    // vcan delivers in the sender's write, so the flood lands in the queue before the driver
+    // reads anything; every write succeeds whether the reader keeps the frame or not.
+    let sender = CanPublisher::new(&config).unwrap();
+    let flood = 2000;
+    for k in 0..flood {
+        assert_eq!(sender.publish(&[f64::from(k) * 1e-3]).unwrap(), 1);
+    }
+    while d.poll(Duration::from_millis(100), &mut Vec::new()) > 0 {}
+    let read = d.counters().can_decoded;
+    assert!(read < flood as u64, "the queue did not overflow ({read} of {flood} read)");
+    // The kernel reports the count with the next frame queued after the drops.
+    sender.publish(&[5.0]).unwrap();
+    let last = poll_frames(&mut d, 1);
+    assert!((last[0].q_rad - 5.0).abs() < 1e-5, "{last:?}");
+    let c = d.counters();
+    assert_eq!(c.can_decoded, read + 1);
+    assert_eq!(c.can_rx_overflow, flood as u64 + 1 - c.can_decoded, "dropped = sent − received ({c:?})");
+    assert_eq!(c.can_interruptions, 0);
+}

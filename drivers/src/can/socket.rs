@@ -10,16 +10,18 @@
 //!   exponential back-off between `reconnect_min_ms` and `reconnect_max_ms`.
 //! - Bus-off arrives as an error frame and is counted; recovery is the controller's
 //!   (configure `restart-ms` on the interface).
+//! - Frames the kernel dropped because the socket's receive queue was full (the daemon read
+//!   too late) are counted from `SO_RXQ_OVFL`: with it on, each frame read carries the
+//!   socket's drop count so far, so the frames are read with our own `recvmsg` (the socketcan
+//!   crate parses only the timestamps).
 
 use std::io::{self, ErrorKind};
 use std::os::fd::{AsRawFd, RawFd};
-use std::time::{Duration, Instant, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::{FileDescriptor, FileDescriptorBased, SynchronousMultiplexing};
 use shm_types::InputCounters;
-use socketcan::{
-    id::ERR_MASK_ALL, CanFdSocket, CanFilter, CanSocket, EmbeddedFrame, Frame, Socket, SocketOptions,
-};
+use socketcan::{id::ERR_MASK_ALL, CanFdSocket, CanFilter, CanSocket, Socket, SocketOptions};
 
 use super::config::{CanConfig, ConfigError};
 use super::decode::{FrameDecoder, JointReading, RawFrame, Rejection};
@@ -46,23 +48,6 @@ impl CanSock {
         }
     }
 
-    /// One frame (its `time_ns` still 0) and its CLOCK_REALTIME receive time in ns, when the
-    /// kernel attached one.
-    fn read(&self) -> io::Result<(RawFrame, Option<u64>)> {
-        let (frame, ts) = match self {
-            CanSock::Classic(s) => {
-                let (f, ts) = s.read_frame_with_timestamps()?;
-                (RawFrame::new(f.id_word(), f.data(), 0), ts)
-            }
-            CanSock::Fd(s) => {
-                let (f, ts) = s.read_frame_with_timestamps()?;
-                (RawFrame::new(f.id_word(), f.data(), 0), ts)
-            }
-        };
-        let realtime = ts.socket.and_then(|t| t.duration_since(UNIX_EPOCH).ok()).map(|d| d.as_nanos() as u64);
-        Ok((frame, realtime))
-    }
-
     fn raw_fd(&self) -> RawFd {
         match self {
             CanSock::Classic(s) => s.as_raw_fd(),
@@ -71,14 +56,105 @@ impl CanSock {
     }
 }
 
-/// Non-blocking, SO_TIMESTAMPNS, all error classes, and the kernel filters when given.
-fn configure<S: Socket + SocketOptions>(s: &S, filters: Option<&[CanFilter]>) -> io::Result<()> {
+/// Non-blocking, SO_TIMESTAMPNS, SO_RXQ_OVFL, all error classes, and the kernel filters when
+/// given.
+fn configure<S: Socket + SocketOptions + AsRawFd>(s: &S, filters: Option<&[CanFilter]>) -> io::Result<()> {
     s.set_recv_timestamp(true)?;
+    let on: libc::c_int = 1;
+    // SAFETY: an int option on a socket this function borrows.
+    let rc = unsafe {
+        libc::setsockopt(
+            s.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_RXQ_OVFL,
+            (&on as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc < 0 {
+        return Err(io::Error::last_os_error());
+    }
     s.set_error_mask(ERR_MASK_ALL)?;
     if let Some(f) = filters {
         s.set_filters(f)?;
     }
     s.set_nonblocking(true)
+}
+
+/// One frame as read from a raw CAN socket.
+struct Received {
+    /// The frame, its `time_ns` still 0.
+    frame: RawFrame,
+    /// CLOCK_REALTIME receive time in ns, when the kernel attached one (SO_TIMESTAMPNS).
+    realtime_ns: Option<u64>,
+    /// The socket's count of frames dropped so far, when the kernel attached it (SO_RXQ_OVFL:
+    /// only once it is non-zero).
+    dropped: Option<u32>,
+}
+
+/// `CAN_MTU` and `CANFD_MTU`: the sizes of `struct can_frame` and `struct canfd_frame`, whose
+/// id word is at 0, payload length at 4 and payload at 8.
+const CAN_MTU: usize = 16;
+const CANFD_MTU: usize = 72;
+
+/// Control buffer for the two messages, aligned as `cmsghdr` requires.
+#[repr(C, align(8))]
+struct Control([u8; 128]);
+
+/// Reads one frame with its timestamp and drop count (`recvmsg`). A datagram of neither
+/// frame size (the kernel sends none on a raw CAN socket) is `InvalidData`.
+fn receive(fd: RawFd) -> io::Result<Received> {
+    let mut buf = [0u8; CANFD_MTU];
+    let mut iov = libc::iovec { iov_base: buf.as_mut_ptr().cast(), iov_len: buf.len() };
+    let mut control = Control([0; 128]);
+    // SAFETY: a zeroed msghdr is valid; it points at the buffers above, which outlive the call.
+    let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
+    msg.msg_iov = &mut iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = control.0.as_mut_ptr().cast();
+    msg.msg_controllen = control.0.len() as _;
+    // SAFETY: recvmsg writes only into the buffers msg describes.
+    let n = unsafe { libc::recvmsg(fd, &mut msg, 0) };
+    if n < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    let n = n as usize;
+    let max_len = match n {
+        CAN_MTU => 8,
+        CANFD_MTU => 64,
+        _ => {
+            return Err(io::Error::new(
+                ErrorKind::InvalidData,
+                format!("a {n}-byte datagram is no CAN frame"),
+            ))
+        }
+    };
+    let id_word = u32::from_ne_bytes([buf[0], buf[1], buf[2], buf[3]]);
+    let len = usize::from(buf[4]).min(max_len);
+    let mut received =
+        Received { frame: RawFrame::new(id_word, &buf[8..8 + len], 0), realtime_ns: None, dropped: None };
+    // SAFETY: the CMSG_* walk stays within msg_control/msg_controllen as the kernel set them;
+    // each payload is read unaligned and only when the message is long enough for it.
+    unsafe {
+        let mut c = libc::CMSG_FIRSTHDR(&msg);
+        while !c.is_null() {
+            let (level, kind, len) = ((*c).cmsg_level, (*c).cmsg_type, (*c).cmsg_len as usize);
+            let data = libc::CMSG_DATA(c);
+            let fits = |size: usize| len >= libc::CMSG_LEN(size as u32) as usize;
+            if level == libc::SOL_SOCKET
+                && kind == libc::SO_TIMESTAMPNS
+                && fits(std::mem::size_of::<libc::timespec>())
+            {
+                let t = std::ptr::read_unaligned(data.cast::<libc::timespec>());
+                received.realtime_ns =
+                    u64::try_from(t.tv_sec).ok().map(|s| s * 1_000_000_000 + t.tv_nsec as u64);
+            } else if level == libc::SOL_SOCKET && kind == libc::SO_RXQ_OVFL && fits(4) {
+                received.dropped = Some(std::ptr::read_unaligned(data.cast::<u32>()));
+            }
+            c = libc::CMSG_NXTHDR(&msg, c);
+        }
+    }
+    Ok(received)
 }
 
 /// Waits until `fd` is readable or `timeout` passes (`Ok(false)`). A pending socket error
@@ -147,6 +223,8 @@ pub struct CanEncoderDriver {
     next_attempt: Instant,
     last_rejection: Option<Rejection>,
     generation: u64,
+    /// The current socket's drop count as last reported (`SO_RXQ_OVFL`).
+    dropped: u32,
 }
 
 impl CanEncoderDriver {
@@ -164,6 +242,7 @@ impl CanEncoderDriver {
             next_attempt: Instant::now(),
             last_rejection: None,
             generation: 0,
+            dropped: 0,
         })
     }
 
@@ -234,12 +313,17 @@ impl CanEncoderDriver {
     /// Reads every queued frame.
     fn drain(&mut self, out: &mut Vec<JointReading>) -> usize {
         let mut n = 0;
-        while let Some(sock) = &self.socket {
-            match sock.read() {
-                Ok((mut frame, realtime)) => {
+        while let Some(fd) = self.raw_fd() {
+            match receive(fd) {
+                Ok(Received { mut frame, realtime_ns, dropped }) => {
+                    if let Some(d) = dropped {
+                        // The count is the kernel's u32 for this socket: it may wrap.
+                        self.counters.can_rx_overflow += u64::from(d.wrapping_sub(self.dropped));
+                        self.dropped = d;
+                    }
                     // The kernel stamps every frame once SO_TIMESTAMPNS is on; the read time
                     // is only a fallback should a stamp ever be missing.
-                    frame.time_ns = match realtime {
+                    frame.time_ns = match realtime_ns {
                         Some(rt) => self.clock.to_monotonic(rt),
                         None => monotonic_ns(),
                     };
@@ -283,6 +367,7 @@ impl CanEncoderDriver {
                 tracing::info!(interface = %self.config.interface, "CAN socket open");
                 self.socket = Some(s);
                 self.generation += 1;
+                self.dropped = 0;
                 self.clock = RealtimeToMonotonic::new();
                 self.backoff = Duration::from_millis(self.config.reconnect_min_ms);
             }

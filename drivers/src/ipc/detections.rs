@@ -5,7 +5,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use shm_types::{service_names, CameraDetections, InputCounters, FORMAT_VERSION};
+use shm_types::{service_names, CameraDetections, InputCounters, FORMAT_VERSION, MAX_CAMERAS};
 
 use super::config::{ipc_err, IpcError, IpcNode};
 use super::services;
@@ -228,11 +228,34 @@ impl DetectionPublisher {
     }
 }
 
+/// Frames missing from each camera's `frame_seq` run. iceoryx2 0.10 does not report the
+/// samples a full subscriber buffer loses (with safe overflow the publisher overwrites the
+/// oldest), so they are counted from the cameras' sequence numbers. A camera's run begins
+/// with its first frame received (what was lost before it cannot be told); a sequence
+/// number not above the camera's last one is a restarted pipeline: nothing is counted, the
+/// run begins again.
+#[derive(Debug, Clone, Default)]
+struct SeqGaps {
+    last: [Option<u64>; MAX_CAMERAS],
+    lost: u64,
+}
+
+impl SeqGaps {
+    fn see(&mut self, d: &CameraDetections) {
+        let Some(last) = self.last.get_mut(d.camera_id as usize) else { return };
+        if let Some(prev) = *last {
+            self.lost += d.frame_seq.saturating_sub(prev).saturating_sub(1);
+        }
+        *last = Some(d.frame_seq);
+    }
+}
+
 /// The daemon's detection input: receives, validates, passes on only valid frames.
 pub struct DetectionSubscriber {
     subscriber: Subscriber<ipc::Service, CameraDetections, ()>,
     validator: DetectionValidator,
     last_rejection: Option<DetectionRejection>,
+    gaps: SeqGaps,
 }
 
 impl DetectionSubscriber {
@@ -242,7 +265,7 @@ impl DetectionSubscriber {
             .subscriber_builder()
             .create()
             .map_err(ipc_err(format!("create subscriber on {}", service_names::DETECTIONS)))?;
-        Ok(Self { subscriber, validator, last_rejection: None })
+        Ok(Self { subscriber, validator, last_rejection: None, gaps: SeqGaps::default() })
     }
 
     /// The most recent rejection, for diagnostics.
@@ -250,9 +273,9 @@ impl DetectionSubscriber {
         self.last_rejection
     }
 
-    /// Accepted and rejected counts so far.
+    /// Accepted, rejected and lost counts so far.
     pub fn counters(&self) -> InputCounters {
-        self.validator.counters()
+        InputCounters { det_seq_lost: self.gaps.lost, ..self.validator.counters() }
     }
 
     /// Receives every queued frame, appending the valid ones to `out`; returns how many
@@ -264,7 +287,12 @@ impl DetectionSubscriber {
         {
             n += 1;
             let d = *sample.payload();
-            match self.validator.check(&d, monotonic_ns()) {
+            let checked = self.validator.check(&d, monotonic_ns());
+            // A malformed frame's sequence number is not to be trusted; any other one arrived.
+            if !matches!(checked, Err(DetectionRejection::Malformed { .. })) {
+                self.gaps.see(&d);
+            }
+            match checked {
                 Ok(()) => out.push(d),
                 Err(r) => {
                     tracing::debug!("detection rejected: {r}");

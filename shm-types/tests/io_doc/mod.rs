@@ -229,11 +229,11 @@ fn a_change_in_the_doc_only_is_caught() {
     let doc = io_md();
     let cases = [
         ("camera_id@4 u32", "camera_id@8 u32", "ecoself_camera_detections: fields differ"),
-        ("last_residuals@144 FitStats", "last_residuals@144 f64", "ecoself_daemon_status: fields differ"),
+        ("last_residuals@160 FitStats", "last_residuals@160 f64", "ecoself_daemon_status: fields differ"),
         ("| 2080 |", "| 2088 |", "ecoself_camera_detections: 2088 bytes"),
         (", k2@56 f64", "", "ecoself_camera_params: fields differ"),
-        ("this is format version 3", "this is format version 1", "format version 1, FORMAT_VERSION is"),
-        ("`format_version` ≠ 3", "`format_version` ≠ 1", "format version 1, FORMAT_VERSION is"),
+        ("this is format version 4", "this is format version 1", "format version 1, FORMAT_VERSION is"),
+        ("`format_version` ≠ 4", "`format_version` ≠ 1", "format version 1, FORMAT_VERSION is"),
         ("4 WRONG_FORMAT_VERSION |", "5 WRONG_FORMAT_VERSION |", "codes `PredictionStatus`"),
         ("2 DRIFT_SUSPECTED", "3 DRIFT_SUSPECTED", "codes `model_flags (bits)`"),
         ("`ecoself::Marker`", "`ecoself::Mark`", "ecoself_marker: type name `ecoself::Mark`"),
