@@ -1,6 +1,8 @@
 //! A Python controller using iceoryx2's own Python package (shm-types/python/read_model.py)
 //! joins after the daemon published its model, receives it at once, and reads every field
-//! the same as Rust wrote it; its ctypes mirror has the Rust sizes for every payload.
+//! the same as Rust wrote it; its ctypes mirror has the Rust sizes for every payload. Another
+//! (shm-types/python/predict.py) asks the prediction service the way docs/io.md says, with
+//! the "requested" and "answered" events.
 
 mod support;
 
@@ -8,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use support::{python, workspace};
 
-use drivers::ipc::{IpcNode, ModelPublisher};
+use drivers::ipc::{IpcNode, ModelPublisher, PredictionService, Predictor};
 use drivers::mock::{discard_isolated, isolated_ipc};
 use serde_json::Value;
 use shm_types::*;
@@ -118,6 +120,46 @@ fn a_python_controller_reads_the_published_model() {
         for (name, size) in rust_payloads() {
             assert_eq!(v["sizes"][name], size, "ctypes size of {name}");
         }
+    }
+    let left = discard_isolated(&config);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+/// The end-effector at (q0 + q1, q0 − q1, 7) mm, model version 5.
+struct Plane;
+
+impl Predictor for Plane {
+    fn model_version(&self) -> u64 {
+        5
+    }
+    fn joints(&self) -> usize {
+        2
+    }
+    fn predict(&mut self, q: &[f64]) -> PredictionReply {
+        let mut r = PredictionReply::status_only(0, 5, PredictionStatus::Ok);
+        r.xyz_mm = [q[0] + q[1], q[0] - q[1], 7.0];
+        r
+    }
+}
+
+#[test]
+fn a_python_controller_gets_predictions_with_the_documented_events() {
+    let python = python();
+    let config = isolated_ipc("py-predict");
+    {
+        let _service = PredictionService::spawn(&config, "daemon", Box::new(Plane)).unwrap();
+        let out = Command::new(&python)
+            .arg(workspace().join("shm-types/python/predict.py"))
+            .args(["--root", config.root_path.to_str().unwrap(), "--prefix", &config.prefix])
+            .args(["--timeout", "20", "--", "1.5", "0.25"])
+            .output()
+            .expect("starting python");
+        assert!(out.status.success(), "predict.py failed: {}", String::from_utf8_lossy(&out.stderr));
+        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["format_version"], FORMAT_VERSION);
+        assert_eq!(v["status"], PredictionStatus::Ok as u32);
+        assert_eq!((v["request_id"].as_u64(), v["model_version"].as_u64()), (Some(1), Some(5)));
+        assert_eq!(v["xyz_mm"], serde_json::json!([1.75, 1.25, 7.0]));
     }
     let left = discard_isolated(&config);
     assert!(left.is_empty(), "left behind: {left:?}");
