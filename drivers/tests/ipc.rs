@@ -7,7 +7,7 @@ use drivers::clock::monotonic_ns;
 use drivers::ipc::{
     CommandClient, CommandOutcome, CommandServer, DetectionPublisher, DetectionRejection,
     DetectionSubscriber, DetectionValidator, ImageSize, IpcConfig, IpcNode, LatestPublisher,
-    LatestSubscriber, ModelPublisher, ModelWatcher, PredictionClient, PredictionServer, Predictor,
+    LatestSubscriber, ModelPublisher, ModelWatcher, PredictionClient, PredictionService, Predictor,
 };
 use drivers::mock::{discard_isolated, isolated_ipc};
 use shm_types::*;
@@ -139,6 +139,50 @@ fn only_valid_detections_pass_and_each_rejection_is_counted() {
             ),
             (3, 1, 1, 1, 1, 1, 1)
         );
+        assert_eq!(
+            c.det_seq_lost, 0,
+            "every camera's run is unbroken (the malformed frame's number is not used)"
+        );
+    });
+}
+
+#[test]
+fn frames_a_full_subscriber_buffer_lost_are_counted_from_the_sequence_numbers() {
+    isolated("det-lost", |config| {
+        let node = IpcNode::new(config, "daemon").unwrap();
+        let cameras = [ImageSize { width: 640, height: 480 }; 2];
+        let mut subscriber =
+            DetectionSubscriber::new(&node, DetectionValidator::new(&cameras, 50_000_000)).unwrap();
+        let camera_node = IpcNode::new(config, "camera").unwrap();
+        let publisher = DetectionPublisher::new(&camera_node).unwrap();
+        publisher.tick().unwrap();
+        let t = monotonic_ns();
+        let frame = |camera, seq: u64| CameraDetections::new(camera, seq, t + seq);
+        // Each camera's run begins with the first frame received.
+        let mut out = Vec::new();
+        publisher.publish(&frame(0, 0)).unwrap();
+        publisher.publish(&frame(1, 0)).unwrap();
+        assert_eq!(subscriber.poll(&mut out).unwrap(), 2);
+        // A daemon that reads too late: 200 frames of camera 0 and 3 of camera 1 arrive
+        // before it polls, more than the subscriber buffer holds.
+        for seq in 1..=200 {
+            publisher.publish(&frame(0, seq)).unwrap();
+        }
+        for seq in 1..=3 {
+            publisher.publish(&frame(1, seq)).unwrap();
+        }
+        let received = subscriber.poll(&mut out).unwrap() as u64;
+        assert!(received < 203, "the buffer must have overflowed ({received} received)");
+        let c = subscriber.counters();
+        assert_eq!(c.det_seq_lost, 203 - received, "every frame sent was received or counted lost");
+        assert_eq!(c.det_accepted, 2 + received);
+        // A camera pipeline that restarts numbers from 0 again: not a loss. Then it skips 3..=9.
+        let lost_before = c.det_seq_lost;
+        for seq in [0, 1, 2, 10] {
+            publisher.publish(&CameraDetections::new(1, seq, t + 1000 + seq)).unwrap();
+        }
+        assert_eq!(subscriber.poll(&mut out).unwrap(), 4);
+        assert_eq!(subscriber.counters().det_seq_lost - lost_before, 7);
     });
 }
 
@@ -173,25 +217,8 @@ impl Predictor for SumPredictor {
 #[test]
 fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
     isolated("predict", |config| {
-        let server_config = config.clone();
-        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
-        let (stop_tx, stop_rx) = std::sync::mpsc::channel::<()>();
-        let server = std::thread::spawn(move || {
-            let node = IpcNode::new(&server_config, "daemon").unwrap();
-            let mut server = PredictionServer::new(&node, Box::new(SumPredictor { version: 0 })).unwrap();
-            ready_tx.send(()).unwrap();
-            let mut promoted = false;
-            while stop_rx.try_recv().is_err() {
-                let served = server.serve_pending().unwrap();
-                if served > 0 && !promoted {
-                    // After the first query (answered "no model"), a model is promoted.
-                    server.set_predictor(Box::new(SumPredictor { version: 4 }));
-                    promoted = true;
-                }
-                std::thread::sleep(Duration::from_micros(200));
-            }
-        });
-        ready_rx.recv().unwrap();
+        let service =
+            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 0 })).unwrap();
         let node = IpcNode::new(config, "controller").unwrap();
         let client = PredictionClient::new(&node).unwrap();
         let ask = |req: PredictionRequest| {
@@ -202,6 +229,8 @@ fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
         let r = ask(PredictionRequest::new(1, &[0.1, 0.2, 0.3]));
         assert_eq!((r.request_id, status(&r), r.model_version), (1, Some(PredictionStatus::NoModel), 0));
 
+        // A model is promoted: the next request is answered by it.
+        service.set_predictor(Box::new(SumPredictor { version: 4 }));
         let r = ask(PredictionRequest::new(2, &[1.0, 2.0, 3.0]));
         assert_eq!((r.request_id, status(&r), r.model_version), (2, Some(PredictionStatus::Ok), 4));
         assert_eq!(r.xyz_mm, [6.0, 12.0, 3.0]);
@@ -221,8 +250,45 @@ fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
 
         drop(client);
         drop(node);
-        stop_tx.send(()).unwrap();
-        server.join().unwrap();
+        drop(service);
+    });
+}
+
+#[test]
+fn a_plain_iceoryx2_client_that_signals_nothing_is_answered_too() {
+    use iceoryx2::prelude::*;
+    isolated("predict-plain", |config| {
+        let service =
+            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 7 })).unwrap();
+        // What a C or Python client does with iceoryx2 alone: no "requested" event.
+        let node = NodeBuilder::new()
+            .config(&config.iceoryx2().unwrap())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .unwrap();
+        let rr = node
+            .service_builder(&service_names::PREDICT.try_into().unwrap())
+            .request_response::<PredictionRequest, PredictionReply>()
+            .max_clients(16)
+            .max_servers(1)
+            .open()
+            .unwrap();
+        let client = rr.client_builder().create().unwrap();
+        let pending = client.send_copy(PredictionRequest::new(9, &[1.0, 1.0, 1.0])).unwrap();
+        let deadline = std::time::Instant::now() + Duration::from_secs(5);
+        let reply = loop {
+            if let Some(r) = pending.receive().unwrap() {
+                break *r.payload();
+            }
+            assert!(std::time::Instant::now() < deadline, "no reply within 5 s");
+            std::thread::sleep(Duration::from_micros(100));
+        };
+        assert_eq!((reply.request_id, reply.model_version, reply.xyz_mm), (9, 7, [3.0, 6.0, 3.0]));
+        drop(pending);
+        drop(client);
+        drop(rr);
+        drop(node);
+        drop(service);
     });
 }
 
