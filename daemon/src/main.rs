@@ -9,7 +9,7 @@ use daemon::service::{run, Startup};
 
 /// The ecoself online calibration daemon.
 #[derive(Parser)]
-#[command(version)]
+#[command(name = "ecoselfd", version)]
 struct Args {
     /// Configuration file (TOML).
     #[arg(long, default_value = "/etc/ecoself/ecoselfd.toml")]
@@ -34,6 +34,9 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .with_writer(std::io::stderr)
+        // Colour only on a terminal: under systemd stderr is the journal, where escape codes
+        // are noise in every line.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let startup = match Startup::load(&args.config) {
         Ok(s) => s,

@@ -124,6 +124,7 @@ fn serves_model_status_and_predictions_then_drains_on_sigterm() {
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
     assert!(code.success(), "{log}");
     assert!(log.contains("draining") && log.contains("ecoselfd ready"), "{log}");
+    assert!(!log.contains('\x1b'), "no terminal escape codes in a log that is not a terminal: {log:?}");
     assert!(d.join("state/buffer.json").exists(), "the buffer was persisted on SIGTERM");
     assert!(d.join("state/active.json").exists());
     drop((status, watcher, client, node));
@@ -152,6 +153,14 @@ fn stop_with(mut child: std::process::Child, signal: libc::c_int) -> (std::proce
     let mut log = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut log).unwrap();
     (code, log)
+}
+
+#[test]
+fn version_names_the_binary() {
+    let out = ecoselfd().arg("--version").output().unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(text.trim(), format!("ecoselfd {}", env!("CARGO_PKG_VERSION")));
 }
 
 #[test]
