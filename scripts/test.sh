@@ -11,7 +11,7 @@ step() { printf '\n==> %s\n' "$*"; }
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-always}"
 
 # --- dependencies ------------------------------------------------------------------------
-apt_packages=(qemu-system-x86 cpio busybox-static can-utils binutils xz-utils zstd gcc g++
+apt_packages=(qemu-system-x86 cpio busybox-static can-utils binutils xz-utils zstd gcc g++ jq
   python3 python3-venv liburdfdom-tools)
 as_root() { if [[ $(id -u) -eq 0 ]]; then "$@"; else sudo "$@"; fi; }
 missing=()

@@ -56,6 +56,9 @@ impl Placement {
 pub struct StatusArgs {
     #[command(flatten)]
     at: Placement,
+    /// Print one JSON object (the keys are in docs/daemon.md, "`ecoself status --json`").
+    #[arg(long)]
+    json: bool,
 }
 
 fn state_name(code: u32) -> &'static str {
@@ -76,6 +79,15 @@ pub fn status(a: StatusArgs) -> Result<()> {
     let sub = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS)?;
     let needs = LatestSubscriber::<CalibrationNeeds>::new(&node, service_names::NEEDS)?;
     let s = a.at.wait("status", || Ok(sub.latest()?))?;
+    if a.json {
+        let n = if s.active_model_version == 0 {
+            Some(a.at.wait("calibration needs", || Ok(needs.latest()?))?)
+        } else {
+            None
+        };
+        outln!("{}", status_json(&s, n.as_ref()));
+        return Ok(());
+    }
     let i = &s.inputs;
     let version = |v: u64| if v == 0 { "none".to_string() } else { v.to_string() };
     outln!(
@@ -130,6 +142,77 @@ pub fn status(a: StatusArgs) -> Result<()> {
         print_needs(&a.at.wait("calibration needs", || Ok(needs.latest()?))?);
     }
     Ok(())
+}
+
+/// The status as one JSON object for scripts and monitoring: what the text shows, with
+/// names for codes, `null` for what is unknown (NaN: no residual yet, latency configured)
+/// and 0 for no model version; `needs` only while there is no model.
+fn status_json(s: &DaemonStatus, needs: Option<&CalibrationNeeds>) -> serde_json::Value {
+    use serde_json::json;
+    let known = |v: f64| if v.is_finite() { json!(v) } else { json!(null) };
+    let i = &s.inputs;
+    let mut v = json!({
+        "state": state_name(s.state),
+        "model_version": s.active_model_version,
+        "previous_version": s.previous_model_version,
+        "candidate_version": s.candidate_model_version,
+        "alarms": s.alarms,
+        "last_alarm_delay_samples": s.last_alarm_delay_samples,
+        "camera_latency_ms": s.camera_latency_ns as f64 * 1e-6,
+        "camera_latency_sigma_ms": known(s.camera_latency_sigma_ns * 1e-6),
+        "samples_total": s.samples_total,
+        "samples_buffered": s.samples_buffered,
+        "recent_residual_px": known(s.last_residuals.rms_px),
+        "can": {
+            "decoded": i.can_decoded,
+            "malformed": i.can_malformed,
+            "unknown_id": i.can_unknown_id,
+            "error_frames": i.can_error_frames,
+            "bus_off": i.can_bus_off,
+            "interruptions": i.can_interruptions,
+            "rx_overflow": i.can_rx_overflow,
+        },
+        "detections": {
+            "accepted": i.det_accepted,
+            "malformed": i.det_malformed,
+            "non_finite": i.det_non_finite,
+            "out_of_image": i.det_out_of_image,
+            "unknown_camera": i.det_unknown_camera,
+            "time_backwards": i.det_time_backwards,
+            "time_future": i.det_time_future,
+            "seq_lost": i.det_seq_lost,
+        },
+        "faults": {
+            "persist_failures": s.persist_failures,
+            "estimation_failures": s.estimation_failures,
+            "estimation_panics": s.estimation_panics,
+            "estimator_restarts": s.estimator_restarts,
+        },
+    });
+    if let Some(n) = needs {
+        let joints = n.n_joints as usize;
+        let arcs: Vec<_> = n.arc_needed[..joints]
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| **m > 0)
+            .map(|(j, m)| json!({ "joint": j + 1, "samples": m }))
+            .collect();
+        let q = json!(&n.next_q[..joints]);
+        let (kind, joint, q) = match NextPose::from_code(n.next_kind) {
+            Some(NextPose::Home) => ("home", json!(null), q),
+            Some(NextPose::Arc) => ("arc", json!(n.next_joint + 1), q),
+            Some(NextPose::Anywhere) => ("anywhere", json!(null), json!(null)),
+            Some(NextPose::None) | None => ("none", json!(null), json!(null)),
+        };
+        let next = json!({ "kind": kind, "joint": joint, "q": q });
+        v["needs"] = json!({
+            "home": n.home_needed == 1,
+            "arcs": arcs,
+            "random": n.random_needed,
+            "next": next,
+        });
+    }
+    v
 }
 
 /// What a first calibration still needs, and the pose to drive next.

@@ -96,6 +96,20 @@ fn predicted(cal: &Calibration, version: u64, q: &[f64]) -> String {
     format!("model {version}: x {:.3} y {:.3} z {:.3} mm", p.x, p.y, p.z)
 }
 
+/// `filter` applied to `json` by jq (an independent JSON reader), its output compact.
+fn jq(json: &str, filter: &str) -> String {
+    let mut child = Command::new("jq")
+        .args(["-c", filter])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("jq (scripts/test.sh installs it)");
+    std::io::Write::write_all(&mut child.stdin.take().unwrap(), json.as_bytes()).unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "jq {filter} on {json}");
+    String::from_utf8(out.stdout).unwrap().trim().to_string()
+}
+
 #[test]
 fn status_model_predict_approve_and_rollback_talk_to_the_running_daemon() {
     let (v1, v2, v3) = (calibration(0.0), calibration(40.0), calibration(100.0));
@@ -113,6 +127,10 @@ fn status_model_predict_approve_and_rollback_talk_to_the_running_daemon() {
         text.contains("faults: 0 state-directory writes failed, 0 estimations failed (0 panicked), 0 estimator restarts"),
         "{text}"
     );
+    let (ok, json) = d.cli(&["status", "--json"]);
+    let checks = r#".state == "adapting" and [.model_version, .previous_version, .candidate_version] == [2, 1, 3]
+        and (has("needs") | not)"#;
+    assert!(ok && jq(&json, checks) == "true", "{json}");
     let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
     assert!(ok && text.contains(&predicted(&v2, 2, &q)), "{text}");
 
@@ -162,6 +180,30 @@ fn status_shows_what_a_first_calibration_needs_and_the_pose_to_drive_next() {
         "{text}"
     );
     assert!(text.contains("next pose: home q 0.0000,0.5000,-0.2500,1.0000"), "{text}");
+
+    // The same as JSON, read by jq; its keys are those docs/daemon.md lists.
+    let (ok, json) = d.cli(&["status", "--json"]);
+    assert!(ok, "{json}");
+    let checks = r#".state == "uninitialised" and .model_version == 0 and .recent_residual_px == null
+        and .needs.home and .needs.random == 100 and (.needs.arcs | length) == 4
+        and .needs.arcs[3] == {"joint": 4, "samples": 15}
+        and .needs.next == {"kind": "home", "joint": null, "q": [0.0, 0.5, -0.25, 1.0]}
+        and .can.decoded == 0 and .faults.estimator_restarts == 0"#;
+    assert_eq!(jq(&json, checks), "true", "{json}");
+    let keys = jq(
+        &json,
+        r#"[paths(type != "object") | select(all(.[]; type == "string")) | join(".")] + ["needs"] | sort | join(" ")"#,
+    )
+    .trim_matches('"')
+    .to_string();
+    let doc = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/daemon.md")).unwrap();
+    let section =
+        doc.split("### `ecoself status --json`").nth(1).expect("the section").split("\n## ").next().unwrap();
+    let mut documented: Vec<&str> =
+        section.lines().filter_map(|l| l.strip_prefix("| `")?.split('`').next()).collect();
+    documented.sort_unstable();
+    assert_eq!(keys, documented.join(" "), "docs/daemon.md's status keys against the output");
+
     let (ok, text) = d.cli(&["rollback"]);
     assert!(!ok && text.contains("no previous model"), "{text}");
     d.stop();
