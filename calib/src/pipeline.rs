@@ -11,7 +11,7 @@ use crate::model::{resolve_pins, Model, CAMERA_DIM, CAMERA_POSITION, CAMERA_ROTA
 use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, WithPrior};
 use crate::samples::Sample;
 use crate::triangulate::triangulate;
-use nalgebra::{DMatrix, Vector3};
+use nalgebra::{DMatrix, Point2, Vector3};
 
 /// Settings of a calibration or adaptation.
 #[derive(Clone, Debug)]
@@ -177,8 +177,8 @@ pub enum CalibError {
     WrongCameraCount { sample: usize, found: usize, expected: usize },
     #[error("sample {sample}: non-finite {field}")]
     NonFinite { sample: usize, field: &'static str },
-    #[error("no 3D points: give x,y,z columns, or pixels seen by two cameras together with a cameras file")]
-    NoPoints,
+    #[error("no 3D points: {0}")]
+    NoPoints(String),
     #[error("pixels need cameras: give a cameras file")]
     NoCameras,
     #[error(transparent)]
@@ -230,7 +230,7 @@ pub fn calibrate(
     validate(samples, joints, cameras)?;
     let points = measured_points(samples, cameras);
     if points.iter().all(Option::is_none) {
-        return Err(CalibError::NoPoints);
+        return Err(CalibError::NoPoints(why_no_points(samples, cameras)));
     }
     let cpa = cpa::analyse(samples, &points, joints, &opts.cpa)?;
     let mut model = Model { chain: cpa.chain, cameras: cameras.map(<[Camera]>::to_vec).unwrap_or_default() };
@@ -340,7 +340,7 @@ pub fn adapt(
         cov = report.full_covariance(model.dim());
         final_pins = pins;
     } else {
-        return Err(CalibError::NoPoints);
+        return Err(CalibError::NoPoints(why_no_points(samples, Some(&model.cameras))));
     }
     Ok(Calibration { model, stages, covariance: cov, pinned: final_pins })
 }
@@ -685,6 +685,39 @@ pub fn measured_points(samples: &[Sample], cameras: Option<&[Camera]>) -> Vec<Op
         .zip(triangulated)
         .map(|(s, t)| s.point.or_else(|| t.filter(|(_, e)| *e <= limit).map(|(x, _)| x)))
         .collect()
+}
+
+/// Why `samples` give no 3D point (none has x,y,z and none triangulates), in the terms of
+/// the input: what is missing, or which pixels the cameras cannot have seen.
+fn why_no_points(samples: &[Sample], cameras: Option<&[Camera]>) -> String {
+    const GIVE: &str = "give x,y,z columns, or pixels seen by two cameras together with a cameras file";
+    let seen_twice = samples.iter().filter(|s| s.pixels.iter().flatten().count() >= 2).count();
+    let Some(cams) = cameras.filter(|c| !c.is_empty() && seen_twice > 0) else {
+        return format!("no sample has x,y,z or pixels in two cameras: {GIVE}");
+    };
+    let inside = |c: &Camera, p: &Point2<f64>| {
+        (0.0..f64::from(c.width)).contains(&p.x) && (0.0..f64::from(c.height)).contains(&p.y)
+    };
+    let (mut total, mut outside, mut example) = (0, 0, None);
+    for (k, s) in samples.iter().enumerate() {
+        for (c, p) in s.pixels.iter().enumerate() {
+            let (Some(p), Some(cam)) = (p, cams.get(c)) else { continue };
+            total += 1;
+            if !inside(cam, p) {
+                outside += 1;
+                example.get_or_insert((k + 1, c + 1, *p, cam.width, cam.height));
+            }
+        }
+    }
+    match example {
+        Some((k, c, p, w, h)) if 2 * outside > total => format!(
+            "{outside} of {total} pixels lie outside their camera's image (sample {k}: camera {c} at ({:.1}, {:.1}) in a {w}×{h} image): are the cameras file and the samples from the same rig?",
+            p.x, p.y
+        ),
+        _ => format!(
+            "the pixels of none of the {seen_twice} samples seen by two cameras meet in a point the cameras file allows (rays that miss each other, or behind a camera): are the cameras file and the samples from the same rig?"
+        ),
+    }
 }
 
 /// Every sample's readings and every (sample, camera) pixel.

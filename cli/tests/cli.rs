@@ -173,6 +173,34 @@ fn bad_input_is_refused_with_its_place() {
     let doc: Vec<&str> = one.split("},").collect();
     let p1 = write("one.json", &(doc[0].to_string() + "}]}\n"));
     fails(calib(&d.join("train.csv"), s(&p1), &[]), "pixel columns for 2 cameras", &out);
+    // Pixels of another rig: every one outside the cameras' images.
+    let shifted: Vec<String> = train
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let cells: Vec<String> = l.split(',').map(String::from).collect();
+            let moved = |(k, c): (usize, String)| {
+                if i == 0 || k < 5 {
+                    c
+                } else {
+                    (c.parse::<f64>().unwrap() + 5000.0).to_string()
+                }
+            };
+            cells.into_iter().enumerate().map(moved).collect::<Vec<_>>().join(",")
+        })
+        .collect();
+    let p = write("shifted.csv", &(shifted.join("\n") + "\n"));
+    fails(calib(&p, &cams, &[]), "pixels lie outside their camera's image (sample 1: camera 1 at", &out);
+    // A file missing its last reading column: the tags name the joint.
+    let no_q4: String = train
+        .lines()
+        .map(|l| {
+            l.split(',').enumerate().filter(|(k, _)| *k != 4).map(|(_, c)| c).collect::<Vec<_>>().join(",")
+                + "\n"
+        })
+        .collect();
+    let p = write("noq4.csv", &no_q4);
+    fails(calib(&p, &cams, &[]), "column `tag`: `arc4` moves joint 4, but the header has readings for 3 joints (q1..q3): is a q4 column missing?", &out);
 }
 
 #[test]

@@ -121,6 +121,13 @@ pub fn parse(text: &str) -> Result<SamplesFile, CsvError> {
             "random" => Tag::Random,
             t => match t.strip_prefix("arc").and_then(|j| j.parse::<usize>().ok()) {
                 Some(j) if (1..=joints).contains(&j) => Tag::Arc(j - 1),
+                Some(j) if j > joints => {
+                    return Err(err(
+                        line,
+                        Some("tag"),
+                        format!("`{t}` moves joint {j}, but the header has readings for {joints} joints (q1..q{joints}): is a q{j} column missing?"),
+                    ))
+                }
                 _ => {
                     return Err(err(
                         line,
@@ -268,7 +275,8 @@ mod tests {
             ("tag,q1\nhome,abc\n", 2, Some("q1"), "not a number"),
             ("tag,q1\nhome,NaN\n", 2, Some("q1"), "finite"),
             ("tag,q1\nhome\n", 2, None, "fields"),
-            ("tag,q1\narc2,0\n", 2, Some("tag"), "arcJ"),
+            ("tag,q1\narc0,0\n", 2, Some("tag"), "arcJ"),
+            ("tag,q1,q2,q3\narc4,0,0,0\n", 2, Some("tag"), "is a q4 column missing"),
             ("tag,q1,u1,v1\nhome,0,5,\n", 2, Some("u1"), "both u and v"),
             ("tag,q1,u1,v1\nhome,0,5,inf\n", 2, Some("v1"), "finite"),
             ("tag,q1,x,y,z\nhome,0,1,,3\n", 2, Some("y"), "not a number"),
