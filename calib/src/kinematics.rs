@@ -12,7 +12,7 @@
 //! Tangent-space parameter layout used by every estimator (`Chain::dim`):
 //! `[ω_base (3, local), v_base (3, local)] ++ per joint [D, r, α, β, θ̂, G] ++ tool [x, y, z]`.
 
-use nalgebra::{DMatrix, Matrix3, Rotation3, Vector3};
+use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// One revolute joint: DH geometry and encoder model.
@@ -70,16 +70,49 @@ impl Pose {
 
     /// The link transform `Rz(θ)·Tz(d)·Tx(r)·Rx(α)·Ry(β)`.
     pub fn link(theta: f64, joint: &Joint) -> Pose {
-        let (st, ct) = theta.sin_cos();
+        Link::new(joint).after(&Pose::identity(), theta.sin_cos())
+    }
+}
+
+/// A link's constant part: the sines and cosines of α and β and the lengths. The
+/// estimators evaluate the chain at every sample in every pass, and computing these once per
+/// pass instead of once per sample leaves one `sin_cos` per joint and sample (the joint
+/// angle's).
+#[derive(Clone, Copy, Debug)]
+struct Link {
+    sa: f64,
+    ca: f64,
+    /// Sine and cosine of β, `None` in plain DH (β = 0).
+    beta: Option<(f64, f64)>,
+    d: f64,
+    r: f64,
+}
+
+impl Link {
+    fn new(joint: &Joint) -> Self {
         let (sa, ca) = joint.alpha.sin_cos();
-        let dh = Matrix3::new(ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca);
-        let rotation = if joint.beta == 0.0 {
-            dh
-        } else {
-            let (sb, cb) = joint.beta.sin_cos();
-            dh * Matrix3::new(cb, 0.0, sb, 0.0, 1.0, 0.0, -sb, 0.0, cb)
+        let beta = (joint.beta != 0.0).then(|| joint.beta.sin_cos());
+        Link { sa, ca, beta, d: joint.d, r: joint.r }
+    }
+
+    /// `a · T(θ)`, rotating `a`'s columns by each elementary rotation in turn instead of
+    /// multiplying full 3 × 3 matrices: half the multiplications, in the estimators'
+    /// innermost loop.
+    fn after(&self, a: &Pose, (st, ct): (f64, f64)) -> Pose {
+        let column = |k: usize| a.rotation.column(k).into_owned();
+        let (a0, a1, z) = (column(0), column(1), column(2));
+        // Rz(θ): x and y turn about z.
+        let x = a0 * ct + a1 * st;
+        let y = a1 * ct - a0 * st;
+        let translation = a.translation + x * self.r + z * self.d;
+        // Rx(α): y and z turn about the new x.
+        let (y, z) = (y * self.ca + z * self.sa, z * self.ca - y * self.sa);
+        // Ry(β): z and x turn about the new y.
+        let (x, z) = match self.beta {
+            None => (x, z),
+            Some((sb, cb)) => (x * cb - z * sb, x * sb + z * cb),
         };
-        Pose { rotation, translation: Vector3::new(joint.r * ct, joint.r * st, joint.d) }
+        Pose { rotation: Matrix3::from_columns(&[x, y, z]), translation }
     }
 }
 
@@ -156,84 +189,43 @@ impl Chain {
 
     /// Frames of the chain at motor readings `q`.
     pub fn frames(&self, q: &[f64]) -> ChainFrames {
-        assert_eq!(q.len(), self.joints.len(), "one motor reading per joint");
-        let mut frames = Vec::with_capacity(self.joints.len() + 1);
-        let mut angles = Vec::with_capacity(self.joints.len());
-        let mut a = self.base;
-        for (joint, &qi) in self.joints.iter().zip(q) {
-            frames.push(a);
-            let theta = joint.angle(qi);
-            angles.push(theta);
-            a = a.compose(&Pose::link(theta, joint));
+        let mut k = self.kinematics();
+        let end_effector = k.forward(q);
+        ChainFrames {
+            frames: k.frames,
+            angles: k.angles.iter().map(|(theta, _)| *theta).collect(),
+            end_effector,
         }
-        frames.push(a);
-        let end_effector = a.transform(&self.tool);
-        ChainFrames { frames, angles, end_effector }
     }
 
-    /// End-effector position in the world frame (eq. 1). The estimators' hot path: composes
-    /// the links without keeping the intermediate frames.
+    /// End-effector position in the world frame (eq. 1), for one evaluation; a pass over
+    /// many readings goes through [`Chain::kinematics`].
     pub fn end_effector(&self, q: &[f64]) -> Vector3<f64> {
+        self.end_effector_through(self.joints.iter().map(Link::new), q)
+    }
+
+    /// `M_0·T_1⋯T_n·tool` with the given links (one per joint), composed without keeping the
+    /// intermediate frames.
+    fn end_effector_through(&self, links: impl Iterator<Item = Link>, q: &[f64]) -> Vector3<f64> {
         assert_eq!(q.len(), self.joints.len(), "one motor reading per joint");
         let a = self
             .joints
             .iter()
+            .zip(links)
             .zip(q)
-            .fold(self.base, |a, (joint, &qi)| a.compose(&Pose::link(joint.angle(qi), joint)));
+            .fold(self.base, |a, ((joint, link), &qi)| link.after(&a, joint.angle(qi).sin_cos()));
         a.transform(&self.tool)
     }
 
-    /// End-effector position and its Jacobian (3 × `dim`) w.r.t. a tangent step, written
-    /// into columns `col0..col0+dim` of `jac` starting at row `row0`.
-    ///
-    /// Each DH parameter moves the end-effector as a screw in a known world frame: a joint
-    /// angle or α is a rotation about a world axis through a world point (`a × (E − o)`),
-    /// a length is a translation along a world axis. So the Jacobian costs one pass over
-    /// the frames.
-    pub fn end_effector_jacobian(
-        &self,
-        q: &[f64],
-        jac: &mut DMatrix<f64>,
-        row0: usize,
-        col0: usize,
-    ) -> Vector3<f64> {
-        let f = self.frames(q);
-        let e = f.end_effector;
-        let mut set = |col: usize, v: Vector3<f64>| {
-            for k in 0..3 {
-                jac[(row0 + k, col0 + col)] = v[k];
-            }
-        };
-        let r0 = self.base.rotation;
-        for k in 0..3 {
-            let axis = r0.column(k).into_owned();
-            set(k, axis.cross(&(e - self.base.translation)));
-            set(3 + k, axis);
+    /// The chain prepared for evaluation at many readings.
+    pub fn kinematics(&self) -> Kinematics<'_> {
+        let n = self.joints.len();
+        Kinematics {
+            chain: self,
+            links: self.joints.iter().map(Link::new).collect(),
+            frames: Vec::with_capacity(n + 1),
+            angles: Vec::with_capacity(n),
         }
-        for (i, joint) in self.joints.iter().enumerate() {
-            let frame = &f.frames[i];
-            let z = frame.rotation.column(2).into_owned();
-            let o = frame.translation;
-            let theta = f.angles[i];
-            let d_theta = z.cross(&(e - o));
-            let (st, ct) = theta.sin_cos();
-            let x_next = frame.rotation * Vector3::new(ct, st, 0.0);
-            let o_next = o + z * joint.d + x_next * joint.r;
-            let base = Self::joint_index(i, 0);
-            set(base + D, z);
-            set(base + R, x_next);
-            set(base + ALPHA, x_next.cross(&(e - o_next)));
-            // β turns about the y axis after Rx(α), i.e. frame i+1's y axis.
-            let y_next = f.frames[i + 1].rotation.column(1).into_owned();
-            set(base + BETA, y_next.cross(&(e - o_next)));
-            set(base + OFFSET, d_theta * (-1.0 / joint.gear));
-            set(base + GEAR, d_theta * (-theta / joint.gear));
-        }
-        let rt = f.frames[self.joints.len()].rotation;
-        for k in 0..3 {
-            set(self.tool_index(k), rt.column(k).into_owned());
-        }
-        e
     }
 
     /// Applies a tangent step: the base multiplicatively in its local frame, the rest additively.
@@ -284,9 +276,91 @@ impl Chain {
     }
 }
 
+/// A chain prepared for evaluation at many readings (an estimator's pass over its samples):
+/// the links' constant trig is computed once, and the Jacobian's per-joint scratch is kept,
+/// so a sample costs one `sin_cos` per joint and no allocation.
+pub struct Kinematics<'a> {
+    chain: &'a Chain,
+    links: Vec<Link>,
+    /// At the readings last given to `forward`: frame *i* (before joint *i*'s rotation) for
+    /// i = 1..=n, then frame n+1.
+    frames: Vec<Pose>,
+    /// At the same readings, per joint: θ and its (sine, cosine).
+    angles: Vec<(f64, (f64, f64))>,
+}
+
+impl Kinematics<'_> {
+    /// End-effector position in the world frame (eq. 1).
+    pub fn end_effector(&self, q: &[f64]) -> Vector3<f64> {
+        self.chain.end_effector_through(self.links.iter().copied(), q)
+    }
+
+    /// Fills `frames` and `angles` at readings `q`; returns the end-effector.
+    fn forward(&mut self, q: &[f64]) -> Vector3<f64> {
+        let chain = self.chain;
+        assert_eq!(q.len(), chain.joints.len(), "one motor reading per joint");
+        self.frames.clear();
+        self.angles.clear();
+        let mut a = chain.base;
+        for ((joint, link), &qi) in chain.joints.iter().zip(&self.links).zip(q) {
+            self.frames.push(a);
+            let theta = joint.angle(qi);
+            let trig = theta.sin_cos();
+            self.angles.push((theta, trig));
+            a = link.after(&a, trig);
+        }
+        self.frames.push(a);
+        a.transform(&chain.tool)
+    }
+
+    /// End-effector position and its Jacobian w.r.t. a tangent step, written into `jac`:
+    /// column-major 3 × `Chain::dim` (column `c` is `jac[3c .. 3c+3]`).
+    ///
+    /// Each DH parameter moves the end-effector as a screw in a known world frame: a joint
+    /// angle or α is a rotation about a world axis through a world point (`a × (E − o)`),
+    /// a length is a translation along a world axis. So the Jacobian costs one pass over
+    /// the frames.
+    pub fn end_effector_jacobian(&mut self, q: &[f64], jac: &mut [f64]) -> Vector3<f64> {
+        let chain = self.chain;
+        assert_eq!(jac.len(), 3 * chain.dim(), "a 3 × dim Jacobian");
+        let e = self.forward(q);
+        let mut set = |col: usize, v: Vector3<f64>| jac[3 * col..3 * col + 3].copy_from_slice(v.as_slice());
+        let r0 = chain.base.rotation;
+        for k in 0..3 {
+            let axis = r0.column(k).into_owned();
+            set(k, axis.cross(&(e - chain.base.translation)));
+            set(3 + k, axis);
+        }
+        for (i, joint) in chain.joints.iter().enumerate() {
+            let frame = &self.frames[i];
+            let z = frame.rotation.column(2).into_owned();
+            let o = frame.translation;
+            let (theta, (st, ct)) = self.angles[i];
+            let d_theta = z.cross(&(e - o));
+            let x_next = frame.rotation * Vector3::new(ct, st, 0.0);
+            let o_next = o + z * joint.d + x_next * joint.r;
+            let base = Chain::joint_index(i, 0);
+            set(base + D, z);
+            set(base + R, x_next);
+            set(base + ALPHA, x_next.cross(&(e - o_next)));
+            // β turns about the y axis after Rx(α), i.e. frame i+1's y axis.
+            let y_next = self.frames[i + 1].rotation.column(1).into_owned();
+            set(base + BETA, y_next.cross(&(e - o_next)));
+            set(base + OFFSET, d_theta * (-1.0 / joint.gear));
+            set(base + GEAR, d_theta * (-theta / joint.gear));
+        }
+        let rt = self.frames[chain.joints.len()].rotation;
+        for k in 0..3 {
+            set(chain.tool_index(k), rt.column(k).into_owned());
+        }
+        e
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::DMatrix;
     use std::f64::consts::FRAC_PI_2;
 
     fn planar_two_link() -> Chain {
@@ -297,6 +371,20 @@ mod tests {
                 Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: 0.0, gear: 1.0 },
             ],
             tool: Vector3::new(50.0, 0.0, 0.0),
+        }
+    }
+
+    #[test]
+    fn link_is_the_product_of_its_elementary_transforms() {
+        let joint = Joint { d: 12.0, r: -30.0, alpha: 0.7, beta: -0.2, offset: 0.0, gear: 1.0 };
+        let theta = 1.1;
+        let rz = Rotation3::from_axis_angle(&Vector3::z_axis(), theta);
+        let rx = Rotation3::from_axis_angle(&Vector3::x_axis(), joint.alpha);
+        let ry = Rotation3::from_axis_angle(&Vector3::y_axis(), joint.beta);
+        for (joint, rotation) in [(joint, rz * rx * ry), (Joint { beta: 0.0, ..joint }, rz * rx)] {
+            let link = Pose::link(theta, &joint);
+            assert!((link.rotation - rotation.into_inner()).norm() < 1e-14, "{joint:?}");
+            assert!((link.translation - rz * Vector3::new(joint.r, 0.0, joint.d)).norm() < 1e-12);
         }
     }
 
@@ -367,7 +455,12 @@ mod tests {
             let c = random_chain(seed);
             let q: Vec<f64> = (0..5).map(|i| 0.3 * i as f64 - 0.5 + seed as f64 * 0.1).collect();
             let mut jac = DMatrix::zeros(3, c.dim());
-            c.end_effector_jacobian(&q, &mut jac, 0, 0);
+            let mut kinematics = c.kinematics();
+            let e = kinematics.end_effector_jacobian(&q, jac.as_mut_slice());
+            // The three ways to the end-effector agree.
+            assert!(
+                (e - c.end_effector(&q)).norm() < 1e-12 && (e - kinematics.end_effector(&q)).norm() < 1e-12
+            );
             let h = 1e-6;
             for p in 0..c.dim() {
                 let mut delta = vec![0.0; c.dim()];

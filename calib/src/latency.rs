@@ -16,7 +16,7 @@
 //! not; or, when larger, the scatter of the score over blocks of frames close in time, since
 //! the model's error is correlated along a move.
 
-use nalgebra::{DMatrix, Point2, Vector2, Vector3};
+use nalgebra::{Point2, Vector2, Vector3};
 
 use crate::kinematics::{Chain, OFFSET};
 use crate::lm::Loss;
@@ -301,13 +301,14 @@ impl<'a> Problem<'a> {
     /// Huber cost at latency `l`.
     fn cost(&self, l: i64) -> f64 {
         let mut q = vec![0.0; self.traces.len()];
+        let kinematics = self.model.chain.kinematics();
         let mut cost = 0.0;
         for ob in &self.observations {
             let tau = ob.capture_ns.saturating_add_signed(-l);
             for (q, trace) in q.iter_mut().zip(&self.traces) {
                 *q = Self::segment(trace, tau).value(tau);
             }
-            let e = self.model.chain.end_effector(&q);
+            let e = kinematics.end_effector(&q);
             for (cam, px) in self.model.cameras.iter().zip(&ob.pixels) {
                 let Some(px) = px else { continue };
                 let r2 = match cam.project(&e) {
@@ -326,17 +327,21 @@ impl<'a> Problem<'a> {
         let chain = &self.model.chain;
         let n = self.traces.len();
         let (mut q, mut qdot) = (vec![0.0; n], vec![0.0; n]);
-        let mut jac = DMatrix::zeros(3, chain.dim());
+        let mut kinematics = chain.kinematics();
+        let mut jac = vec![0.0; 3 * chain.dim()];
         for ob in &self.observations {
             let tau = ob.capture_ns.saturating_add_signed(-l);
             for (j, trace) in self.traces.iter().enumerate() {
                 let s = Self::segment(trace, tau);
                 (q[j], qdot[j]) = (s.value(tau), s.slope_per_ns());
             }
-            let e = chain.end_effector_jacobian(&q, &mut jac, 0, 0);
+            let e = kinematics.end_effector_jacobian(&q, &mut jac);
             // dE/dτ = Σ ∂E/∂q_j · q̇_j, and ∂E/∂q_j = −∂E/∂θ̂_j.
-            let de_dtau: Vector3<f64> =
-                (0..n).map(|j| -jac.fixed_view::<3, 1>(0, Chain::joint_index(j, OFFSET)) * qdot[j]).sum();
+            let de_dtau: Vector3<f64> = (0..n)
+                .map(|j| {
+                    -Vector3::from_column_slice(&jac[3 * Chain::joint_index(j, OFFSET)..][..3]) * qdot[j]
+                })
+                .sum();
             for (cam, px) in self.model.cameras.iter().zip(&ob.pixels) {
                 let Some(px) = px else { continue };
                 out.push(match cam.intrinsics.project_camera_point(&cam.to_camera_frame(&e)) {

@@ -32,13 +32,14 @@ impl Problem for PointProblem<'_> {
     fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>)) {
         let dim = self.chain.dim();
         let columns: Vec<usize> = (0..dim).collect();
-        let mut j = DMatrix::zeros(3, dim);
+        let mut j = vec![0.0; 3 * dim];
+        let mut kinematics = self.chain.kinematics();
         for obs in self.data {
             let (e, columns, jacobian) = if jacobian {
-                let e = self.chain.end_effector_jacobian(&obs.q, &mut j, 0, 0) - obs.point;
-                (e, &columns[..], j.as_slice())
+                let e = kinematics.end_effector_jacobian(&obs.q, &mut j) - obs.point;
+                (e, &columns[..], &j[..])
             } else {
-                (self.chain.end_effector(&obs.q) - obs.point, &[][..], &[][..])
+                (kinematics.end_effector(&obs.q) - obs.point, &[][..], &[][..])
             };
             visitor(Block { residuals: e.as_slice(), columns, jacobian, robust: true });
         }
@@ -86,7 +87,8 @@ impl Problem for ImageProblem<'_> {
         let cdim = self.model.chain.dim();
         let bases: Vec<Matrix3<f64>> =
             (0..self.model.cameras.len()).map(|k| self.model.centre_basis(k)).collect();
-        let mut chain_j = DMatrix::zeros(3, cdim);
+        let mut kinematics = self.model.chain.kinematics();
+        let mut chain_j = vec![0.0; 3 * cdim];
         let mut columns: Vec<usize> = (0..cdim + CAMERA_DIM).collect();
         let mut j = DMatrix::zeros(2, cdim + CAMERA_DIM);
         let mut current: Option<(usize, Vector3<f64>)> = None;
@@ -96,9 +98,9 @@ impl Problem for ImageProblem<'_> {
                 _ => {
                     let q = &self.readings[obs.sample];
                     let x = if jacobian {
-                        self.model.chain.end_effector_jacobian(q, &mut chain_j, 0, 0)
+                        kinematics.end_effector_jacobian(q, &mut chain_j)
                     } else {
-                        self.model.chain.end_effector(q)
+                        kinematics.end_effector(q)
                     };
                     current = Some((obs.sample, x));
                     x
@@ -117,7 +119,9 @@ impl Problem for ImageProblem<'_> {
                 continue;
             }
             let d_world: Matrix2x3<f64> = p.d_camera_point * cam.rotation;
-            j.columns_mut(0, cdim).copy_from(&(d_world * &chain_j));
+            for (out, d) in j.as_mut_slice()[..2 * cdim].chunks_exact_mut(2).zip(chain_j.chunks_exact(3)) {
+                out.copy_from_slice((d_world * Vector3::new(d[0], d[1], d[2])).as_slice());
+            }
             j.fixed_view_mut::<2, N_INTRINSICS>(0, cdim).copy_from(&p.d_intrinsics);
             j.fixed_view_mut::<2, 3>(0, cdim + CAMERA_ROTATION)
                 .copy_from(&(p.d_camera_point * -xc.cross_matrix()));

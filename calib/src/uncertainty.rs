@@ -28,7 +28,7 @@ pub struct Prediction {
 pub fn predict(model: &Model, covariance: Option<&DMatrix<f64>>, q: &[f64]) -> Prediction {
     let cdim = model.chain.dim();
     let mut jp = DMatrix::zeros(3, cdim);
-    let point = model.chain.end_effector_jacobian(q, &mut jp, 0, 0);
+    let point = model.chain.kinematics().end_effector_jacobian(q, jp.as_mut_slice());
     let point_covariance = match covariance {
         Some(c) => {
             let c = c.view((0, 0), (cdim, cdim));
