@@ -164,7 +164,11 @@ fn dense_solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> 
     Report {
         iterations,
         initial_cost,
-        final_cost: cost,
+        final_evaluation: lm::Evaluation {
+            cost,
+            observations: blocks.len(),
+            observation_squares: blocks.iter().map(|b| r.rows_range(b.clone()).norm_squared()).sum(),
+        },
         termination,
         residual_count: m,
         free,
@@ -235,7 +239,10 @@ fn assert_same_solution<P: Problem + State>(name: &str, problem: &P, pinned: &[b
     assert_eq!(got.termination, want.termination, "{name}");
     let close = |a: f64, b: f64, scale: f64| (a - b).abs() <= 1e-9 * scale;
     assert!(close(got.initial_cost, want.initial_cost, want.initial_cost), "{name}: initial cost");
-    assert!(close(got.final_cost, want.final_cost, want.final_cost), "{name}: final cost");
+    let (g, w) = (got.final_evaluation, want.final_evaluation);
+    assert!(close(g.cost, w.cost, w.cost), "{name}: final cost");
+    assert_eq!(g.observations, w.observations, "{name}: observations");
+    assert!(close(g.observation_squares, w.observation_squares, w.observation_squares), "{name}: squares");
     let (a, b) = (accumulated.state(), dense.state());
     for (k, (x, y)) in a.iter().zip(&b).enumerate() {
         assert!(close(*x, *y, y.abs().max(1.0)), "{name}: state entry {k}: {x} vs {y}");

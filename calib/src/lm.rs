@@ -34,7 +34,7 @@ pub trait Problem: Clone {
     /// Number of residuals over all blocks.
     fn residual_count(&self) -> usize;
     /// Calls `visitor` with every block at the current state, always in the same order;
-    /// with `jacobian` false the blocks carry no Jacobian (a cost evaluation).
+    /// with `jacobian` false the blocks carry no Jacobian (residuals only).
     fn visit(&self, jacobian: bool, visitor: &mut dyn FnMut(Block<'_>));
     /// Moves the state by a tangent step `delta` (length `dim`; pinned entries are zero).
     fn retract(&mut self, delta: &DVector<f64>);
@@ -144,8 +144,9 @@ impl Termination {
 pub struct Report {
     pub iterations: usize,
     pub initial_cost: f64,
-    /// Final ½ Σ ρ(‖r_b‖²) (robust cost; equals ½‖r‖² for `Loss::Squared`).
-    pub final_cost: f64,
+    /// At the final state: ½ Σ ρ(‖r_b‖²) (robust cost; equals ½‖r‖² for `Loss::Squared`)
+    /// and what the observations contribute.
+    pub final_evaluation: Evaluation,
     pub termination: Termination,
     pub residual_count: usize,
     /// Indices of the parameters that were free.
@@ -198,15 +199,6 @@ impl Evaluation {
     }
 }
 
-/// Evaluates the cost at the problem's current state (one pass, no Jacobian).
-pub fn evaluate<P: Problem>(problem: &P, loss: Loss) -> Evaluation {
-    let mut e = Evaluation::default();
-    problem.visit(false, &mut |b| {
-        e.add(loss, &b);
-    });
-    e
-}
-
 /// The weighted normal equations over the free parameters at the problem's current state.
 #[derive(Clone, Debug)]
 pub struct NormalEquations {
@@ -222,52 +214,58 @@ pub struct NormalEquations {
 /// experiment's size).
 const CHUNK_ROWS: usize = 512;
 
+/// Marks a pinned parameter in `Accumulator::column_of`.
+const PINNED: usize = usize::MAX;
+
 /// Accumulates the normal equations over the free parameters one chunk of weighted rows
 /// `[√w·J_free | √w·r]` at a time; `[J r]ᵀ[J r]` holds `JᵀWJ` and, in its last column,
 /// `JᵀWr`. The products run in faer, whose kernel is about 1.6× nalgebra's at these sizes
-/// (`benches/linear_algebra.rs`).
+/// (`benches/linear_algebra.rs`). The chunk is a plain row-major buffer: a block's rows are
+/// then contiguous, and scattering them is slice writes instead of indexed matrix access
+/// (the scatter was 16 % of a large calibration).
 struct Accumulator {
-    /// Per parameter, its column among the free ones, or `None` when pinned.
-    column_of: Vec<Option<usize>>,
-    chunk: faer::Mat<f64>,
+    /// Per parameter, its column among the free ones, or `PINNED`.
+    column_of: Vec<usize>,
+    /// Row-major `capacity × width`, `width` = free parameters + 1.
+    chunk: Vec<f64>,
+    width: usize,
     rows: usize,
     sum: faer::Mat<f64>,
 }
 
 impl Accumulator {
     fn new(dim: usize, free: &[usize]) -> Self {
-        let mut column_of = vec![None; dim];
+        let mut column_of = vec![PINNED; dim];
         for (k, &i) in free.iter().enumerate() {
-            column_of[i] = Some(k);
+            column_of[i] = k;
         }
-        let n = free.len() + 1;
+        let width = free.len() + 1;
         Accumulator {
             column_of,
-            chunk: faer::Mat::zeros(CHUNK_ROWS, n),
+            chunk: vec![0.0; CHUNK_ROWS * width],
+            width,
             rows: 0,
-            sum: faer::Mat::zeros(n, n),
+            sum: faer::Mat::zeros(width, width),
         }
     }
 
     fn add(&mut self, b: &Block<'_>, sqrt_w: f64) {
-        let k = b.residuals.len();
-        if self.rows + k > self.chunk.nrows() {
+        let (k, width) = (b.residuals.len(), self.width);
+        if (self.rows + k) * width > self.chunk.len() {
             self.flush();
-            if k > self.chunk.nrows() {
-                self.chunk = faer::Mat::zeros(k, self.chunk.ncols());
+            if k * width > self.chunk.len() {
+                self.chunk.resize(k * width, 0.0);
             }
         }
-        for (c, &p) in b.columns.iter().enumerate() {
-            if let Some(f) = self.column_of[p] {
-                let column = &b.jacobian[c * k..(c + 1) * k];
-                for (i, v) in column.iter().enumerate() {
-                    self.chunk[(self.rows + i, f)] = sqrt_w * v;
+        let rows = &mut self.chunk[self.rows * width..(self.rows + k) * width];
+        for (i, row) in rows.chunks_exact_mut(width).enumerate() {
+            for (c, &p) in b.columns.iter().enumerate() {
+                let f = self.column_of[p];
+                if f != PINNED {
+                    row[f] = sqrt_w * b.jacobian[c * k + i];
                 }
             }
-        }
-        let last = self.chunk.ncols() - 1;
-        for (i, r) in b.residuals.iter().enumerate() {
-            self.chunk[(self.rows + i, last)] = sqrt_w * r;
+            row[width - 1] = sqrt_w * b.residuals[i];
         }
         self.rows += k;
     }
@@ -276,23 +274,39 @@ impl Accumulator {
         if self.rows == 0 {
             return;
         }
-        let rows = self.chunk.subrows(0, self.rows);
-        faer::linalg::matmul::matmul(
+        let used = &mut self.chunk[..self.rows * self.width];
+        let rows = faer::MatRef::from_row_major_slice(used, self.rows, self.width);
+        // The sum is symmetric: only its lower triangle is computed.
+        use faer::linalg::matmul::triangular::{matmul, BlockStructure::*};
+        matmul(
             self.sum.as_mut(),
+            TriangularLower,
             faer::Accum::Add,
             rows.transpose(),
+            Rectangular,
             rows,
+            Rectangular,
             1.0,
             faer::Par::Seq,
         );
-        self.chunk.subrows_mut(0, self.rows).fill(0.0);
+        used.fill(0.0);
         self.rows = 0;
     }
 
-    fn finish(mut self) -> (DMatrix<f64>, DVector<f64>) {
+    /// The lower triangle of `[J r]ᵀ[J r]` over every block added.
+    fn finish(mut self) -> faer::Mat<f64> {
         self.flush();
-        let nf = self.sum.nrows() - 1;
-        (DMatrix::from_fn(nf, nf, |a, b| self.sum[(a, b)]), DVector::from_fn(nf, |a, _| self.sum[(a, nf)]))
+        self.sum
+    }
+}
+
+/// `JᵀWJ` and `JᵀWr` out of the lower triangle of an accumulated `[J r]ᵀ[J r]`.
+fn split(sum: &faer::Mat<f64>, evaluation: Evaluation) -> NormalEquations {
+    let nf = sum.nrows() - 1;
+    NormalEquations {
+        jtj: DMatrix::from_fn(nf, nf, |a, b| sum[(a.max(b), a.min(b))]),
+        gradient: DVector::from_fn(nf, |a, _| sum[(nf, a)]),
+        evaluation,
     }
 }
 
@@ -305,25 +319,67 @@ pub fn normal_equations<P: Problem>(problem: &P, free: &[usize], loss: Loss) -> 
         let sqrt_w = evaluation.add(loss, &b);
         acc.add(&b, sqrt_w);
     });
-    let (jtj, gradient) = acc.finish();
-    NormalEquations { jtj, gradient, evaluation }
+    split(&acc.finish(), evaluation)
+}
+
+/// The normal equations of plain least squares (for the identifiability check, which asks
+/// what the data determine whatever the weights) and those weighted by `loss` (where the
+/// solver starts), in one pass: blocks at full weight go into one sum both share, only the
+/// down-weighted ones into one sum each. Equal to [`normal_equations`] with `Loss::Squared`
+/// and with `loss`, up to the order of summation.
+pub fn plain_and_weighted_normal_equations<P: Problem>(
+    problem: &P,
+    free: &[usize],
+    loss: Loss,
+) -> (NormalEquations, NormalEquations) {
+    let dim = problem.dim();
+    let (mut shared, mut plain_only, mut weighted_only) =
+        (Accumulator::new(dim, free), Accumulator::new(dim, free), Accumulator::new(dim, free));
+    let (mut plain, mut weighted) = (Evaluation::default(), Evaluation::default());
+    problem.visit(true, &mut |b| {
+        plain.add(Loss::Squared, &b);
+        let sqrt_w = weighted.add(loss, &b);
+        if sqrt_w == 1.0 {
+            shared.add(&b, 1.0);
+        } else {
+            plain_only.add(&b, 1.0);
+            weighted_only.add(&b, sqrt_w);
+        }
+    });
+    let shared = shared.finish();
+    (split(&(&shared + plain_only.finish()), plain), split(&(&shared + weighted_only.finish()), weighted))
 }
 
 /// Minimises the problem in place; `pinned[i]` keeps parameter `i` fixed.
 pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Report {
+    let free: Vec<usize> = (0..pinned.len()).filter(|&i| !pinned[i]).collect();
+    let start = normal_equations(problem, &free, opts.loss);
+    solve_from(problem, pinned, opts, start)
+}
+
+/// [`solve`] from normal equations already built at the problem's current state (weighted
+/// by `opts.loss`, over the parameters `pinned` leaves free), saving the solver's first
+/// pass over the data.
+pub fn solve_from<P: Problem>(
+    problem: &mut P,
+    pinned: &[bool],
+    opts: &Options,
+    start: NormalEquations,
+) -> Report {
     let dim = problem.dim();
     assert_eq!(pinned.len(), dim, "pin mask length must equal the problem dimension");
     let m = problem.residual_count();
     let free: Vec<usize> = (0..dim).filter(|&i| !pinned[i]).collect();
     let nf = free.len();
+    assert_eq!(start.jtj.nrows(), nf, "normal equations over the free parameters");
 
-    let mut normal = normal_equations(problem, &free, opts.loss);
+    let mut normal = start;
     let initial_cost = normal.evaluation.cost;
     let mut cost = initial_cost;
     let mut report = Report {
         iterations: 0,
         initial_cost,
-        final_cost: cost,
+        final_evaluation: normal.evaluation,
         termination: Termination::NothingFree,
         residual_count: m,
         free: free.clone(),
@@ -337,15 +393,14 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
 
     let mut lambda = -1.0;
     let mut nu = 2.0;
-    let mut need_jacobian = false;
+    // The normal equations at the last accepted step, built with its cost.
+    let mut accepted_normal = None;
     let mut termination = Termination::MaxIterations;
     let mut iterations = 0;
     let mut delta_full = DVector::zeros(dim);
     while iterations < opts.max_iterations {
-        if need_jacobian {
-            normal = normal_equations(problem, &free, opts.loss);
-            cost = normal.evaluation.cost;
-            need_jacobian = false;
+        if let Some(n) = accepted_normal.take() {
+            normal = n;
         }
         if cost <= opts.absolute_tolerance * m as f64 {
             termination = Termination::ExactFit;
@@ -386,7 +441,10 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
             }
             let mut candidate = problem.clone();
             candidate.retract(&delta_full);
-            let new_cost = evaluate(&candidate, opts.loss).cost;
+            // The trial's cost comes with its normal equations: most steps are accepted, and
+            // an accepted one then needs no second pass over the data for them.
+            let trial = normal_equations(&candidate, &free, opts.loss);
+            let new_cost = trial.evaluation.cost;
             // Predicted decrease of the linear model: ½ δᵀ(λDδ − g).
             let predicted: f64 =
                 0.5 * (0..nf).map(|i| step[i] * (lambda * diag[i] * step[i] - g[i])).sum::<f64>();
@@ -397,7 +455,7 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
                 lambda *= (1.0 / 3.0f64).max(1.0 - (2.0 * rho - 1.0).powi(3));
                 nu = 2.0;
                 accepted = true;
-                need_jacobian = true;
+                accepted_normal = Some(trial);
                 let old = cost;
                 cost = new_cost;
                 // Converged when the decrease is negligible relative to the cost, or to the
@@ -426,12 +484,11 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
             break;
         }
     }
-    if need_jacobian {
-        normal = normal_equations(problem, &free, opts.loss);
-        cost = normal.evaluation.cost;
+    if let Some(n) = accepted_normal {
+        normal = n;
     }
     report.iterations = iterations;
-    report.final_cost = cost;
+    report.final_evaluation = normal.evaluation;
     report.termination = termination;
     finish(&mut report, &normal.jtj, m);
     report
@@ -441,7 +498,7 @@ pub fn solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> Re
 fn finish(report: &mut Report, jtj: &DMatrix<f64>, m: usize) {
     let nf = report.free.len();
     let dof = m.saturating_sub(nf);
-    report.residual_variance = if dof > 0 { 2.0 * report.final_cost / dof as f64 } else { 0.0 };
+    report.residual_variance = if dof > 0 { 2.0 * report.final_evaluation.cost / dof as f64 } else { 0.0 };
     if nf == 0 {
         return;
     }
@@ -539,7 +596,7 @@ mod tests {
         for loss in [Loss::Huber(1.0), Loss::Cauchy(1.0)] {
             let blocks: f64 = r[..1998].chunks(2).map(|p| loss.rho(p[0] * p[0] + p[1] * p[1])).sum();
             let expected = 0.5 * (blocks + r[1998] * r[1998] + r[1999] * r[1999]);
-            let cost = evaluate(&problem, loss).cost;
+            let cost = normal_equations(&problem, &[0], loss).evaluation.cost;
             assert!(
                 cost > 0.0 && ((cost - expected) / expected).abs() < 1e-12,
                 "{loss:?}: {cost} vs {expected}"
@@ -601,7 +658,7 @@ mod tests {
         for (k, t) in truth.iter().enumerate() {
             assert!((p.p[k] - t).abs() < 1e-9, "param {k}: {} vs {t}", p.p[k]);
         }
-        assert!(rep.final_cost < 1e-20);
+        assert!(rep.final_evaluation.cost < 1e-20);
     }
 
     #[test]
@@ -639,6 +696,32 @@ mod tests {
         let (r, j) = dense_jacobian(&p);
         let expected = (j.transpose() * &j).try_inverse().unwrap() * (r.norm_squared() / 37.0);
         assert!((cov - &expected).norm() < 1e-9 * expected.norm());
+    }
+
+    /// The identifiability check's plain normal equations and the solver's weighted ones
+    /// from one pass equal those of two passes, with blocks down-weighted (the start is far
+    /// from the data, and one point is an outlier) and blocks at full weight.
+    #[test]
+    fn one_pass_gives_the_plain_and_the_weighted_normal_equations() {
+        let p = data([2.5, -1.3, 0.7], Some(7));
+        let (loss, free) = (Loss::Huber(0.5), [0, 1, 2]);
+        let (plain, weighted) = plain_and_weighted_normal_equations(&p, &free, loss);
+        let close = |a: &DMatrix<f64>, b: &DMatrix<f64>| (a - b).norm() <= 1e-13 * b.norm();
+        for (got, want) in [
+            (&plain, normal_equations(&p, &free, Loss::Squared)),
+            (&weighted, normal_equations(&p, &free, loss)),
+        ] {
+            assert!(close(&got.jtj, &want.jtj), "JᵀWJ {} vs {}", got.jtj, want.jtj);
+            assert!((&got.gradient - &want.gradient).norm() <= 1e-13 * want.gradient.norm());
+            let (g, w) = (got.evaluation, want.evaluation);
+            assert!((g.cost - w.cost).abs() <= 1e-13 * w.cost && g.observations == w.observations);
+        }
+        let (below, above) =
+            p.x.iter()
+                .zip(&p.y)
+                .partition::<Vec<_>, _>(|(&x, &y)| (p.p[0] * (p.p[1] * x).exp() + p.p[2] - y).abs() <= 0.5);
+        assert!(!below.is_empty() && !above.is_empty(), "both kinds of block");
+        assert!(!close(&plain.jtj, &weighted.jtj), "the weights must matter");
     }
 
     #[test]

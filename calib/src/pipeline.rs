@@ -561,16 +561,17 @@ fn run_stage<P: Problem>(
     if m < free.len() {
         return Err(CalibError::TooFewObservations { stage, residuals: m, parameters: free.len() });
     }
-    let normal = lm::normal_equations(&problem, &free, Loss::Squared);
-    identify::check(&normal.jtj, &free, names).map_err(|u| CalibError::Unidentifiable {
+    let (plain, weighted) = lm::plain_and_weighted_normal_equations(&problem, &free, loss);
+    identify::check(&plain.jtj, &free, names).map_err(|u| CalibError::Unidentifiable {
         stage,
         parameters: u.parameters,
         reason: u.reason,
     })?;
     let rms = |e: &lm::Evaluation| (e.observation_squares / e.observations as f64).sqrt();
-    let initial_rms = rms(&normal.evaluation);
-    let report = lm::solve(&mut problem, pinned, &lm::Options { loss, ..lm::Options::default() });
-    let last = lm::evaluate(&problem, loss);
+    let initial_rms = rms(&plain.evaluation);
+    let opts = lm::Options { loss, ..lm::Options::default() };
+    let report = lm::solve_from(&mut problem, pinned, &opts, weighted);
+    let last = report.final_evaluation;
     let st = StageReport {
         name: stage,
         observations: last.observations,
