@@ -116,6 +116,15 @@ impl Link {
     }
 }
 
+/// Sine and cosine of a joint angle, the estimators' one transcendental per joint and sample,
+/// from the `libm` crate (a Rust port of musl's) instead of the system's: glibc picks an
+/// AVX/FMA `sincos` at run time, and every call from this baseline-x86-64 code paid an
+/// SSE/AVX transition on its way in and out — three quarters of its profile samples sat on
+/// its first VEX instruction, and sin/cos were 40 % of a large calibration.
+fn sin_cos(theta: f64) -> (f64, f64) {
+    libm::sincos(theta)
+}
+
 /// `exp` of a rotation vector.
 pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
     Rotation3::new(*w).into_inner()
@@ -213,7 +222,7 @@ impl Chain {
             .iter()
             .zip(links)
             .zip(q)
-            .fold(self.base, |a, ((joint, link), &qi)| link.after(&a, joint.angle(qi).sin_cos()));
+            .fold(self.base, |a, ((joint, link), &qi)| link.after(&a, sin_cos(joint.angle(qi))));
         a.transform(&self.tool)
     }
 
@@ -305,7 +314,7 @@ impl Kinematics<'_> {
         for ((joint, link), &qi) in chain.joints.iter().zip(&self.links).zip(q) {
             self.frames.push(a);
             let theta = joint.angle(qi);
-            let trig = theta.sin_cos();
+            let trig = sin_cos(theta);
             self.angles.push((theta, trig));
             a = link.after(&a, trig);
         }
