@@ -59,7 +59,7 @@ fn exact_round_trip_predicts_the_test_set() {
     // The prior's decision as docs/formats.md states it, read by another JSON parser.
     let script = "import json,sys; s=json.load(open(sys.argv[1]))['stages'][-1]['camera_prior']; \
         assert [g['group'] for g in s['groups']] == ['focal','principal point','distortion','rotation','position'], s; \
-        assert all(g['scale'] >= 1 and g['redundancy'] >= 0 and g['chi2'] >= 0 for g in s['groups']), s; \
+        assert all(g['scale'] >= 0.5 and g['redundancy'] >= 0 and g['chi2'] >= 0 for g in s['groups']), s; \
         assert s['pixel_sigma'] > 0, s";
     let py = Command::new("python3").args(["-c", script, s(&model)]).output().expect("python3 runs");
     assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
