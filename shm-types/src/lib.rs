@@ -67,6 +67,17 @@ pub trait Payload: iceoryx2::prelude::ZeroCopySend + Copy + sealed::Sealed {
             core::slice::from_raw_parts((self as *const Self).cast::<u8>(), core::mem::size_of::<Self>())
         }
     }
+
+    /// The payload whose bytes are `bytes`, as [`Payload::as_bytes`] gave them (`None` unless
+    /// exactly `size_of::<Self>()` long): for payloads recorded to a file and played back.
+    fn from_bytes(bytes: &[u8]) -> Option<Self> {
+        (bytes.len() == core::mem::size_of::<Self>()).then(|| {
+            // SAFETY: the length is the size, and every field of every payload is an integer or
+            // a float (codes are `u32`), for which every bit pattern is a value; read_unaligned
+            // copies, so the alignment of `bytes` does not matter.
+            unsafe { core::ptr::read_unaligned(bytes.as_ptr().cast::<Self>()) }
+        })
+    }
 }
 
 mod sealed {
@@ -106,3 +117,25 @@ pub const MAX_JOINTS: usize = 16;
 pub const MAX_CAMERAS: usize = 4;
 /// Most markers one camera frame may report.
 pub const MAX_MARKERS: usize = 64;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bytes_read_back_as_the_same_payload_and_other_lengths_are_refused() {
+        let mut d = CameraDetections::new(2, 77, 123_456_789_012);
+        d.push(Marker::new(5, 320.25, -0.5));
+        d.push(Marker { sigma_px: 0.125, ..Marker::new(6, 1.0, 2.0) });
+        let back = CameraDetections::from_bytes(d.as_bytes()).unwrap();
+        assert_eq!(back.as_bytes(), d.as_bytes());
+        assert_eq!((back.camera_id, back.frame_seq, back.markers().unwrap()[1].sigma_px), (2, 77, 0.125));
+        assert!(back.markers().unwrap()[0].sigma_px.is_nan());
+        // Unaligned input is read by copy.
+        let mut shifted = vec![0u8; 1];
+        shifted.extend_from_slice(d.as_bytes());
+        assert_eq!(CameraDetections::from_bytes(&shifted[1..]).unwrap().as_bytes(), d.as_bytes());
+        assert!(CameraDetections::from_bytes(&shifted).is_none());
+        assert!(CameraDetections::from_bytes(&d.as_bytes()[1..]).is_none());
+    }
+}

@@ -11,6 +11,7 @@
 mod can;
 mod detections;
 mod nico;
+mod recording;
 mod robot;
 mod scenario;
 mod schedule;
@@ -18,6 +19,7 @@ mod schedule;
 pub use can::{CanPublishError, CanPublisher, Protocol};
 pub use detections::DetectionStream;
 pub use nico::NicoGrip;
+pub use recording::{Recording, RecordingError};
 pub use robot::{RobotScenario, Timing};
 pub use scenario::{Scenario, SineScenario};
 pub use schedule::Schedule;
