@@ -59,7 +59,12 @@ cargo clippy --workspace --all-targets --all-features -- -D warnings
 
 step "cargo test --workspace"
 export ECOSELF_PYTHON="$venv/bin/python"
+# The camera pipeline test records what the reference pipeline published; the daemon's VM
+# test calibrates from it (the VM has no Python).
+export ECOSELF_PIPELINE_RECORDING="$root/target/pipeline-detections.bin"
+rm -f "$ECOSELF_PIPELINE_RECORDING"
 cargo test --workspace
+[[ -s "$ECOSELF_PIPELINE_RECORDING" ]] || { echo "the camera pipeline test wrote no recording" >&2; exit 1; }
 
 # --- SocketCAN on a real kernel stack ----------------------------------------------------
 step "building the vcan tests"
@@ -75,6 +80,7 @@ cargo build -p sim --features publish --bin ecoself-sim-can --bin ecoself-sim-de
 step "SocketCAN tests (vm/run-tests.sh)"
 # One test at a time: the daemon tests run in real time on the VM's two emulated CPUs.
 bash vm/run-tests.sh --with target/debug/ecoself-sim-can --with target/debug/ecoself-sim-detections \
+  --file ECOSELF_PIPELINE_RECORDING="$ECOSELF_PIPELINE_RECORDING" \
   "$vcan_bin --test-threads=1" "$daemon_vcan_bin --test-threads=1 --nocapture"
 
 # --- fuzzing -----------------------------------------------------------------------------

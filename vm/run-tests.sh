@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # Runs test programs against a real kernel SocketCAN stack.
 #
-#   vm/run-tests.sh [--timeout SECONDS] [--with HELPER]... 'PROGRAM [ARGS...]' ...
+#   vm/run-tests.sh [--timeout SECONDS] [--with HELPER]... [--file VAR=PATH]...
+#                   'PROGRAM [ARGS...]' ...
 #
 # Each argument is one command line; its first word is a host executable. Each --with HELPER
-# executable is put on the programs' PATH (e.g. a publisher a test spawns). When the host
+# executable is put on the programs' PATH (e.g. a publisher a test spawns). Each --file
+# VAR=PATH gives the programs a data file: the environment variable VAR names it (PATH itself
+# on the host, a copy under /data in the VM). When the host
 # kernel can create vcan interfaces, the commands run directly on the host. Otherwise (these
 # machines' kernel has no CAN) they run inside a throw-away VM: Debian's 6.1 kernel under
 # qemu (TCG; KVM is not usable here) with a busybox initramfs that loads can, can-raw,
@@ -22,11 +25,15 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cache="${ECOSELF_VM_CACHE:-$here/cache}"
 timeout_s=900
 helpers=()
+files=()
 
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --timeout) timeout_s="$2"; shift 2 ;;
     --with) helpers+=("$(realpath "$2")"); shift 2 ;;
+    --file)
+      [[ "$2" == *=* && -f "${2#*=}" ]] || { echo "--file $2: want VAR=PATH of an existing file" >&2; exit 2; }
+      files+=("${2%%=*}=$(realpath "${2#*=}")"); shift 2 ;;
     *) break ;;
   esac
 done
@@ -44,11 +51,14 @@ host_has_vcan() {
 }
 
 run_on_host() {
-  local failed=0 cmd h
+  local failed=0 cmd h f
   for h in "${helpers[@]}"; do
     PATH="$(dirname "$h"):$PATH"
   done
   export PATH
+  for f in "${files[@]}"; do
+    export "$f"
+  done
   for cmd in "$@"; do
     log "host: $cmd"
     if ! bash -c "$cmd" </dev/null; then
@@ -115,9 +125,15 @@ run_in_vm() {
   cp "$cache"/kernel/modules/*.ko "$root/modules/"
   add_program "$root" "$(command -v cansend)" /bin/cansend
   add_program "$root" "$(command -v candump)" /bin/candump
-  local h
+  local h f
   for h in "${helpers[@]}"; do
     add_program "$root" "$h" "/bin/$(basename "$h")"
+  done
+  mkdir -p "$root/data"
+  : >"$root/env.sh"
+  for f in "${files[@]}"; do
+    cp "${f#*=}" "$root/data/"
+    echo "export ${f%%=*}=/data/$(basename "${f#*=}")" >>"$root/env.sh"
   done
 
   local list="$root/tests.list" cmd prog rest i=0
@@ -136,6 +152,7 @@ run_in_vm() {
 #!/bin/busybox sh
 /bin/busybox --install -s /bin
 export PATH=/bin HOME=/tmp RUST_BACKTRACE=1
+. /env.sh
 mount -t proc proc /proc
 mount -t sysfs sys /sys
 mount -t devtmpfs dev /dev

@@ -31,9 +31,13 @@ use drivers::ipc::{DetectionPublisher, IpcConfig, IpcNode, LatestSubscriber, Mod
 use drivers::mock::{discard_isolated, isolated_ipc};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use shm_types::{service_names, CameraDetections, DaemonState, DaemonStatus, Marker, ModelSnapshot};
+use shm_types::{
+    service_names, CalibrationNeeds, CameraDetections, DaemonState, DaemonStatus, Marker, ModelSnapshot,
+};
 use sim::experiments::{oracle_full_prior, Errors};
-use sim::publish::{CanPublisher, DetectionStream, NicoGrip, Protocol, RobotScenario, Schedule, Timing};
+use sim::publish::{
+    CanPublisher, DetectionStream, NicoGrip, Protocol, Recording, RobotScenario, Schedule, Timing,
+};
 use sim::sampling::Rig;
 
 const JOINTS: usize = 4;
@@ -216,6 +220,29 @@ fn samples(entries: &[&Entry]) -> Vec<Sample> {
     entries.iter().map(|e| e.sample.clone()).collect()
 }
 
+/// Model `v1` (the daemon's first, from scratch) is within `factor` of the oracle (LM from
+/// the truth under the same camera prior) on exactly the samples the daemon fitted, read back
+/// from its state directory, on 100 random test poses of the Nico rig.
+fn assert_from_scratch_within(
+    bench: &Bench,
+    v1: &ModelSnapshot,
+    cameras: &[Camera],
+    rng: &mut ChaCha8Rng,
+    factor: f64,
+) {
+    let rig = NicoGrip::rig();
+    assert_eq!((v1.model_version, v1.parent_version, v1.n_joints, v1.n_cameras), (1, 0, 4, 2));
+    let fitted = bench.buffer_reaching(v1.samples_last_ns);
+    let fitted = between(&fitted, v1.samples_first_ns, v1.samples_last_ns);
+    assert_eq!(fitted.len() as u64, v1.samples_fitted, "the fitted samples are on disk");
+    let model1 = bench.state().load().active.expect("active.json").calibration;
+    let test = rig.random(rng, 100);
+    let ours = Errors::of(&model1.model, &test);
+    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let oracle = Errors::of(&oracle_full_prior(&rig.robot, cameras, &samples(&fitted), &opts), &test);
+    ours.assert_within(&oracle, factor, &format!("from scratch on {} samples", fitted.len()));
+}
+
 #[test]
 fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_sample_budget() {
     // The daemon's transitions on the VM console, for when it fails there.
@@ -259,16 +286,7 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
     let grip_ns = scenario.arrival_ns(grip_pose);
     let v1 =
         obs.model(1, Duration::from_nanos(grip_ns - monotonic_ns())).expect("calibrated before the grip");
-    assert_eq!((v1.model_version, v1.parent_version, v1.n_joints, v1.n_cameras), (1, 0, 4, 2));
-    let fitted = bench.buffer_reaching(v1.samples_last_ns);
-    let fitted = between(&fitted, v1.samples_first_ns, v1.samples_last_ns);
-    assert_eq!(fitted.len() as u64, v1.samples_fitted, "the fitted samples are on disk");
-    let model1 = bench.state().load().active.expect("active.json").calibration;
-    let test = rig.random(&mut rng, 100);
-    let ours = Errors::of(&model1.model, &test);
-    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
-    let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cameras, &samples(&fitted), &opts), &test);
-    ours.assert_within(&oracle, 1.2, &format!("from scratch on {} samples", fitted.len()));
+    assert_from_scratch_within(&bench, &v1, &cameras, &mut rng, 1.2);
 
     // 2. Faults before the grip: the bus goes down and up; the camera process is killed and
     //    restarted; a flood of malformed detections. Each is counted and sampling resumes.
@@ -462,5 +480,60 @@ fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
     assert_eq!(end.active_model_version, 1);
     assert!(det.join().unwrap() > 0);
     drop(obs);
+    bench.stop(can);
+}
+
+#[test]
+fn calibrates_from_scratch_on_the_reference_camera_pipelines_detections() {
+    let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
+    // What examples/camera_pipeline published on the host for videos of this scenario
+    // (tests/tests/camera_pipeline.rs; the VM has no Python), played byte for byte with the
+    // capture times moved to now, while this test plays the same scenario's joints onto CAN.
+    let path = std::env::var_os("ECOSELF_PIPELINE_RECORDING").expect(
+        "ECOSELF_PIPELINE_RECORDING: the recording tests/tests/camera_pipeline.rs writes \
+         (scripts/test.sh passes it into the VM with vm/run-tests.sh --file)",
+    );
+    let recording = Recording::read(Path::new(&path)).unwrap();
+    let rig = NicoGrip::rig();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let cameras = sim::cameras::chessboard_calibration(&rig.cameras, &mut rng).cameras;
+    let mut home = vec![0.0; JOINTS];
+    let (unshifted, _) = recording.grip.scenario();
+    sim::publish::Scenario::joints_at(&unshifted, recording.grip.start_ns, &mut home);
+    let extra = format!(
+        "[buffer]\npersist_every = 5\n[calibration]\narc_samples = 10\nrandom_samples = 40\nhome_q = {home:?}"
+    );
+    let bench = Bench::start("vcand2", &cameras, None, &extra);
+    // The scenario starts once the daemon runs: its home pose and first arc take only 2 s,
+    // and the daemon's start under the emulated CPU can take longer than that.
+    let mut obs = Observer::new(&bench.ipc);
+    obs.status();
+    let recording = recording.shifted_to(monotonic_ns() + 1_000_000_000);
+    let scenario = Arc::new(recording.grip.scenario().0);
+    let can = bench.play_can(scenario.clone());
+    let (ipc, playing) = (bench.ipc.clone(), bench.playing.clone());
+    let frames = recording.frames.len();
+    let cameras_thread = std::thread::spawn(move || {
+        let node = IpcNode::new(&ipc, "reference-pipeline").unwrap();
+        let publisher = DetectionPublisher::new(&node).unwrap();
+        recording.play(&publisher, || playing.load(Ordering::Relaxed)).unwrap()
+    });
+    let budget =
+        Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns())) + Duration::from_secs(60);
+    let v1 = obs.model(1, budget).unwrap_or_else(|| {
+        let node = IpcNode::new(&bench.ipc, "needs").unwrap();
+        let needs = LatestSubscriber::<CalibrationNeeds>::new(&node, service_names::NEEDS).unwrap();
+        let needs = wait_for(Duration::from_secs(2), || needs.latest().unwrap());
+        panic!("calibrated from the pipeline's detections: {:?}, needs {needs:?}", obs.status())
+    });
+    assert_from_scratch_within(&bench, &v1, &cameras, &mut rng, 1.3);
+    let status = obs.status();
+    println!(
+        "{} of {frames} recorded frames accepted, {} samples",
+        status.inputs.det_accepted, status.samples_total
+    );
+    drop(obs);
+    bench.playing.store(false, Ordering::Relaxed);
+    cameras_thread.join().unwrap();
     bench.stop(can);
 }
