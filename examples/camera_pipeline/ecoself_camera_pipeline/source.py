@@ -56,8 +56,10 @@ class V4l2Device:
     """
 
     def __init__(self, device: str, offset_ns: int):
-        index = int(device[len("/dev/video"):]) if device.startswith("/dev/video") else device
-        self._cap = cv2.VideoCapture(index, cv2.CAP_V4L2)
+        number = device[len("/dev/video"):]
+        # OpenCV's V4L2 backend opens /dev/videoN by its index, any other path by name.
+        source = int(number) if device.startswith("/dev/video") and number.isdigit() else device
+        self._cap = cv2.VideoCapture(source, cv2.CAP_V4L2)
         if not self._cap.isOpened():
             raise SourceError(f"--device {device}: cannot open with V4L2")
         self.fps = self._cap.get(cv2.CAP_PROP_FPS)
