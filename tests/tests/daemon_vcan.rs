@@ -146,6 +146,16 @@ impl Bench {
     }
 }
 
+/// A test that fails before [`Bench::stop`] still stops its publisher and service, so they do
+/// not take the emulated CPU from the tests after it (the VM runs them one after another in
+/// one process).
+impl Drop for Bench {
+    fn drop(&mut self) {
+        self.playing.store(false, Ordering::Relaxed);
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
 /// The other process's view: the model and status services.
 struct Observer {
     models: ModelWatcher,
@@ -235,6 +245,14 @@ fn assert_from_scratch_within(
     let fitted = bench.buffer_reaching(v1.samples_last_ns);
     let fitted = between(&fitted, v1.samples_first_ns, v1.samples_last_ns);
     assert_eq!(fitted.len() as u64, v1.samples_fitted, "the fitted samples are on disk");
+    // For diagnosis: the fitted samples against the true arm (the detection noise alone,
+    // unless readings were paired with the wrong capture times).
+    let truth = Model { chain: rig.robot.chain.clone(), cameras: rig.cameras.clone() };
+    let data = sim::sampling::Dataset {
+        samples: samples(&fitted),
+        truth: fitted.iter().map(|e| truth.predict_point(&e.sample.q)).collect(),
+    };
+    println!("fitted samples against the truth: {} px", Errors::of(&truth, &data).px());
     let model1 = bench.state().load().active.expect("active.json").calibration;
     let test = rig.random(rng, 100);
     let ours = Errors::of(&model1.model, &test);
@@ -518,8 +536,10 @@ fn calibrates_from_scratch_on_the_reference_camera_pipelines_detections() {
         let publisher = DetectionPublisher::new(&node).unwrap();
         recording.play(&publisher, || playing.load(Ordering::Relaxed)).unwrap()
     });
+    // The first calibration took 18 s of the emulated CPU with the host idle and 99 s with it
+    // loaded; the bound is for a hang, not a speed.
     let budget =
-        Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns())) + Duration::from_secs(60);
+        Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns())) + Duration::from_secs(300);
     let v1 = obs.model(1, budget).unwrap_or_else(|| {
         let node = IpcNode::new(&bench.ipc, "needs").unwrap();
         let needs = LatestSubscriber::<CalibrationNeeds>::new(&node, service_names::NEEDS).unwrap();
