@@ -253,7 +253,8 @@ fn the_pipeline_finds_the_rendered_marker_within_0_3_px_and_counts_the_frames_wi
         let must = view.iter().filter(|f| f.must_be_found()).count();
         let may = view.iter().filter(|f| f.may_be_found()).count();
         let published = s["published"].as_u64().unwrap() as usize;
-        assert_eq!(s["frames"], view.len(), "camera {c}: {s}");
+        assert_eq!((&s["camera_id"], &s["frames"]), (&json!(c), &json!(view.len())), "camera {c}: {s}");
+        assert!(s["seconds"].as_f64().unwrap() > 0.0 && s["rate_hz"].as_f64().unwrap() > 0.0, "{s}");
         assert!(
             (must..=may).contains(&published),
             "camera {c}: {must}..={may} frames have the marker in view: {s}"
