@@ -79,16 +79,22 @@ fn status_round_trips_with_its_counters() {
     });
 }
 
+/// The daemon's detection subscriber (two 640×480 cameras, 50 ms into the future allowed)
+/// and a camera's publisher on `config`, connected; the nodes must outlive both.
+fn detection_link(config: &IpcConfig) -> ([IpcNode; 2], DetectionSubscriber, DetectionPublisher) {
+    let node = IpcNode::new(config, "daemon").unwrap();
+    let cameras = [ImageSize { width: 640, height: 480 }; 2];
+    let subscriber = DetectionSubscriber::new(&node, DetectionValidator::new(&cameras, 50_000_000)).unwrap();
+    let camera_node = IpcNode::new(config, "camera").unwrap();
+    let publisher = DetectionPublisher::new(&camera_node).unwrap();
+    publisher.tick().unwrap();
+    ([node, camera_node], subscriber, publisher)
+}
+
 #[test]
 fn only_valid_detections_pass_and_each_rejection_is_counted() {
     isolated("det", |config| {
-        let node = IpcNode::new(config, "daemon").unwrap();
-        let cameras = [ImageSize { width: 640, height: 480 }; 2];
-        let mut subscriber =
-            DetectionSubscriber::new(&node, DetectionValidator::new(&cameras, 50_000_000)).unwrap();
-        let camera_node = IpcNode::new(config, "camera").unwrap();
-        let publisher = DetectionPublisher::new(&camera_node).unwrap();
-        publisher.tick().unwrap();
+        let (_nodes, mut subscriber, publisher) = detection_link(config);
 
         let t = monotonic_ns();
         let frame = |camera, seq, time, markers: &[Marker]| {
@@ -149,13 +155,7 @@ fn only_valid_detections_pass_and_each_rejection_is_counted() {
 #[test]
 fn frames_a_full_subscriber_buffer_lost_are_counted_from_the_sequence_numbers() {
     isolated("det-lost", |config| {
-        let node = IpcNode::new(config, "daemon").unwrap();
-        let cameras = [ImageSize { width: 640, height: 480 }; 2];
-        let mut subscriber =
-            DetectionSubscriber::new(&node, DetectionValidator::new(&cameras, 50_000_000)).unwrap();
-        let camera_node = IpcNode::new(config, "camera").unwrap();
-        let publisher = DetectionPublisher::new(&camera_node).unwrap();
-        publisher.tick().unwrap();
+        let (_nodes, mut subscriber, publisher) = detection_link(config);
         let t = monotonic_ns();
         let frame = |camera, seq: u64| CameraDetections::new(camera, seq, t + seq);
         // Each camera's run begins with the first frame received.

@@ -10,26 +10,14 @@ the reply's fields (NaN -> null).
 """
 
 import argparse
-import ctypes
 import json
-import math
 import sys
 import time
 
 import iceoryx2 as iox2
 
 import ecoself_shm as shm
-
-
-def plain(value):
-    """ctypes value -> JSON-able value (NaN -> None)."""
-    if isinstance(value, ctypes.Structure):
-        return {name: plain(getattr(value, name)) for name, _ in value._fields_}
-    if isinstance(value, ctypes.Array):
-        return [plain(v) for v in value]
-    if isinstance(value, float) and math.isnan(value):
-        return None
-    return value
+from read_model import to_plain
 
 
 class Predictor:
@@ -82,7 +70,7 @@ def main() -> int:
     if reply is None:
         print(f"no reply within {args.timeout} s", file=sys.stderr)
         return 1
-    json.dump(plain(reply), sys.stdout)
+    json.dump(to_plain(reply), sys.stdout)
     return 0
 
 
