@@ -87,7 +87,18 @@ fn calibration(tool_mm: f64) -> Calibration {
     let robot = sim::robots::nico_arm().with_tool(sim::robots::tool_offset(tool_mm));
     let model = Model { chain: robot.chain, cameras: sim::cameras::stereo_rig() };
     let dim = model.dim();
-    Calibration { model, stages: vec![], covariance: None, pinned: vec![false; dim] }
+    let stage = calib::pipeline::StageReport {
+        name: "full-model refinement",
+        observations: 300,
+        free_parameters: 40,
+        initial_rms: 2.0,
+        final_rms: 0.5 + tool_mm * 1e-3,
+        iterations: 7,
+        termination: calib::lm::Termination::CostConverged,
+        held: vec![],
+        prior: None,
+    };
+    Calibration { model, stages: vec![stage], covariance: None, pinned: vec![false; dim] }
 }
 
 /// The `predict --q` line the CLI prints for `cal` at `q`.
@@ -152,7 +163,10 @@ fn status_model_predict_approve_and_rollback_talk_to_the_running_daemon() {
     let (ok, text) = d.cli(&["rollback"]);
     assert!(ok && text.contains("model 4 is active"), "{text}");
     let (ok, text) = d.cli(&["model"]);
-    assert!(ok && text.contains("model 4 (from 2)"), "{text}");
+    assert!(
+        ok && text.contains("model 4 (from 2)") && text.contains(", 0.54 px"),
+        "the restored fit: {text}"
+    );
     let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
     assert!(ok && text.contains(&predicted(&v2, 4, &q)), "{text}");
     // The status is published every 100 ms: the one a new subscriber gets first may predate
@@ -165,7 +179,11 @@ fn status_model_predict_approve_and_rollback_talk_to_the_running_daemon() {
 
     // The commands were carried out on disk, not only in memory.
     let dir = d.stop();
-    assert_eq!(dir.active.map(|m| (m.version, m.parent_version)), Some((4, 2)));
+    let active = dir.active.expect("active.json");
+    assert_eq!((active.version, active.parent_version), (4, 2));
+    // Model 2 came back from its file: its stages are kept, not dropped by the rewrite.
+    let recorded: Vec<_> = v2.stages.iter().map(calib::formats::json::StageJson::of).collect();
+    assert_eq!(active.stages, recorded);
     assert_eq!(dir.previous.map(|m| m.version), Some(3));
     assert!(dir.candidate.is_none());
 }

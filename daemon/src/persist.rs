@@ -16,7 +16,7 @@ use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use calib::formats::json::{parse_model, write_model, ModelFile};
+use calib::formats::json::{parse_model, write_model_with_stages, ModelFile, StageJson};
 use calib::model::Model;
 use calib::pipeline::Calibration;
 use calib::samples::{Sample, Tag};
@@ -171,7 +171,7 @@ impl StateDir {
         self.dir.join(slot.file())
     }
 
-    /// Writes `cal` as model `version` (derived from `parent`) into `slot`.
+    /// Writes `cal` (with its stages) as model `version` (derived from `parent`) into `slot`.
     pub fn write_model(
         &self,
         slot: Slot,
@@ -179,7 +179,8 @@ impl StateDir {
         version: u64,
         parent: u64,
     ) -> Result<(), PersistError> {
-        self.commit(&[(slot, Some(ModelWrite { cal, version, parent }))])
+        let stages: Vec<StageJson> = cal.stages.iter().map(StageJson::of).collect();
+        self.commit(&[(slot, Some(ModelWrite { cal, stages: &stages, version, parent }))])
     }
 
     /// Changes several model files as one step: each `(slot, Some(model))` is written,
@@ -192,7 +193,7 @@ impl StateDir {
         let mut staged: Vec<(PathBuf, PathBuf)> = Vec::new();
         for (slot, model) in changes {
             if let Some(m) = model {
-                let text = write_model(m.cal, m.version, m.parent);
+                let text = write_model_with_stages(m.cal, m.stages, m.version, m.parent);
                 match self.stage(slot.file(), text.as_bytes()) {
                     Ok(tmp) => staged.push((tmp, self.path(*slot))),
                     Err(e) => {
@@ -346,6 +347,8 @@ impl StateDir {
 #[derive(Clone, Copy)]
 pub struct ModelWrite<'a> {
     pub cal: &'a Calibration,
+    /// The stages to record (those of `cal`, or those its file had).
+    pub stages: &'a [StageJson],
     pub version: u64,
     pub parent: u64,
 }

@@ -97,7 +97,7 @@ pub fn snapshot(m: &Versioned, realtime_ns: u64) -> Result<ModelSnapshot, Snapsh
     }
     s.fit = FitStats {
         rms_3d_mm: f64::NAN,
-        rms_px: cal.stages.last().map_or(f64::NAN, |st| st.final_rms),
+        rms_px: m.stages.last().map_or(f64::NAN, |st| st.final_rms),
         camera_rms_px: [f64::NAN; MAX_CAMERAS],
     };
     Ok(s)
@@ -163,7 +163,7 @@ mod tests {
         let mut pinned = vec![false; dim];
         pinned[Chain::joint_index(0, BETA)] = true;
         let cal = Calibration { model, stages: vec![], covariance: Some(cov), pinned };
-        let v = Versioned { calibration: cal, version: 9, parent: 8, fitted: None };
+        let v = Versioned { calibration: cal, stages: vec![], version: 9, parent: 8, fitted: None };
         let s = snapshot(&v, 5).unwrap();
         assert_eq!((s.model_version, s.parent_version, s.n_joints, s.n_cameras), (9, 8, 3, 0));
         assert_eq!(s.joints[2].beta_rad, 0.02);
@@ -177,5 +177,35 @@ mod tests {
         let want = v.calibration.model.predict_point(&[0.1, 0.2, 0.3]);
         assert_eq!(r.xyz_mm, <[f64; 3]>::from(want));
         assert_eq!(r.model_version, 9);
+    }
+
+    #[test]
+    fn a_model_read_back_from_its_file_publishes_its_fit() {
+        let model = Model {
+            chain: Chain {
+                base: Pose::identity(),
+                joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, beta: 0.0, offset: 0.0, gear: 1.0 }; 2],
+                tool: Vector3::zeros(),
+            },
+            cameras: vec![],
+        };
+        let dim = model.dim();
+        let stage = calib::pipeline::StageReport {
+            name: "full-model refinement",
+            observations: 40,
+            free_parameters: 12,
+            initial_rms: 3.0,
+            final_rms: 0.75,
+            iterations: 6,
+            termination: calib::lm::Termination::CostConverged,
+            held: vec![],
+            prior: None,
+        };
+        let cal = Calibration { model, stages: vec![stage], covariance: None, pinned: vec![false; dim] };
+        let text = calib::formats::json::write_model(&cal, 3, 2);
+        // After a restart the daemon knows the model from its file only.
+        let v = Versioned::from(calib::formats::json::parse_model(&text).unwrap());
+        assert!(v.calibration.stages.is_empty());
+        assert_eq!(snapshot(&v, 0).unwrap().fit.rms_px, 0.75);
     }
 }

@@ -15,7 +15,7 @@ use std::time::Duration;
 use calib::camera::Camera;
 use calib::cpa::CpaOptions;
 use calib::drift::{Cusum, CusumConfig};
-use calib::formats::json::ModelFile;
+use calib::formats::json::{ModelFile, StageJson};
 use calib::model::Model;
 use calib::pipeline::{Calibration, CameraPrior, Options};
 use calib::samples::{Sample, Tag};
@@ -85,6 +85,10 @@ pub struct Alarms {
 #[derive(Clone, Debug)]
 pub struct Versioned {
     pub calibration: Calibration,
+    /// The estimation stages as the model file records them: a model read back from disk
+    /// has them only in this form (`calibration.stages` is empty then), and every rewrite
+    /// of the model (a rollback, a promotion, the nominal model) must keep them.
+    pub stages: Vec<StageJson>,
     pub version: u64,
     pub parent: u64,
     /// What it was fitted on; `None` for models read from disk (model files do not record it).
@@ -92,14 +96,31 @@ pub struct Versioned {
 }
 
 impl Versioned {
+    /// A model just fitted.
+    pub fn fitted(calibration: Calibration, version: u64, parent: u64, fitted: Fitted) -> Self {
+        let stages = calibration.stages.iter().map(StageJson::of).collect();
+        Versioned { calibration, stages, version, parent, fitted: Some(fitted) }
+    }
+
     fn write(&self) -> ModelWrite<'_> {
-        ModelWrite { cal: &self.calibration, version: self.version, parent: self.parent }
+        ModelWrite {
+            cal: &self.calibration,
+            stages: &self.stages,
+            version: self.version,
+            parent: self.parent,
+        }
     }
 }
 
 impl From<ModelFile> for Versioned {
     fn from(f: ModelFile) -> Self {
-        Versioned { calibration: f.calibration, version: f.version, parent: f.parent_version, fitted: None }
+        Versioned {
+            calibration: f.calibration,
+            stages: f.stages,
+            version: f.version,
+            parent: f.parent_version,
+            fitted: None,
+        }
     }
 }
 
@@ -301,7 +322,7 @@ impl Supervisor {
                 s.last_version = s.last_version.max(n.version);
                 // The nominal model is the configuration's: it is used even when it cannot
                 // be written (it is read again at the next start).
-                if let Err(e) = s.store.write_model(Slot::Active, &n.calibration, n.version, n.parent) {
+                if let Err(e) = s.store.commit(&[(Slot::Active, Some(n.write()))]) {
                     s.persist_failed("the nominal model as active.json", &e);
                 }
                 s.active = Some(n);
@@ -659,13 +680,13 @@ impl Supervisor {
         match (self.state, result) {
             (State::Collecting, Ok(cal)) => {
                 let version = self.last_version + 1;
-                if let Err(e) = self.store.write_model(Slot::Active, &cal, version, 0) {
+                let m = Versioned::fitted(cal, version, 0, self.job_fitted);
+                if let Err(e) = self.store.commit(&[(Slot::Active, Some(m.write()))]) {
                     self.persist_failed("the first calibration", &e);
                     self.calibrate_after = self.buffer.next_seq() + CALIBRATION_RETRY_SAMPLES;
                     return;
                 }
                 self.last_version = version;
-                let m = Versioned { calibration: cal, version, parent: 0, fitted: Some(self.job_fitted) };
                 self.active = Some(m);
                 self.events.push(Event::Activated { version });
                 self.restart_monitoring();
@@ -739,7 +760,7 @@ impl Supervisor {
         }
         let parent = active.version;
         let version = self.last_version + 1;
-        let c = Versioned { calibration: cal, version, parent, fitted: Some(self.job_fitted) };
+        let c = Versioned::fitted(cal, version, parent, self.job_fitted);
         let mut held: Vec<&str> = Vec::new();
         for p in c.calibration.stages.iter().flat_map(|s| &s.held) {
             if !held.contains(&p.as_str()) {
@@ -754,7 +775,7 @@ impl Supervisor {
             );
         }
         if self.config.promotion.require_approval {
-            if let Err(e) = self.store.write_model(Slot::Candidate, &c.calibration, c.version, parent) {
+            if let Err(e) = self.store.commit(&[(Slot::Candidate, Some(c.write()))]) {
                 self.persist_failed("the candidate", &e);
                 self.reject(format!("the candidate could not be written: {e}"));
                 return;

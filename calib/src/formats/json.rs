@@ -5,7 +5,7 @@
 use crate::camera::{Camera, Intrinsics};
 use crate::kinematics::{Chain, Joint, Pose};
 use crate::model::Model;
-use crate::pipeline::{Calibration, PriorFit, PRIOR_GROUPS};
+use crate::pipeline::{Calibration, PriorFit, StageReport, PRIOR_GROUPS};
 use nalgebra::{DMatrix, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -260,8 +260,36 @@ pub fn standard_deviations(covariance: &DMatrix<f64>) -> Vec<f64> {
     covariance.diagonal().iter().map(|v| v.max(0.0).sqrt()).collect()
 }
 
+impl StageJson {
+    /// How a stage is recorded in the model file.
+    pub fn of(s: &StageReport) -> StageJson {
+        StageJson {
+            name: s.name.into(),
+            observations: s.observations,
+            free_parameters: s.free_parameters,
+            initial_rms: s.initial_rms,
+            final_rms: s.final_rms,
+            iterations: s.iterations,
+            termination: format!("{:?}", s.termination),
+            camera_prior: s.prior.as_ref().map(PriorFitJson::from_fit),
+        }
+    }
+}
+
 /// Writes a model file.
 pub fn write_model(cal: &Calibration, version: u64, parent_version: u64) -> String {
+    let stages: Vec<StageJson> = cal.stages.iter().map(StageJson::of).collect();
+    write_model_with_stages(cal, &stages, version, parent_version)
+}
+
+/// Writes a model file whose stages are `stages` as recorded (a model read back from a file
+/// carries its stages only in that form), not `cal.stages`.
+pub fn write_model_with_stages(
+    cal: &Calibration,
+    stages: &[StageJson],
+    version: u64,
+    parent_version: u64,
+) -> String {
     let m = &cal.model;
     let dim = m.dim();
     let (std, covariance) = match &cal.covariance {
@@ -293,20 +321,7 @@ pub fn write_model(cal: &Calibration, version: u64, parent_version: u64) -> Stri
         pinned: cal.pinned.clone(),
         std,
         covariance,
-        stages: cal
-            .stages
-            .iter()
-            .map(|s| StageJson {
-                name: s.name.into(),
-                observations: s.observations,
-                free_parameters: s.free_parameters,
-                initial_rms: s.initial_rms,
-                final_rms: s.final_rms,
-                iterations: s.iterations,
-                termination: format!("{:?}", s.termination),
-                camera_prior: s.prior.as_ref().map(PriorFitJson::from_fit),
-            })
-            .collect(),
+        stages: stages.to_vec(),
     };
     serde_json::to_string_pretty(&doc).expect("plain data serialises") + "\n"
 }
