@@ -40,6 +40,32 @@ pub struct Model {
 }
 
 impl Model {
+    /// Gear ratios that look like a unit mistake rather than a transmission: within 3 % of
+    /// 180/π (readings in degrees where radians are expected) or of π/180 (the reverse);
+    /// 3 % because a gear fitted from a first calibration's few arc poses is known to about
+    /// 1–2 %. The fit absorbs either mistake into the gear and predicts well, so nothing
+    /// else would show it; no common gearbox ratio (50, 80, 100, 120, 160) is that close,
+    /// but one could be, hence a warning, not an error.
+    pub fn unit_warnings(&self) -> Vec<String> {
+        let degrees = 180.0 / std::f64::consts::PI;
+        self.chain
+            .joints
+            .iter()
+            .enumerate()
+            .filter_map(|(k, j)| {
+                let near = |v: f64| (j.gear.abs() / v - 1.0).abs() < 0.03;
+                let hint = if near(degrees) {
+                    "≈ 180/π: are the readings in degrees? ecoself expects radians"
+                } else if near(1.0 / degrees) {
+                    "≈ π/180: are the readings radians where degrees were meant?"
+                } else {
+                    return None;
+                };
+                Some(format!("joint {}: gear {:.4} {hint}", k + 1, j.gear))
+            })
+            .collect()
+    }
+
     pub fn dim(&self) -> usize {
         self.chain.dim() + CAMERA_DIM * self.cameras.len()
     }

@@ -131,6 +131,9 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
         .map_err(|e| explain(e, &a.samples, &file.lines))?;
     files::write_model(&a.out, &json::write_model(&cal, 0, 0))?;
     eprintln!("wrote {}", a.out.display());
+    for w in cal.model.unit_warnings() {
+        eprintln!("warning: {w}");
+    }
     out!("{}", report::render(&cal));
     Ok(())
 }

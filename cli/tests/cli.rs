@@ -127,6 +127,51 @@ fn tracker_data_calibrates_without_cameras() {
 }
 
 #[test]
+fn readings_in_degrees_calibrate_with_a_warning_naming_each_joint() {
+    let d = tmp("degrees");
+    ok(ecoself(&["simulate", "--out-dir", s(&d), "--cpa-per-joint", "6", "--random", "40", "--test", "5"]));
+    let train = std::fs::read_to_string(d.join("train.csv")).unwrap();
+    let (head, rows) = train.split_once('\n').unwrap();
+    let q: Vec<usize> =
+        head.split(',').enumerate().filter(|(_, c)| c.starts_with('q')).map(|(k, _)| k).collect();
+    let degrees: String = rows
+        .lines()
+        .map(|l| {
+            let cells = l.split(',').enumerate().map(|(k, c)| {
+                if q.contains(&k) {
+                    c.parse::<f64>().unwrap().to_degrees().to_string()
+                } else {
+                    c.to_string()
+                }
+            });
+            cells.collect::<Vec<_>>().join(",") + "\n"
+        })
+        .collect();
+    let p = d.join("degrees.csv");
+    std::fs::write(&p, format!("{head}\n{degrees}")).unwrap();
+    let out = d.join("model.json");
+    let cams = d.join("cameras.json");
+    let run = ecoself(&["calibrate", "--samples", s(&p), "--cameras", s(&cams), "--out", s(&out)]);
+    let err = String::from_utf8_lossy(&run.stderr).into_owned();
+    assert!(run.status.success(), "{err}");
+    for j in 1..=q.len() {
+        let line = err.lines().find(|l| l.starts_with(&format!("warning: joint {j}: gear ")));
+        assert!(line.is_some_and(|l| l.contains("are the readings in degrees?")), "joint {j}: {err}");
+    }
+    // The same data in radians warns of nothing.
+    let run = ecoself(&[
+        "calibrate",
+        "--samples",
+        s(&d.join("train.csv")),
+        "--cameras",
+        s(&cams),
+        "--out",
+        s(&out),
+    ]);
+    assert!(!String::from_utf8_lossy(&run.stderr).contains("warning:"));
+}
+
+#[test]
 fn bad_input_is_refused_with_its_place() {
     let d = tmp("bad");
     ok(ecoself(&["simulate", "--out-dir", s(&d), "--cpa-per-joint", "4", "--random", "10", "--test", "5"]));

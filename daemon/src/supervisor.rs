@@ -687,6 +687,9 @@ impl Supervisor {
                     return;
                 }
                 self.last_version = version;
+                for w in m.calibration.model.unit_warnings() {
+                    tracing::warn!(version, "{w}");
+                }
                 self.active = Some(m);
                 self.events.push(Event::Activated { version });
                 self.restart_monitoring();
