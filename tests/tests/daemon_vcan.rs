@@ -523,11 +523,13 @@ fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
     playing.store(false, Ordering::Relaxed);
     let end = obs.status();
     println!(
-        "{} samples of an unchanged robot, {} alarms; {} refused detections, state {}",
+        "{} samples of an unchanged robot, {} alarms; {} refused detections, state {}; {} CAN frames dropped by the kernel, {} detections lost",
         end.samples_total - start.samples_total,
         end.alarms,
         end.inputs.det_malformed + end.inputs.det_non_finite + end.inputs.det_out_of_image,
-        end.state
+        end.state,
+        end.inputs.can_rx_overflow,
+        end.inputs.det_seq_lost
     );
     assert!(done.is_some(), "10,000 samples within the scenario: {end:?}");
     assert_eq!(end.alarms, 0, "a false alarm: {end:?}");

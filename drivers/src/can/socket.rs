@@ -56,24 +56,41 @@ impl CanSock {
     }
 }
 
-/// Non-blocking, SO_TIMESTAMPNS, SO_RXQ_OVFL, all error classes, and the kernel filters when
-/// given.
-fn configure<S: Socket + SocketOptions + AsRawFd>(s: &S, filters: Option<&[CanFilter]>) -> io::Result<()> {
-    s.set_recv_timestamp(true)?;
-    let on: libc::c_int = 1;
-    // SAFETY: an int option on a socket this function borrows.
+/// The receive queue asked for: about a second of frames at 4 kHz (a frame takes about 1 KB
+/// of socket memory). The loop can stall for a while (a buffer persist, the estimator
+/// thread holding the core); frames read late keep their kernel receive stamps and align
+/// correctly, but a frame dropped on a full queue is gone, and under an emulated CPU the
+/// default queue (212 KB) lost half the frames of a 4-joint arm.
+const RECEIVE_BUFFER_BYTES: libc::c_int = 4 << 20;
+
+/// Sets an int socket option.
+fn set_int_option(fd: RawFd, name: libc::c_int, value: libc::c_int) -> io::Result<()> {
+    // SAFETY: an int option on a socket the caller holds open.
     let rc = unsafe {
         libc::setsockopt(
-            s.as_raw_fd(),
+            fd,
             libc::SOL_SOCKET,
-            libc::SO_RXQ_OVFL,
-            (&on as *const libc::c_int).cast(),
+            name,
+            (&value as *const libc::c_int).cast(),
             std::mem::size_of::<libc::c_int>() as libc::socklen_t,
         )
     };
     if rc < 0 {
-        return Err(io::Error::last_os_error());
+        Err(io::Error::last_os_error())
+    } else {
+        Ok(())
     }
+}
+
+/// Non-blocking, SO_TIMESTAMPNS, SO_RXQ_OVFL, a large receive queue, all error classes, and
+/// the kernel filters when given.
+fn configure<S: Socket + SocketOptions + AsRawFd>(s: &S, filters: Option<&[CanFilter]>) -> io::Result<()> {
+    s.set_recv_timestamp(true)?;
+    set_int_option(s.as_raw_fd(), libc::SO_RXQ_OVFL, 1)?;
+    // SO_RCVBUFFORCE passes net.core.rmem_max where the process may (CAP_NET_ADMIN);
+    // otherwise SO_RCVBUF is capped at rmem_max (docs/daemon.md: raise it with sysctl).
+    set_int_option(s.as_raw_fd(), libc::SO_RCVBUFFORCE, RECEIVE_BUFFER_BYTES)
+        .or_else(|_| set_int_option(s.as_raw_fd(), libc::SO_RCVBUF, RECEIVE_BUFFER_BYTES))?;
     s.set_error_mask(ERR_MASK_ALL)?;
     if let Some(f) = filters {
         s.set_filters(f)?;
