@@ -27,6 +27,9 @@ use crate::trace::{bracket, Bracket, Segment};
 const HUBER_SIGMAS: f64 = 1.345;
 /// Grid intervals over the search interval (2 ms steps over ±100 ms: a move lasts tens of ms).
 const GRID_STEPS: i128 = 100;
+/// Median residual component, in detection sigmas, beyond which the model is taken to be too
+/// far from the data to time it.
+const MODEL_OFF_SIGMAS: f64 = 20.0;
 /// Gauss–Newton iterations at most; it converges in a handful (one scalar, IRLS).
 const MAX_ITERATIONS: usize = 50;
 /// Residual of a prediction behind a camera: large, finite and flat, as in the image
@@ -88,11 +91,25 @@ pub enum LatencyError {
          {needed} needed"
     )]
     TooFewObservations { used: usize, needed: usize },
+    #[error("the frames span {blocks} blocks of {block_s} s, {needed} needed for σ")]
+    TooFewBlocks { blocks: usize, needed: usize, block_s: f64 },
     #[error(
         "latency not observable: the predicted pixels move at {rms_speed_px_s:.1} px/s RMS over \
          {detections} detections, giving σ {sigma_ns:.0} ns > {max_sigma_ns:.0} ns allowed"
     )]
     NotObservable { rms_speed_px_s: f64, detections: usize, sigma_ns: f64, max_sigma_ns: f64 },
+    #[error(
+        "the pixels' motion does not follow the encoders' at any latency of the search interval \
+         (at best the joints explain {:.0} % of it): another marker, another arm, or a latency \
+         outside it",
+        explained * 100.0
+    )]
+    NoMotionMatch { explained: f64 },
+    #[error(
+        "the model is too far from the data for its pixels to time the frames: median pixel \
+         error {median_px:.1} px at the best latency, {behind} predictions behind a camera"
+    )]
+    ModelOff { median_px: f64, behind: usize },
     #[error(
         "the best latency {latency_ns} ns lies at the edge of the search interval \
          [{min_ns}, {max_ns}] ns; the true one may lie outside"
@@ -156,6 +173,16 @@ pub fn estimate<T: AsRef<[(u64, f64)]>>(
     }
     p.terms(l, &mut terms);
     let seen: Vec<&Term> = terms.iter().filter(|t| t.seen).collect();
+    let mut abs: Vec<f64> = seen.iter().flat_map(|t| [t.r.x.abs(), t.r.y.abs()]).collect();
+    abs.sort_by(f64::total_cmp);
+    let median_px = abs.get(abs.len() / 2).copied().unwrap_or(0.0);
+    let behind = terms.len() - seen.len();
+    // A model this far off times the frames by its own errors, not by the motion: a first
+    // model fitted on frames paired 43 ms apart gave −8.7 ms "with σ 25 µs" against the true
+    // +43 ms, its predictions behind the cameras.
+    if behind > 0 || median_px > MODEL_OFF_SIGMAS * o.pixel_sigma_px {
+        return Err(LatencyError::ModelOff { median_px, behind });
+    }
     let m = seen.len().max(1) as f64;
     let (mut swj2, mut sj2, mut sr2) = (0.0, 0.0, 0.0);
     for t in &seen {
@@ -180,9 +207,7 @@ pub fn estimate<T: AsRef<[(u64, f64)]>>(
     }
     // Then with the residuals' robust scale (MAD of the components), which model error
     // widens and outliers do not.
-    let mut abs: Vec<f64> = seen.iter().flat_map(|t| [t.r.x.abs(), t.r.y.abs()]).collect();
-    abs.sort_by(f64::total_cmp);
-    let mad_sigma = 1.4826 * abs.get(abs.len() / 2).copied().unwrap_or(0.0);
+    let mad_sigma = 1.4826 * median_px;
     let sigma_curvature = sigma_motion * (mad_sigma / o.pixel_sigma_px).max(1.0);
     // The model's error changes slowly with the pose, so the residuals of the frames of one
     // move are correlated and the curvature alone is optimistic: the scatter of the score
@@ -365,7 +390,7 @@ impl<'a> Problem<'a> {
 }
 
 /// Whether `trace` covers `[lo, hi]` with readings at most `max_gap` apart.
-fn covers(trace: &[(u64, f64)], lo: u64, hi: u64, max_gap: u64) -> bool {
+pub(crate) fn covers(trace: &[(u64, f64)], lo: u64, hi: u64, max_gap: u64) -> bool {
     if !matches!((bracket(trace, lo), bracket(trace, hi)), (Bracket::Within(_), Bracket::Within(_))) {
         return false;
     }
@@ -500,6 +525,19 @@ mod tests {
         println!("biased model: normalised error RMS {blocks:.2} with 100 ms blocks, {curvature:.2} without");
         assert!(blocks < 0.7 * curvature, "{blocks:.2} vs {curvature:.2}");
         assert!(blocks < 2.5, "{blocks:.2}");
+    }
+
+    #[test]
+    fn a_model_far_from_the_data_is_refused_not_trusted() {
+        // A model 60 mm off at the tool: its pixels are tens of px from every detection, so
+        // the latency it prefers says more about its error than about the stamps.
+        let (mut model, traces, obs) = scene(6, 15 * MS, true, 0.0);
+        assert!(estimate(&model, &traces, &obs, &options()).is_ok(), "the true model is fine");
+        model.chain.tool.y += 60.0;
+        match estimate(&model, &traces, &obs, &options()) {
+            Err(LatencyError::ModelOff { median_px, .. }) => assert!(median_px > 20.0 * SIGMA_PX),
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]

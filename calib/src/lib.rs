@@ -12,6 +12,7 @@ pub mod kinematics;
 pub mod latency;
 pub mod lm;
 pub mod model;
+pub mod motion_latency;
 pub mod nominal;
 pub mod pipeline;
 pub mod progress;

@@ -21,6 +21,9 @@ use crate::config::AlignmentConfig;
 const HISTORY_NS: u64 = 2_000_000_000;
 /// A group waiting this long (ns, behind the newest detection) for encoder data is dropped.
 const GIVE_UP_NS: u64 = 1_000_000_000;
+/// While the latency is unsettled, frames are held this long (ns, behind the newest
+/// detection) for it to settle; see [`Aligner::settle`].
+pub const HOLD_NS: u64 = 10_000_000_000;
 
 /// Readings at one instant with the pixels seen then; not yet tagged.
 #[derive(Clone, Debug, PartialEq)]
@@ -65,6 +68,10 @@ pub struct Aligner {
     counters: AlignCounters,
     /// Frames refused for motion, kept for the latency estimate until taken.
     moving: Vec<LatencyObservation>,
+    /// With `estimate_latency`, until the first estimate: frames are held, not formed.
+    holding: bool,
+    /// Camera frames added while holding.
+    held_total: u64,
 }
 
 impl Aligner {
@@ -77,6 +84,53 @@ impl Aligner {
             newest_detection_ns: 0,
             counters: AlignCounters::default(),
             moving: Vec::new(),
+            holding: config.estimate_latency,
+            held_total: 0,
+        }
+    }
+
+    /// Whether the latency is settled: configured, or estimated once. Until then (with
+    /// `estimate_latency`) the frames are held for up to [`HOLD_NS`] instead of formed into
+    /// samples, so the first model is fitted on samples paired at the estimated latency
+    /// rather than at a configured one that may be tens of ms off (a 33 ms stamp error paired
+    /// the frames at the start and end of every move with the wrong pose, and the first model
+    /// came out 10–20× the oracle). A frame held that long without an estimate is formed at
+    /// the configured latency, but only if the joints were still over the whole search
+    /// interval around it, where no latency in that interval can mispair it.
+    pub fn settled(&self) -> bool {
+        !self.holding
+    }
+
+    /// The latency is settled: the held frames are formed from the next drain on.
+    pub fn settle(&mut self) {
+        self.holding = false;
+    }
+
+    /// Camera frames added while the latency was unsettled, in all.
+    pub fn held_total(&self) -> u64 {
+        self.held_total
+    }
+
+    /// The frames held while the latency is unsettled (capture time and pixels), into `out`.
+    pub fn held(&self, out: &mut Vec<LatencyObservation>) {
+        out.clear();
+        if self.holding {
+            out.extend(
+                self.pending
+                    .iter()
+                    .map(|g| LatencyObservation { capture_ns: g.capture_ns, pixels: g.pixels.clone() }),
+            );
+        }
+    }
+
+    /// Half the window over which a sample's joints must be still (ns): the speed window, or
+    /// while the latency is unsettled the whole search interval.
+    fn still_half_ns(&self) -> u64 {
+        let half = self.config.speed_window_ns / 2;
+        if self.holding {
+            half.max(self.config.latency_search_ns)
+        } else {
+            half
         }
     }
 
@@ -133,9 +187,10 @@ impl Aligner {
     /// same batch, so a stalled daemon would form other samples than one reading as the data
     /// came (and than the replay of its recording).
     fn prune(&mut self) {
-        let need = self.pending.front().map(|g| {
-            g.time_ns.saturating_sub(self.config.speed_window_ns / 2 + self.config.max_encoder_gap_ns)
-        });
+        let need = self
+            .pending
+            .front()
+            .map(|g| g.time_ns.saturating_sub(self.still_half_ns() + self.config.max_encoder_gap_ns));
         for track in &mut self.tracks {
             let Some(&(newest, _)) = track.back() else { continue };
             let keep_from = newest.saturating_sub(HISTORY_NS).min(need.unwrap_or(u64::MAX));
@@ -161,6 +216,7 @@ impl Aligner {
             return;
         }
         let capture_ns = d.capture_time_ns;
+        self.held_total += u64::from(self.holding);
         let time_ns = capture_ns.saturating_add_signed(-self.config.camera_latency_ns);
         self.newest_detection_ns = self.newest_detection_ns.max(time_ns);
         let sync = self.config.camera_sync_ns;
@@ -191,6 +247,9 @@ impl Aligner {
             if !complete && !superseded {
                 return;
             }
+            if self.holding && self.newest_detection_ns < g.time_ns + HOLD_NS {
+                return;
+            }
             let t = g.time_ns;
             match self.joints_at(t) {
                 Ok(q) => {
@@ -219,7 +278,7 @@ impl Aligner {
 
     /// Joint readings at `t`, or why not.
     fn joints_at(&self, t: u64) -> Result<Vec<f64>, Refusal> {
-        let half = self.config.speed_window_ns / 2;
+        let half = self.still_half_ns();
         let mut q = Vec::with_capacity(self.tracks.len());
         let mut fast = false;
         for track in &self.tracks {
@@ -243,7 +302,15 @@ impl Aligner {
             let hi = track.partition_point(|&(ti, _)| ti < t + half).min(track.len() - 1);
             let (t0, q0) = track[lo];
             let (t1, q1) = track[hi];
-            if t1 > t0 && (q1 - q0).abs() / ((t1 - t0) as f64 * 1e-9) > self.config.max_joint_speed_rad_s {
+            // Unsettled, the window is the search interval: a move and back inside it leaves no
+            // net displacement, so the readings' whole range counts.
+            let moved = if self.holding {
+                let (min, max) = track[lo..=hi].iter().fold((q0, q0), |(a, b), r| (a.min(r.1), b.max(r.1)));
+                max - min
+            } else {
+                (q1 - q0).abs()
+            };
+            if t1 > t0 && moved / ((t1 - t0) as f64 * 1e-9) > self.config.max_joint_speed_rad_s {
                 fast = true;
             }
         }
@@ -455,6 +522,7 @@ mod tests {
                 ..AlignmentConfig::default()
             };
             let mut a = Aligner::new(config, 2, 2);
+            a.settle();
             readings(&mut a, 0, 200 * MS, 0.0, 1.0);
             a.add_detection(&det(0, 100 * MS, 1.0));
             a.add_detection(&det(1, 100 * MS, 2.0));
@@ -482,5 +550,62 @@ mod tests {
         a.drain(&mut out);
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].time_ns, 85 * MS);
+    }
+
+    fn holding() -> Aligner {
+        let config = AlignmentConfig { estimate_latency: true, ..AlignmentConfig::default() };
+        Aligner::new(config, 2, 2)
+    }
+
+    #[test]
+    fn frames_are_held_until_the_latency_settles_then_formed_at_the_new_latency() {
+        let mut a = holding();
+        assert!(!a.settled());
+        readings(&mut a, 0, 400 * MS, 0.0, 0.0);
+        a.add_detection(&det(0, 100 * MS, 1.0));
+        a.add_detection(&det(1, 100 * MS, 1.0));
+        let (mut out, mut held) = (Vec::new(), Vec::new());
+        a.drain(&mut out);
+        assert!(out.is_empty(), "held");
+        a.held(&mut held);
+        assert_eq!(held.len(), 1);
+        assert_eq!(held[0].capture_ns, 100 * MS);
+        a.set_latency_ns(20 * MS as i64);
+        a.settle();
+        a.drain(&mut out);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].time_ns, 80 * MS, "paired at the settled latency");
+        a.held(&mut held);
+        assert!(held.is_empty(), "nothing held once settled");
+    }
+
+    #[test]
+    fn a_frame_held_too_long_is_formed_only_if_still_over_the_whole_search_interval() {
+        // Joint 0 still but for a 20 ms move 50 ms after frame A (inside the ±100 ms search
+        // interval; the 20 ms speed window alone would pass A), and still around frame B.
+        let mut a = holding();
+        for t in (0..HOLD_NS + 3_000 * MS).step_by(MS as usize) {
+            let q0 = if t < 1_050 * MS {
+                0.0
+            } else {
+                0.1 * ((t.min(1_070 * MS) - 1_050 * MS) as f64 / (20 * MS) as f64)
+            };
+            a.add_reading(&JointReading { joint: 0, q_rad: q0, time_ns: t });
+            a.add_reading(&JointReading { joint: 1, q_rad: 0.5, time_ns: t });
+        }
+        for t in [1_000 * MS, 2_000 * MS] {
+            a.add_detection(&det(0, t, 1.0));
+            a.add_detection(&det(1, t, 1.0));
+        }
+        let mut out = Vec::new();
+        a.drain(&mut out);
+        assert!(out.is_empty(), "both held");
+        // A detection more than the hold later ages both out, unsettled.
+        a.add_detection(&det(0, HOLD_NS + 2_500 * MS, 1.0));
+        a.drain(&mut out);
+        assert!(!a.settled());
+        assert_eq!(out.len(), 1, "{:?}", a.counters());
+        assert_eq!(out[0].time_ns, 2_000 * MS);
+        assert_eq!(a.counters().too_fast, 1, "frame A: the joint moved within the search interval");
     }
 }

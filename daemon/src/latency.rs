@@ -14,7 +14,13 @@
 //! apart share nothing): 300 × 202 × 16 B ≈ 1 MB per joint with the defaults at 1 kHz,
 //! typically a fifth of that. The oldest frame goes first.
 //!
-//! When: the first estimate once an active model and [`MIN_OBSERVATIONS`] frames are there,
+//! Before any of that the latency is settled: while the aligner holds the frames (it does
+//! until the first estimate, `Aligner::settled`), they are estimated on as they come, against
+//! the active model if there is one, else from their motion alone (`calib::motion_latency`),
+//! so that even the first model is fitted on samples paired at the estimated latency.
+//!
+//! When, against a model: the first estimate once the latency is settled and an active model
+//! and [`MIN_OBSERVATIONS`] frames are there,
 //! again for every new active model and after every [`REESTIMATE_AFTER`] new frames (the
 //! latency of a camera pipeline can change with its load; the newest frames then dominate
 //! the store). Each refusal is logged with its reason and the latency stays.
@@ -24,6 +30,7 @@ use std::time::{Duration, Instant};
 
 use calib::latency::{self, LatencyError, LatencyEstimate, LatencyObservation, LatencyOptions};
 use calib::model::Model;
+use calib::motion_latency;
 use calib::trace::{bracket, Bracket};
 
 use crate::aligner::Aligner;
@@ -45,20 +52,29 @@ pub const MAX_SIGMA_NS: f64 = 1_000_000.0;
 /// Frames this close in time (ns) are taken to share the model's error when σ is computed:
 /// a move of the arm lasts tens of ms, and the error changes with the pose.
 const BLOCK_NS: u64 = 100_000_000;
+/// Fewest pairs of consecutive frames showing motion for the estimate from motion alone.
+pub const MIN_MOVING_PAIRS: usize = 20;
+/// Largest σ of an estimate from motion alone that settles the latency (ns): it only has to
+/// pair the frames at rest with their readings, and at the aligner's default speed limit
+/// (0.05 rad/s) 5 ms is 0.25 mrad. The estimate against the first model then refines it.
+pub const MAX_MOTION_SIGMA_NS: f64 = 5_000_000.0;
+/// Frames held since the last settling estimate before the next is tried.
+const MOTION_EVERY: u64 = 60;
 
 /// What the worker estimates on.
 pub struct LatencyJob {
-    pub model: Box<Model>,
-    pub version: u64,
+    /// The model and its version; `None`: from motion alone (`calib::motion_latency`), on the
+    /// frames the aligner holds while the latency is unsettled.
+    pub model: Option<(Box<Model>, u64)>,
     pub traces: Vec<Vec<(u64, f64)>>,
     pub observations: Vec<LatencyObservation>,
     pub options: LatencyOptions,
 }
 
-/// A job's result with the model version it used and the time it took.
+/// A job's result with the model version it used (`None`: from motion) and the time it took.
 pub struct LatencyOutcome {
     pub result: Result<LatencyEstimate, LatencyError>,
-    pub version: u64,
+    pub version: Option<u64>,
     pub seconds: f64,
 }
 
@@ -72,6 +88,11 @@ pub struct LatencyTracker {
     taken: Vec<LatencyObservation>,
     new_since_job: usize,
     job_version: Option<u64>,
+    /// The aligner's count of held frames when the last settling estimate was started.
+    held_at_job: u64,
+    held: Vec<LatencyObservation>,
+    /// The active model was refused as too far off the held frames: settle from motion.
+    model_off: bool,
     worker: Worker<LatencyJob, LatencyOutcome>,
     estimate: Option<LatencyEstimate>,
     refused: Option<LatencyError>,
@@ -93,8 +114,11 @@ impl LatencyTracker {
         };
         let worker = Worker::start("latency", |job: LatencyJob| {
             let t0 = Instant::now();
-            let result = latency::estimate(&job.model, &job.traces, &job.observations, &job.options);
-            LatencyOutcome { result, version: job.version, seconds: t0.elapsed().as_secs_f64() }
+            let result = match &job.model {
+                Some((model, _)) => latency::estimate(model, &job.traces, &job.observations, &job.options),
+                None => motion_latency::estimate(&job.traces, &job.observations, &job.options),
+            };
+            LatencyOutcome { result, version: job.model.map(|m| m.1), seconds: t0.elapsed().as_secs_f64() }
         })?;
         Ok(Self {
             options,
@@ -105,6 +129,9 @@ impl LatencyTracker {
             taken: Vec::new(),
             new_since_job: 0,
             job_version: None,
+            held_at_job: 0,
+            held: Vec::new(),
+            model_off: false,
             worker,
             estimate: None,
             refused: None,
@@ -144,14 +171,17 @@ impl LatencyTracker {
         if let Some(o) = self.worker.try_result() {
             self.apply(o, aligner);
         }
+        if !aligner.settled() {
+            self.settle(aligner, active);
+            return;
+        }
         let Some(active) = active else { return };
         let due = self.job_version != Some(active.version) || self.new_since_job >= REESTIMATE_AFTER;
         if self.worker.busy() || self.kept.len() < MIN_OBSERVATIONS || !due {
             return;
         }
         let job = LatencyJob {
-            model: Box::new(active.calibration.model.clone()),
-            version: active.version,
+            model: Some((Box::new(active.calibration.model.clone()), active.version)),
             traces: self.traces.iter().map(|t| t.iter().copied().collect()).collect(),
             observations: self.kept.iter().cloned().collect(),
             options: self.options.clone(),
@@ -162,6 +192,37 @@ impl LatencyTracker {
         }
         self.job_version = Some(active.version);
         self.new_since_job = 0;
+    }
+
+    /// While the latency is unsettled: estimates it on the frames the aligner holds, once
+    /// every [`MOTION_EVERY`] new ones, against the active model when there is one (a
+    /// restart) and it is not too far off, else from their motion alone.
+    fn settle(&mut self, aligner: &Aligner, active: Option<&Versioned>) {
+        if self.worker.busy() || aligner.held_total() < self.held_at_job + MOTION_EVERY {
+            return;
+        }
+        aligner.held(&mut self.held);
+        let model =
+            active.filter(|_| !self.model_off).map(|a| (Box::new(a.calibration.model.clone()), a.version));
+        let options = match model {
+            Some(_) => self.options.clone(),
+            None => LatencyOptions {
+                min_observations: MIN_MOVING_PAIRS,
+                max_sigma_ns: MAX_MOTION_SIGMA_NS,
+                ..self.options.clone()
+            },
+        };
+        let job = LatencyJob {
+            model,
+            traces: (0..aligner.joints()).map(|j| aligner.track(j).to_vec()).collect(),
+            observations: std::mem::take(&mut self.held),
+            options,
+        };
+        if self.worker.submit(job).is_err() {
+            tracing::error!("latency thread is gone");
+            return;
+        }
+        self.held_at_job = aligner.held_total();
     }
 
     /// Waits up to `timeout` for the estimate in flight and applies it (replay tests).
@@ -190,14 +251,29 @@ impl LatencyTracker {
                     previous_ns = aligner.latency_ns(),
                     model = o.version,
                     seconds = o.seconds,
-                    "camera latency estimated"
+                    "{}",
+                    if o.version.is_some() {
+                        "camera latency estimated"
+                    } else {
+                        "camera latency estimated from motion"
+                    }
                 );
                 aligner.set_latency_ns(e.latency_ns);
+                aligner.settle();
                 self.estimate = Some(e);
                 self.refused = None;
             }
             Err(e) => {
-                tracing::info!(reason = %e, latency_ns = aligner.latency_ns(), model = o.version, "camera latency not estimated; it stays");
+                self.model_off |= !aligner.settled() && matches!(e, LatencyError::ModelOff { .. });
+                // Settling retries every 60 frames: a still arm would log the same reason twice
+                // a second.
+                let repeated =
+                    self.refused.as_ref().map(std::mem::discriminant) == Some(std::mem::discriminant(&e));
+                if repeated && !aligner.settled() {
+                    tracing::debug!(reason = %e, latency_ns = aligner.latency_ns(), model = o.version, "camera latency not estimated; it stays");
+                } else {
+                    tracing::info!(reason = %e, latency_ns = aligner.latency_ns(), model = o.version, "camera latency not estimated; it stays");
+                }
                 self.refused = Some(e);
                 self.refusals += 1;
             }
@@ -268,6 +344,7 @@ mod tests {
             ..AlignmentConfig::default()
         };
         let mut aligner = Aligner::new(config, 2, 1);
+        aligner.settle();
         let mut tracker = LatencyTracker::new(&config, 0.5, 2).unwrap();
         // Both joints at 1 rad/s for 5 s, read at 1 kHz; a frame every 17 ms.
         let mut frame_at = 100 * MS;

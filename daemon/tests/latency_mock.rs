@@ -164,3 +164,101 @@ fn an_arm_too_slow_for_the_latency_to_show_leaves_it_as_configured() {
     assert_eq!(l.io_errors, 0);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Model 1 and the latency estimates of one run of the grip protocol (no grip) with the
+/// cameras stamping `late_ns` late.
+struct Seeded {
+    model1: calib::model::Model,
+    /// The samples model 1 was fitted on (the buffer when it became active).
+    model1_samples: Vec<calib::samples::Sample>,
+    first: Option<calib::latency::LatencyEstimate>,
+    last: Option<calib::latency::LatencyEstimate>,
+    /// The latency the aligner used when model 1 became active.
+    latency_at_model1_ns: i64,
+    cameras: Vec<calib::camera::Camera>,
+}
+
+fn seeded(seed: u64, late_ns: i64) -> Seeded {
+    let (scenario, cameras, _) = grip_scenario(seed, 0);
+    let scenario = scenario.with_stamp_offset(late_ns);
+    let config = config_in(
+        &temp_state(&format!("latency-seed{seed}-{late_ns}")),
+        "[alignment]\nestimate_latency = true\n[calibration]\narc_samples = 10",
+    );
+    let mut l = mock_loop(&config, cameras.clone()).unwrap();
+    let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
+    let (mut model1, mut first, mut latency_at_model1_ns) = (None, None, 0);
+    p.play(&mut l, &scenario, START_NS, scenario.end_ns(), None, |l, events| {
+        if model1.is_none() && events.iter().any(|e| matches!(e, Event::Activated { version: 1 })) {
+            let a = l.supervisor().active().expect("activated");
+            let samples = l.supervisor().buffer().entries().iter().map(|e| e.sample.clone()).collect();
+            model1 = Some((a.calibration.model.clone(), samples));
+            latency_at_model1_ns = l.camera_latency_ns();
+        }
+        if first.is_none() {
+            first = l.latency_estimate();
+        }
+    });
+    let (model1, model1_samples) = model1.expect("model 1");
+    let last = l.latency_estimate();
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+    Seeded { model1, model1_samples, first, last, latency_at_model1_ns, cameras }
+}
+
+/// Issue 14, item 4: stamps 10–50 ms late over 20 seeds, latency estimation on. Model 1
+/// against the oracle fitted on the correctly stamped run's first-calibration samples; the
+/// first latency estimate (from motion, before any model) and the last (against the model)
+/// normalised by their σ.
+#[test]
+fn stamp_errors_of_10_to_50_ms_over_twenty_seeds() {
+    use calib::pipeline::{CameraPrior, Options};
+    use rand::SeedableRng;
+    use sim::experiments::{oracle_full_prior, Errors};
+    let rig = rig();
+    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let (mut nees_first, mut nees_last, mut ratios_px, mut ratios_mm) = (vec![], vec![], vec![], vec![]);
+    for k in 0..20u64 {
+        let late = (10 + 40 * k as i64 / 19) * MS as i64;
+        let wrong = seeded(100 + k, late);
+        let right = seeded(100 + k, 0);
+        let test = rig.random(&mut rand_chacha::ChaCha8Rng::seed_from_u64(1000 + k), 100);
+        let oracle = oracle_full_prior(&rig.robot, &right.cameras, &right.model1_samples, &opts);
+        let (ours, best) = (Errors::of(&wrong.model1, &test), Errors::of(&oracle, &test));
+        let z = |e: Option<calib::latency::LatencyEstimate>| {
+            e.map_or(f64::NAN, |e| (e.latency_ns - late) as f64 / e.sigma_ns)
+        };
+        let (zf, zl) = (z(wrong.first), z(wrong.last));
+        let settled = wrong.latency_at_model1_ns - late;
+        assert!(settled.abs() < MS as i64, "seed {k}: model 1 paired at {settled} ns from the truth");
+        println!(
+            "seed {k}: late {} ms; model 1 {} ({} samples, oracle on {}); first z {zf:.2} ({:?}), last z {zl:.2} ({:?})",
+            late / MS as i64,
+            ours.versus(&best),
+            wrong.model1_samples.len(),
+            right.model1_samples.len(),
+            wrong.first,
+            wrong.last
+        );
+        nees_first.push(zf * zf);
+        nees_last.push(zl * zl);
+        ratios_px.push(ours.px().mean / best.px().mean);
+        ratios_mm.push(ours.mm().mean / best.mm().mean);
+    }
+    let rms = |v: &[f64]| (v.iter().sum::<f64>() / v.len() as f64).sqrt();
+    let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+    let (first, last) = (rms(&nees_first), rms(&nees_last));
+    println!(
+        "normalised error RMS: first {first:.2}, last {last:.2}; model 1 / oracle: px max {:.3}, mm max {:.3}",
+        max(&ratios_px),
+        max(&ratios_mm)
+    );
+    // Model 1 is fitted on samples paired at the latency estimated from motion, so it is as
+    // good as the oracle on correctly stamped samples (before: 1.4× at 30 ms, 10–120× from
+    // 33 ms on, where the model-based estimate then failed or went astray).
+    assert!(max(&ratios_px) <= 1.1 && max(&ratios_mm) <= 1.1, "{ratios_px:?} {ratios_mm:?}");
+    // NaN (no estimate) fails these too.
+    assert!((0.7..=1.5).contains(&last), "the latency's σ: normalised error RMS {last:.2}");
+    // The estimate from motion may be cautious (it only has to pair the rests), not
+    // optimistic.
+    assert!(first <= 1.5, "the first estimate's σ: normalised error RMS {first:.2}");
+}
