@@ -5,6 +5,7 @@ pub mod circle;
 pub mod cpa;
 #[cfg(test)]
 mod dense_reference;
+pub mod design;
 pub mod drift;
 pub mod formats;
 pub mod identify;

@@ -7,6 +7,7 @@ pub mod camera_quality;
 pub mod cameras;
 pub mod experiments;
 pub mod imperfections;
+pub mod next_pose;
 pub mod robots;
 pub mod sampling;
 pub mod ur5e;

@@ -180,6 +180,8 @@ fn main() {
     writeln!(w, "With a 60 mm baseline the figure at 0.2 px is set by detection noise (the true cameras give the same), so it cannot show a calibration gain; the exact-corner row shows what the arm data does to a calibration that is already good: it stays within a few hundredths of a millimetre.\n").unwrap();
     section("cameras of varying quality");
     camera_quality(w, seeds);
+    section("next poses");
+    next_poses(w, seeds, &out);
     drop(line);
     std::fs::write(out.join("results.md"), md).unwrap();
     eprintln!("wrote {}", out.join("results.md").display());
@@ -221,20 +223,92 @@ fn camera_quality(w: &mut String, seeds: u64) {
     writeln!(w, "\nThe stated prior alone (the previous default, here with the pixels weighted by their estimated noise) costs up to 4× in 3D once the cameras are poor; no prior gives the depth stretch of the section above. The default follows the better of the two, and its pixels equal the free-camera oracle's (the prior's pull towards the given cameras is released exactly where the pixels contradict it). What no rule can do is recover the focal length the arm's workspace does not observe: with typical or poor cameras the remaining 3D error is the given focal length's error times the depth.\n").unwrap();
 }
 
+/// Issue 14, item 2: proposed next poses against random ones, error against pose count.
+fn next_poses(w: &mut String, seeds: u64, out: &std::path::Path) {
+    use sim::camera_quality::robots;
+    use sim::next_pose::{run, CANDIDATES, REFIT_EVERY};
+    let counts = [10, 20, 30, 40, 60];
+    writeln!(w, "## Proposed next poses against random ones\n").unwrap();
+    writeln!(w, "After the CPA arcs (10 poses per joint), each further pose is either random within the joint limits or the one `calib::design::next_pose` proposes among {CANDIDATES} Halton candidates within the same limits: the greedy D-optimal choice, the candidate whose predicted pixels the current model is least sure of (largest Σ over cameras of ln det(I + Σ_px/σ²)), with the model and covariance of a calibration on the data so far, refitted every {REFIT_EVERY} poses and in between updated for each new pose as the fit would be (`calib::design::add_pose`; `sim::next_pose`). Both are calibrated from scratch at each pose count with the default options on typical Zhang cameras (`camera_quality`), realistic noise, and compared on the same 100 held-out poses, {seeds} seeds; the *oracle* is the same problem started from the true arm on the arcs and 200 random poses. A seed either policy could not calibrate at a count counts for neither there (listed with the policy that could not: r random, p proposed; the data could not separate two parameters, e.g. the Nico arm's joint3.d and joint2.r). No proposed pose lies outside the limits (`sim/tests/next_pose.rs`).\n").unwrap();
+    writeln!(w, "| robot | poses after the arcs | random 2D (px) | proposed 2D (px) | random 3D (mm) | proposed 3D (mm) | proposed / oracle (px, mm) | refused seeds |").unwrap();
+    writeln!(w, "|---|---|---|---|---|---|---|---|").unwrap();
+    let mut series = Vec::new();
+    for robot in robots() {
+        let r = run(&robot, seeds, &counts);
+        let (opx, omm) = (r.oracle_200.px().mean, r.oracle_200.mm().mean);
+        let mut curves = [
+            (format!("{}, random", robot.name), Vec::new()),
+            (format!("{}, proposed", robot.name), Vec::new()),
+        ];
+        for (k, &count) in counts.iter().enumerate() {
+            let (rp, pp) = (&r.random[k], &r.proposed[k]);
+            // "seed (policies)": r random, p proposed.
+            let mut refused: Vec<String> = Vec::new();
+            for (seed, _, why) in r.refused.iter().filter(|x| x.1 == count) {
+                let policy = &why[..1];
+                match refused.last_mut() {
+                    Some(last) if last.starts_with(&format!("{seed} ")) => {
+                        last.insert_str(last.len() - 1, &format!(", {policy}"))
+                    }
+                    _ => refused.push(format!("{seed} ({policy})")),
+                }
+            }
+            writeln!(
+                w,
+                "| {} ({} joints) | {count} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3}, {:.3} | {} |",
+                robot.name,
+                robot.chain.joint_count(),
+                rp.px().mean,
+                pp.px().mean,
+                rp.mm().mean,
+                pp.mm().mean,
+                pp.px().mean / opx,
+                pp.mm().mean / omm,
+                if refused.is_empty() { "—".into() } else { refused.join(", ") }
+            )
+            .unwrap();
+            curves[0].1.push((count as f64, rp.px().mean));
+            curves[1].1.push((count as f64, pp.px().mean));
+        }
+        writeln!(
+            w,
+            "| {} ({} joints) | oracle on 200 random | | {opx:.3} | | {omm:.3} | | |",
+            robot.name,
+            robot.chain.joint_count()
+        )
+        .unwrap();
+        series.extend(curves);
+    }
+    writeln!(w, "\nThe proposals choose for the pixels, and it shows there first: at every count the proposed poses predict held-out pixels better than as many random ones, and reach the oracle on 200 random poses within a few per cent well before 60. They help in 3D too, but 3D stays behind the oracle on 200 poses: with typical cameras most of the 3D error is the given focal length's, which a pose-by-pose pixel criterion does not target (an A-optimal criterion on the 3D prediction would be the next thing to try). The Nico arm's refused seeds are its CPA through a 60 mm baseline leaving joint3.d and joint2.r indistinguishable with 10 poses per arc; 100 random poses resolve them (the camera-quality table above has none).\n").unwrap();
+    writeln!(w, "![error vs poses, proposed and random](results/next-pose.svg)\n").unwrap();
+    std::fs::write(
+        out.join("results/next-pose.svg"),
+        svg(
+            "held-out pixel error vs poses after the arcs",
+            "poses after the arcs",
+            "mean 2D error (px)",
+            &series,
+        ),
+    )
+    .unwrap();
+}
+
 /// A small line chart as SVG (no dependencies).
 fn svg(title: &str, xlabel: &str, ylabel: &str, series: &[(String, Vec<(f64, f64)>)]) -> String {
-    let (w, h, m) = (640.0, 400.0, 60.0);
+    // The legend sits right of the axes (`legend` wide), clear of the lines.
+    let (w, h, m, legend) = (640.0, 400.0, 60.0, 200.0);
     let xs = series.iter().flat_map(|s| s.1.iter().map(|p| p.0));
     let ys = series.iter().flat_map(|s| s.1.iter().map(|p| p.1));
     let xmax = xs.fold(0.0f64, f64::max).max(1.0);
     let ymax = ys.fold(0.0f64, f64::max).max(1e-9) * 1.1;
     let px = |x: f64| m + x / xmax * (w - 2.0 * m);
     let py = |y: f64| h - m - y / ymax * (h - 2.0 * m);
-    let colours = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728"];
+    let colours = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b"];
     let mut s = format!(
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">"#
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{}" height="{h}" font-family="sans-serif" font-size="12">"#,
+        w + legend
     );
-    write!(s, r#"<rect width="{w}" height="{h}" fill="white"/><text x="{}" y="20" text-anchor="middle" font-size="14">{title}</text>"#, w / 2.0).unwrap();
+    write!(s, r#"<rect width="{}" height="{h}" fill="white"/><text x="{}" y="20" text-anchor="middle" font-size="14">{title}</text>"#, w + legend, w / 2.0).unwrap();
     write!(s, r#"<line x1="{m}" y1="{}" x2="{}" y2="{}" stroke="black"/><line x1="{m}" y1="{m}" x2="{m}" y2="{}" stroke="black"/>"#, h - m, w - m, h - m, h - m).unwrap();
     write!(s, r#"<text x="{}" y="{}" text-anchor="middle">{xlabel}</text><text x="15" y="{}" transform="rotate(-90 15 {})" text-anchor="middle">{ylabel}</text>"#, w / 2.0, h - 15.0, h / 2.0, h / 2.0).unwrap();
     for k in 0..=4 {
@@ -249,7 +323,7 @@ fn svg(title: &str, xlabel: &str, ylabel: &str, series: &[(String, Vec<(f64, f64
         for (x, y) in pts {
             write!(s, r#"<circle cx="{:.1}" cy="{:.1}" r="3" fill="{c}"/>"#, px(*x), py(*y)).unwrap();
         }
-        write!(s, r#"<text x="{}" y="{}" fill="{c}">{name}</text>"#, w - m - 150.0, m + 15.0 * i as f64)
+        write!(s, r#"<text x="{}" y="{}" fill="{c}">{name}</text>"#, w - m + 20.0, m + 15.0 * i as f64)
             .unwrap();
     }
     s + "</svg>\n"

@@ -1,0 +1,139 @@
+//! Proposed next poses against random ones (issue 14, item 2): after the CPA arcs, each
+//! further pose is either drawn at random within the joint limits or chosen by
+//! `calib::design::next_pose` among Halton candidates within the same limits, with the model
+//! and covariance of a calibration on the data so far (refitted every [`REFIT_EVERY`]
+//! poses; in between, the covariance takes in each new pose by `calib::design::add_pose`). Both are then calibrated from scratch at the same pose counts and compared on the
+//! same held-out poses, beside the oracle (the same problem started from the true arm) on the
+//! arcs and 200 random poses.
+
+use crate::camera_quality::{given_cameras, Quality};
+use crate::cameras::stereo_rig;
+use crate::experiments::{oracle_full_prior, Errors};
+use crate::robots::Robot;
+use crate::sampling::{Dataset, Noise, Rig, Visibility};
+use calib::design::{add_pose, halton, next_pose, workspace_sigma};
+use calib::pipeline::{self, CameraPrior, Options};
+use calib::samples::Tag;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// Poses between the refits that give the proposals their model.
+pub const REFIT_EVERY: usize = 5;
+/// Candidate poses each proposal chooses from.
+pub const CANDIDATES: usize = 400;
+/// Detection noise the proposals assume (px).
+const PIXEL_SIGMA: f64 = 0.5;
+
+/// Pooled test errors at each pose count.
+#[derive(Clone, Debug, Default)]
+pub struct PolicyRun {
+    /// Poses after the arcs.
+    pub counts: Vec<usize>,
+    pub random: Vec<Errors>,
+    pub proposed: Vec<Errors>,
+    /// Per pose count, each seed's `calib::design::workspace_sigma` of the random and the
+    /// proposed calibration over the test poses (px).
+    pub random_sigma: Vec<Vec<f64>>,
+    pub proposed_sigma: Vec<Vec<f64>>,
+    /// LM from the true arm and the given cameras, under the same prior, on the arcs and 200
+    /// random poses.
+    pub oracle_200: Errors,
+    /// Every pose proposed, in DH angles, to check against the limits.
+    pub proposed_angles: Vec<Vec<f64>>,
+    /// Seeds where a calibration failed (the pose count and the policy with its reason).
+    pub refused: Vec<(u64, usize, String)>,
+}
+
+/// Runs `robot` over `seeds` seeds: 10 CPA poses per joint, then up to the largest of
+/// `counts` poses by each policy; typical Zhang cameras (`camera_quality`), realistic noise,
+/// default options (the chessboard prior with its scale from the data), 100 test poses.
+pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
+    let rig = Rig {
+        robot: robot.clone(),
+        cameras: stereo_rig(),
+        noise: Noise::realistic(),
+        visibility: Visibility::AllCameras,
+    };
+    let n = robot.chain.joint_count();
+    let most = counts.iter().copied().max().unwrap_or(0);
+    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let mut out = PolicyRun {
+        counts: counts.to_vec(),
+        random: vec![Errors::default(); counts.len()],
+        proposed: vec![Errors::default(); counts.len()],
+        random_sigma: vec![Vec::new(); counts.len()],
+        proposed_sigma: vec![Vec::new(); counts.len()],
+        ..PolicyRun::default()
+    };
+    for seed in 0..seeds {
+        let mut rng = ChaCha8Rng::seed_from_u64(50_000 + seed);
+        let arcs = rig.cpa(&mut rng, 10, false);
+        let test = rig.random(&mut rng, 100);
+        let cams = given_cameras(&rig.cameras, Quality::Typical, &mut rng);
+        let random = rig.random(&mut rng, 200);
+        let mut oracle_data = arcs.samples.clone();
+        oracle_data.extend(random.samples.iter().cloned());
+        out.oracle_200.add(&oracle_full_prior(robot, &cams, &oracle_data, &opts), &test);
+
+        // Proposed: refit every few poses, take the most informative candidate the rig sees.
+        let mut proposed = Dataset { samples: arcs.samples.clone(), truth: arcs.truth.clone() };
+        let mut candidates = halton(&robot.limits, CANDIDATES, seed as usize * CANDIDATES);
+        let (mut fit, mut fitted_on) = (None, None);
+        while proposed.len() < arcs.len() + most {
+            let due = fitted_on.is_none_or(|k| proposed.len() >= k + REFIT_EVERY || fit.is_none());
+            if due && fitted_on != Some(proposed.len()) {
+                fit = pipeline::calibrate(&proposed.samples, n, Some(&cams), &opts).ok();
+                fitted_on = Some(proposed.len());
+            }
+            let pick = fit.as_ref().and_then(|f: &pipeline::Calibration| {
+                let readings: Vec<Vec<f64>> = candidates.iter().map(|a| robot.readings(a)).collect();
+                next_pose(&f.model, f.covariance.as_ref(), &readings, PIXEL_SIGMA)
+            });
+            // Without a model (the arcs alone did not calibrate) or a candidate in view: a
+            // random pose, as a controller would drive.
+            let a = match pick {
+                Some(i) => candidates.swap_remove(i),
+                None => robot.limits.iter().map(|&(lo, hi)| rand::Rng::gen_range(&mut rng, lo..hi)).collect(),
+            };
+            if let Some((s, x)) = rig.observe(&mut rng, Tag::Random, &a) {
+                // Until the next refit, the fit's covariance learns of the pose as the fit will.
+                if let Some(pipeline::Calibration { model, covariance: Some(c), .. }) = fit.as_mut() {
+                    add_pose(model, c, &s.q, PIXEL_SIGMA);
+                }
+                out.proposed_angles.push(a);
+                proposed.samples.push(s);
+                proposed.truth.push(x);
+            }
+        }
+        let fit = |extra: &[calib::samples::Sample]| {
+            let data: Vec<_> = arcs.samples.iter().chain(extra).cloned().collect();
+            pipeline::calibrate(&data, n, Some(&cams), &opts)
+        };
+        for (k, &count) in counts.iter().enumerate() {
+            // A seed counts at a pose count only where both policies calibrated.
+            match (fit(&random.samples[..count]), fit(&proposed.samples[arcs.len()..arcs.len() + count])) {
+                (Ok(r), Ok(p)) => {
+                    out.random[k].add(&r.model, &test);
+                    out.proposed[k].add(&p.model, &test);
+                    let poses: Vec<Vec<f64>> = test.samples.iter().map(|s| s.q.clone()).collect();
+                    let sigma = |c: &pipeline::Calibration| {
+                        c.covariance
+                            .as_ref()
+                            .and_then(|cov| workspace_sigma(&c.model, cov, &poses))
+                            .unwrap_or(f64::NAN)
+                    };
+                    out.random_sigma[k].push(sigma(&r));
+                    out.proposed_sigma[k].push(sigma(&p));
+                }
+                (r, p) => {
+                    for (policy, e) in [("random", r.err()), ("proposed", p.err())] {
+                        if let Some(e) = e {
+                            out.refused.push((seed, count, format!("{policy}: {e}")));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    out
+}
