@@ -158,6 +158,7 @@ fn print_needs(n: &CalibrationNeeds) {
         Some(NextPose::Home) => outln!("next pose: home q {}", q(&n.next_q)),
         Some(NextPose::Arc) => outln!("next pose: joint {} alone, q {}", n.next_joint + 1, q(&n.next_q)),
         Some(NextPose::Anywhere) => outln!("next pose: anywhere away from home, several joints moved"),
+        Some(NextPose::Proposed) => outln!("next pose: proposed, q {}", q(&n.next_q)),
         Some(NextPose::None) | None => outln!("next pose: none (calibrating)"),
     }
 }

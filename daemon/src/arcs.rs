@@ -121,6 +121,11 @@ pub enum Pose {
     },
     /// Any pose with several joints away from home.
     Anywhere,
+    /// Every joint to `q`: the pose away from home a provisional fit is least sure of
+    /// (`crate::proposal`).
+    Proposed {
+        q: Vec<f64>,
+    },
 }
 
 #[cfg(test)]

@@ -114,8 +114,14 @@ pub struct CalibrationConfig {
     /// `[low, high]` motor readings (rad) each joint's arc should sweep, for the poses the
     /// daemon asks a controller to drive (`ecoself/needs`); `None`: home ± 0.5 rad.
     pub arc_limits_rad: Option<Vec<[f64; 2]>>,
-    /// Samples off the arcs (several joints moved) needed as well.
+    /// Samples off the arcs (several joints moved) needed as well: the most a first
+    /// calibration waits for.
     pub random_samples: usize,
+    /// With a value > 0: once the arcs are in, provisional fits every few samples; the first
+    /// whose own predicted pixel σ over the workspace is at most this (px) becomes model 1,
+    /// and until then `ecoself/needs` proposes the pose it is least sure of
+    /// (`daemon::proposal`). 0: off, model 1 after `random_samples`.
+    pub target_sigma_px: f64,
     /// Detection noise (px) assumed by the drift test and the promotion gate.
     pub pixel_sigma_px: f64,
     /// Hold the full-model fit to the configured cameras by a chessboard calibration's
@@ -134,6 +140,7 @@ impl Default for CalibrationConfig {
             arc_samples: 15,
             arc_limits_rad: None,
             random_samples: 100,
+            target_sigma_px: 0.0,
             pixel_sigma_px: 0.5,
             camera_prior: true,
             pins: Vec::new(),
@@ -350,6 +357,12 @@ impl Config {
                     c.random_samples,
                     b.capacity
                 ),
+            );
+        }
+        if !(c.target_sigma_px.is_finite() && c.target_sigma_px >= 0.0) {
+            return bad(
+                "calibration.target_sigma_px",
+                format!("must be ≥ 0 (0: off), got {}", c.target_sigma_px),
             );
         }
         if !(c.pixel_sigma_px.is_finite() && c.pixel_sigma_px > 0.0) {

@@ -12,6 +12,7 @@ pub mod fault;
 pub mod latency;
 pub mod logging;
 pub mod persist;
+pub mod proposal;
 pub mod replay;
 pub mod run;
 pub mod service;

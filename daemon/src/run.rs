@@ -281,6 +281,10 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
                 put(&mut out.next_q, &q);
             }
             Pose::Anywhere => out.next_kind = NextPose::Anywhere as u32,
+            Pose::Proposed { q } => {
+                out.next_kind = NextPose::Proposed as u32;
+                put(&mut out.next_q, &q);
+            }
         }
         out
     }

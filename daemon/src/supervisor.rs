@@ -28,6 +28,7 @@ use crate::buffer::SampleBuffer;
 use crate::config::Config;
 use crate::estimator::{Estimator, Job, Outcome};
 use crate::persist::{ModelWrite, PersistError, Refused, Shape, Slot, StateDir};
+use crate::proposal::{Provisional, REFIT_SAMPLES};
 use crate::state::State;
 use crate::worker::Done;
 
@@ -222,6 +223,12 @@ pub struct Supervisor {
     /// What the adaptation in flight trains on, for the gate's consistency check.
     training: Vec<Sample>,
     calibrate_after: u64,
+    /// Before model 1, with `calibration.target_sigma_px`: the latest provisional fit, the
+    /// buffer's next sequence number when it was started, and whether the job in flight is
+    /// one (`crate::proposal`).
+    provisional: Option<Provisional>,
+    provisional_at: Option<u64>,
+    job_provisional: bool,
     /// What the job in flight is fitted on.
     job_fitted: Fitted,
     /// What the job in flight is ([`Job::describe`]), for its failure's log line.
@@ -297,6 +304,9 @@ impl Supervisor {
             holdout: Vec::new(),
             training: Vec::new(),
             calibrate_after: 0,
+            provisional: None,
+            provisional_at: None,
+            job_provisional: false,
             job_fitted: Fitted::default(),
             job_what: String::new(),
             faults: Faults::default(),
@@ -422,6 +432,16 @@ impl Supervisor {
 
     /// The pose a controller should drive next for a first calibration.
     pub fn next_pose(&self) -> Pose {
+        let needs = self.needs();
+        let arcs_done = !needs.home && needs.arcs.is_empty();
+        if let Some(q) = self
+            .provisional
+            .as_ref()
+            .and_then(Provisional::proposal)
+            .filter(|_| arcs_done && needs.random > 0)
+        {
+            return Pose::Proposed { q: q.to_vec() };
+        }
         let c = &self.config.calibration;
         let mut visited = vec![Vec::new(); self.joints];
         for e in self.buffer.entries() {
@@ -429,15 +449,19 @@ impl Supervisor {
                 visited[j].push(e.sample.q[j]);
             }
         }
-        let home = self.tagger.home();
-        let ranges: Vec<(f64, f64)> = match (&c.arc_limits_rad, home) {
+        needs.next_pose(self.tagger.home(), &visited, &self.ranges(), c.arc_samples)
+    }
+
+    /// Each joint's range (motor readings) for arcs and proposed poses: `arc_limits_rad`, or
+    /// home ± 0.5 rad.
+    fn ranges(&self) -> Vec<(f64, f64)> {
+        match (&self.config.calibration.arc_limits_rad, self.tagger.home()) {
             (Some(l), _) => l.iter().map(|&[lo, hi]| (lo, hi)).collect(),
             (None, Some(h)) => {
                 h.iter().map(|&q| (q - DEFAULT_ARC_HALF_SPAN_RAD, q + DEFAULT_ARC_HALF_SPAN_RAD)).collect()
             }
             (None, None) => vec![(0.0, 0.0); self.joints],
-        };
-        self.needs().next_pose(home, &visited, &ranges, c.arc_samples)
+        }
     }
 
     /// Drift alarms since start.
@@ -482,7 +506,12 @@ impl Supervisor {
                 self.transition(State::Collecting, "first sample".into());
                 self.try_calibrate();
             }
-            State::Collecting => self.try_calibrate(),
+            State::Collecting => {
+                if let Some(p) = self.provisional.as_mut().filter(|_| sample.tag == Tag::Random) {
+                    p.observe(&sample.q);
+                }
+                self.try_calibrate()
+            }
             State::Calibrated | State::Promoted => {
                 self.transition(State::Monitoring, "testing new samples against the active model".into());
                 self.monitor(seq, &sample);
@@ -578,13 +607,25 @@ impl Supervisor {
     }
 
     fn try_calibrate(&mut self) {
-        if self.estimator.busy() || self.buffer.next_seq() < self.calibrate_after || !self.needs().satisfied()
-        {
+        if self.estimator.busy() || self.buffer.next_seq() < self.calibrate_after {
             return;
         }
+        let needs = self.needs();
+        let next = self.buffer.next_seq();
+        // Short of the count: a provisional fit, once the arcs are in and every few samples.
+        let provisional = !needs.satisfied();
+        if provisional {
+            let arcs_done = !needs.home && needs.arcs.is_empty();
+            let due = self.provisional_at.is_none_or(|at| next >= at + REFIT_SAMPLES);
+            if !(arcs_done && due && self.config.calibration.target_sigma_px > 0.0) {
+                return;
+            }
+            self.provisional_at = Some(next);
+        }
+        self.job_provisional = provisional;
         let samples: Vec<Sample> = self.buffer.entries().iter().map(|e| e.sample.clone()).collect();
         self.job_fitted = Fitted::of(self.buffer.entries());
-        tracing::info!(samples = samples.len(), "calibrating from scratch");
+        tracing::info!(samples = samples.len(), provisional, "calibrating from scratch");
         let job = Job::Calibrate { samples, joints: self.joints, cameras: self.cameras.clone() };
         self.job_what = job.describe();
         if self.estimator.submit(job).is_err() {
@@ -689,26 +730,14 @@ impl Supervisor {
                 return;
             }
         };
+        let provisional = std::mem::take(&mut self.job_provisional);
         match (self.state, result) {
+            (State::Collecting, Ok(cal)) if provisional => self.provisional_done(cal, seconds),
+            (State::Collecting, Err(e)) if provisional => {
+                tracing::info!(reason = %e, "provisional calibration not possible yet");
+            }
             (State::Collecting, Ok(cal)) => {
-                let version = self.last_version + 1;
-                let m = Versioned::fitted(cal, version, 0, self.job_fitted);
-                if let Err(e) = self.store.commit(&[(Slot::Active, Some(m.write()))]) {
-                    self.persist_failed("the first calibration", &e);
-                    self.calibrate_after = self.buffer.next_seq() + CALIBRATION_RETRY_SAMPLES;
-                    return;
-                }
-                self.last_version = version;
-                for w in m.calibration.model.unit_warnings() {
-                    tracing::warn!(version, "{w}");
-                }
-                self.active = Some(m);
-                self.events.push(Event::Activated { version });
-                self.restart_monitoring();
-                self.transition(
-                    State::Calibrated,
-                    format!("first calibration, model {version} ({seconds:.2} s)"),
-                );
+                self.activate_first(cal, format!("first calibration ({seconds:.2} s)"))
             }
             (State::Adapting, Ok(cal)) => self.gate(cal, seconds),
             (state, Err(e)) => {
@@ -718,6 +747,51 @@ impl Supervisor {
             (state, Ok(_)) => {
                 tracing::warn!(?state, "estimation result arrived in an unexpected state; dropped")
             }
+        }
+    }
+
+    /// Model 1: committed, then active (`why` goes into the transition's reason).
+    fn activate_first(&mut self, cal: Calibration, why: String) {
+        let version = self.last_version + 1;
+        let m = Versioned::fitted(cal, version, 0, self.job_fitted);
+        if let Err(e) = self.store.commit(&[(Slot::Active, Some(m.write()))]) {
+            self.persist_failed("the first calibration", &e);
+            self.calibrate_after = self.buffer.next_seq() + CALIBRATION_RETRY_SAMPLES;
+            return;
+        }
+        self.last_version = version;
+        for w in m.calibration.model.unit_warnings() {
+            tracing::warn!(version, "{w}");
+        }
+        self.active = Some(m);
+        self.provisional = None;
+        self.events.push(Event::Activated { version });
+        self.restart_monitoring();
+        self.transition(State::Calibrated, format!("{why}, model {version}"));
+    }
+
+    /// A provisional fit: model 1 if its predicted pixel σ over the workspace meets the
+    /// target, else the proposer of the next poses.
+    fn provisional_done(&mut self, cal: Calibration, seconds: f64) {
+        let c = &self.config.calibration;
+        let ranges = self.ranges();
+        let p = Provisional::new(cal, &ranges, c.pixel_sigma_px);
+        let sigma = p.workspace_sigma(&ranges);
+        let samples = self.job_fitted.count;
+        if sigma <= c.target_sigma_px {
+            let why = format!(
+                "first calibration on {samples} samples: predicted pixel σ {sigma:.3} px ≤ {} px ({seconds:.2} s)",
+                c.target_sigma_px
+            );
+            self.activate_first(p.into_calibration(), why);
+        } else {
+            tracing::info!(
+                samples,
+                sigma_px = sigma,
+                target_px = c.target_sigma_px,
+                "provisional calibration: not yet good enough"
+            );
+            self.provisional = Some(p);
         }
     }
 

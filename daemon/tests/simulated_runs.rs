@@ -149,7 +149,9 @@ fn a_controller_that_drives_the_requested_poses_gets_a_calibration_as_good_as_th
         let s = match &pose {
             Pose::Home(Some(q)) | Pose::Arc { q, .. } => rig.observe(&mut rng, Tag::Random, &angles(q)),
             Pose::Anywhere => rig.random(&mut rng, 1).samples.pop().map(|s| (s, Default::default())),
-            Pose::Home(None) | Pose::Nothing => panic!("{pose:?} with home configured and no model"),
+            Pose::Home(None) | Pose::Nothing | Pose::Proposed { .. } => {
+                panic!("{pose:?} with home configured, no model and no target σ")
+            }
         };
         let (s, _) = s.unwrap_or_else(|| panic!("the rig cannot see the requested {pose:?}"));
         requested.push(pose);
@@ -592,5 +594,90 @@ fn a_daemon_started_from_an_imported_urdf_calibrates_monitors_and_adapts() {
     );
     assert!(tool_alarm - grip <= 10, "alarm after {} samples", tool_alarm - grip);
     assert!(adapted.px().mean < 0.2 * before.px().mean, "{} vs unadapted {}", adapted.px(), before.px());
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}
+
+/// Issue 14, item 2: with `target_sigma_px`, a controller that drives what `next_pose` asks
+/// for gets proposed poses after the arcs (inside the configured ranges), and model 1 as soon
+/// as its own predicted pixel σ meets the target: from fewer poses than the fixed count, and
+/// about as good as the oracle on the arcs and 200 random poses.
+#[test]
+fn proposed_poses_give_a_first_model_from_fewer_poses() {
+    let rig = rig();
+    let robot = &rig.robot;
+    let home = robot.readings(&robot.home_angles());
+    let ranges: Vec<(f64, f64)> = robot
+        .limits
+        .iter()
+        .zip(&robot.chain.joints)
+        .map(|(&(lo, hi), j)| {
+            let (a, b) = (j.reading(lo + 0.3 * (hi - lo)), j.reading(hi - 0.3 * (hi - lo)));
+            (a.min(b), a.max(b))
+        })
+        .collect();
+    let limits: Vec<String> = ranges.iter().map(|(a, b)| format!("[{a}, {b}]")).collect();
+    let calibration =
+        format!("home_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = 0.25", limits.join(", "));
+    let config = config(&state_dir("proposed"), "", &calibration);
+    let cams = stereo_data(&rig, 3).2.cameras;
+    let mut r = Replay::open(&config, cams.clone());
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let angles = |q: &[f64]| q.iter().zip(&robot.chain.joints).map(|(q, j)| j.angle(*q)).collect::<Vec<_>>();
+    let (mut proposed, mut unseen) = (0, 0);
+    while r.sup.active().is_none() && r.fed.len() < 400 {
+        let pose = r.sup.next_pose();
+        let s = match &pose {
+            Pose::Home(Some(q)) | Pose::Arc { q, .. } => rig.observe(&mut rng, Tag::Random, &angles(q)),
+            Pose::Proposed { q } => {
+                proposed += 1;
+                for (x, (lo, hi)) in q.iter().zip(&ranges) {
+                    assert!(lo <= x && x <= hi, "proposed {q:?} outside {ranges:?}");
+                }
+                rig.observe(&mut rng, Tag::Random, &angles(q))
+            }
+            Pose::Anywhere => rig.random(&mut rng, 1).samples.pop().map(|s| (s, Default::default())),
+            Pose::Home(None) | Pose::Nothing => panic!("{pose:?} with home configured and no model"),
+        };
+        match s {
+            Some((s, _)) => r.feed(&s),
+            None => unseen += 1,
+        }
+    }
+    let n = r.fed.len();
+    let why = r.events.iter().find_map(|(_, e)| match e {
+        Event::Transition { to: State::Calibrated, reason, .. } => Some(reason.clone()),
+        _ => None,
+    });
+    println!("model 1 after {n} poses ({proposed} proposed, {unseen} not seen by the rig): {why:?}");
+    assert_eq!(r.sup.active().map(|a| a.version), Some(1), "not calibrated after {n} poses");
+    // Poses within the configured ranges: the workspace the proposals and their σ cover.
+    let within = |rng: &mut ChaCha8Rng, count: usize| {
+        let mut d = sim::sampling::Dataset::default();
+        while d.len() < count {
+            let a: Vec<f64> = robot
+                .limits
+                .iter()
+                .map(|&(lo, hi)| rng.gen_range(lo + 0.3 * (hi - lo)..hi - 0.3 * (hi - lo)))
+                .collect();
+            if let Some((s, x)) = rig.observe(rng, Tag::Random, &a) {
+                d.samples.push(s);
+                d.truth.push(x);
+            }
+        }
+        d
+    };
+    let test = within(&mut rng, 100);
+    let mut data = r.fed[..1 + 4 * 10].to_vec();
+    data.extend(within(&mut rng, 200).samples);
+    let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
+    let ours = Errors::of(&r.sup.active().unwrap().calibration.model, &test);
+    let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cams, &data, &opts), &test);
+    println!("{}", ours.versus(&oracle));
+    assert!(proposed > 0, "proposals after the arcs");
+    assert!(n < 1 + 4 * 10 + 100, "fewer poses than the fixed count: {n}");
+    assert!(why.is_some_and(|w| w.contains("predicted pixel σ")), "model 1 by the target, not the count");
+    // In pixels as good as the oracle on 200 random poses of the same workspace. Not yet in
+    // 3D (1.35× here): the given cameras' focal error, which pixels barely observe.
+    assert!(ours.px().mean <= 1.1 * oracle.px().mean, "{}", ours.versus(&oracle));
     std::fs::remove_dir_all(&config.state_dir).unwrap();
 }

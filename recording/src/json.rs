@@ -96,6 +96,7 @@ pub fn needs_json(n: &CalibrationNeeds) -> Value {
         Some(NextPose::Home) => ("home", Value::Null, q),
         Some(NextPose::Arc) => ("arc", json!(n.next_joint + 1), q),
         Some(NextPose::Anywhere) => ("anywhere", Value::Null, Value::Null),
+        Some(NextPose::Proposed) => ("proposed", Value::Null, q),
         Some(NextPose::None) | None => ("none", Value::Null, Value::Null),
     };
     json!({
@@ -278,7 +279,7 @@ pub fn schema(topic: &str) -> Option<Value> {
                 "arcs": { "type": "array", "items": counters(&["joint", "samples"]) },
                 "random": u,
                 "next": { "type": "object", "properties": {
-                    "kind": { "type": "string", "enum": ["home", "arc", "anywhere", "none"] },
+                    "kind": { "type": "string", "enum": ["home", "arc", "anywhere", "proposed", "none"] },
                     "joint": { "type": ["integer", "null"] }, "q": { "type": ["array", "null"], "items": num } } },
             }),
         ),

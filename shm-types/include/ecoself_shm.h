@@ -95,7 +95,8 @@ enum ecoself_next_pose {
     ECOSELF_NEXT_POSE_NONE = 0,
     ECOSELF_NEXT_POSE_HOME = 1,
     ECOSELF_NEXT_POSE_ARC = 2,
-    ECOSELF_NEXT_POSE_ANYWHERE = 3
+    ECOSELF_NEXT_POSE_ANYWHERE = 3,
+    ECOSELF_NEXT_POSE_PROPOSED = 4
 };
 
 /* type name "ecoself::Marker" */

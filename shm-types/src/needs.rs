@@ -19,6 +19,10 @@ code_enum! {
         Arc = 2,
         /// Any pose away from home, several joints moved (`next_q` is NaN).
         Anywhere = 3,
+        /// Drive every joint to `next_q`: among the poses away from home, the one the
+        /// provisional model fitted so far is least sure of (`calib::design`), so the first
+        /// calibration needs fewer poses. Any other pose away from home still counts.
+        Proposed = 4,
     }
 }
 

@@ -245,6 +245,7 @@ fn constants() -> (IntConstants, StrConstants) {
         ("ECOSELF_NEXT_POSE_HOME", NextPose::Home as u64),
         ("ECOSELF_NEXT_POSE_ARC", NextPose::Arc as u64),
         ("ECOSELF_NEXT_POSE_ANYWHERE", NextPose::Anywhere as u64),
+        ("ECOSELF_NEXT_POSE_PROPOSED", NextPose::Proposed as u64),
     ];
     let strings = vec![
         ("ECOSELF_SERVICE_DETECTIONS", service_names::DETECTIONS),

@@ -1,0 +1,73 @@
+//! Before the first model: provisional fits that say whether the data is already good
+//! enough, and which pose to ask a controller for next (issue 14, item 2; `calib::design`).
+//!
+//! With `calibration.target_sigma_px` set, once the CPA arcs are in the supervisor fits the
+//! buffer every [`REFIT_SAMPLES`] samples without publishing the result. A fit whose own
+//! predicted pixel σ over the workspace (Halton poses within the arc ranges) is at most the
+//! target becomes model 1 at once, so the first model comes when the data determines it,
+//! not after a fixed count (`calibration.random_samples` stays the most that is waited
+//! for). Until then the fit's covariance proposes the next pose: the candidate it is least
+//! sure of, learning of each new sample as the next fit will (`calib::design::add_pose`),
+//! so a run of proposals spreads over the workspace.
+
+use calib::design::{add_pose, halton, next_pose, workspace_sigma};
+use calib::pipeline::Calibration;
+
+/// Samples between provisional fits.
+pub const REFIT_SAMPLES: u64 = 5;
+/// Poses over which the workspace σ is taken.
+const WORKSPACE_POSES: usize = 200;
+/// Candidates a proposal is chosen from (a different stretch of the Halton sequence).
+const CANDIDATES: usize = 200;
+
+/// A provisional fit and the pose it proposes.
+pub struct Provisional {
+    calibration: Calibration,
+    candidates: Vec<Vec<f64>>,
+    pixel_sigma: f64,
+    proposal: Option<Vec<f64>>,
+}
+
+impl Provisional {
+    /// The fit `calibration` with joint `ranges` (motor readings) and detection noise
+    /// `pixel_sigma`.
+    pub fn new(calibration: Calibration, ranges: &[(f64, f64)], pixel_sigma: f64) -> Self {
+        let candidates = halton(ranges, CANDIDATES, WORKSPACE_POSES);
+        let mut p = Provisional { calibration, candidates, pixel_sigma, proposal: None };
+        p.propose();
+        p
+    }
+
+    /// The model's own predicted pixel σ over the workspace within `ranges` (px; infinite
+    /// without a covariance or a pose in view).
+    pub fn workspace_sigma(&self, ranges: &[(f64, f64)]) -> f64 {
+        let c = &self.calibration;
+        let poses = halton(ranges, WORKSPACE_POSES, 0);
+        c.covariance.as_ref().and_then(|cov| workspace_sigma(&c.model, cov, &poses)).unwrap_or(f64::INFINITY)
+    }
+
+    /// A sample at readings `q` came in: the covariance learns of it, the proposal moves on.
+    pub fn observe(&mut self, q: &[f64]) {
+        if let Some(cov) = self.calibration.covariance.as_mut() {
+            if add_pose(&self.calibration.model, cov, q, self.pixel_sigma) {
+                self.propose();
+            }
+        }
+    }
+
+    /// The readings to drive to next, if any candidate is in view.
+    pub fn proposal(&self) -> Option<&[f64]> {
+        self.proposal.as_deref()
+    }
+
+    /// The fit, to become model 1.
+    pub fn into_calibration(self) -> Calibration {
+        self.calibration
+    }
+
+    fn propose(&mut self) {
+        let c = &self.calibration;
+        self.proposal = next_pose(&c.model, c.covariance.as_ref(), &self.candidates, self.pixel_sigma)
+            .map(|i| self.candidates[i].clone());
+    }
+}
