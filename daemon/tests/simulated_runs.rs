@@ -674,6 +674,9 @@ fn proposed_poses_give_a_first_model_from_fewer_poses() {
     let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cams, &data, &opts), &test);
     println!("{}", ours.versus(&oracle));
     assert!(proposed > 0, "proposals after the arcs");
+    // Provisional fits are not estimation failures, whether or not one failed.
+    assert_eq!(r.sup.faults().estimation_failures, 0);
+    assert!(!r.events.iter().any(|(_, e)| matches!(e, Event::EstimationFailed { .. })));
     assert!(n < 1 + 4 * 10 + 100, "fewer poses than the fixed count: {n}");
     assert!(why.is_some_and(|w| w.contains("predicted pixel σ")), "model 1 by the target, not the count");
     // In pixels as good as the oracle on 200 random poses of the same workspace. Not yet in
