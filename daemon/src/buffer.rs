@@ -18,26 +18,59 @@ pub struct Entry {
     pub sample: Sample,
 }
 
+/// A change to the buffer, as the state directory's journal records it (`crate::persist`):
+/// replayed in order on the last snapshot, the changes give the buffer back exactly,
+/// whatever the eviction rule chose.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Change {
+    Added(Entry),
+    /// The entry with this sequence number was evicted.
+    Evicted(u64),
+    /// Entries before this sequence number were dropped ([`SampleBuffer::forget_before`]).
+    ForgotBefore(u64),
+}
+
+impl Change {
+    /// Applies this change to `entries` (in sequence order) with their next sequence number
+    /// `next`; idempotent, so a journal replayed over a snapshot that already holds some of
+    /// its changes gives the same entries (an entry added before `next` is already in, or
+    /// was evicted since).
+    pub fn apply(&self, entries: &mut Vec<Entry>, next: &mut u64) {
+        match self {
+            Change::Added(e) if e.seq >= *next => {
+                entries.push(e.clone());
+                *next = e.seq + 1;
+            }
+            Change::Added(_) => {}
+            Change::Evicted(seq) => entries.retain(|e| e.seq != *seq),
+            Change::ForgotBefore(from) => entries.retain(|e| e.seq >= *from),
+        }
+    }
+}
+
 /// The buffer.
 #[derive(Clone, Debug)]
 pub struct SampleBuffer {
     capacity: usize,
     entries: Vec<Entry>,
     next_seq: u64,
+    /// Since the state directory last took them ([`SampleBuffer::take_changes`]).
+    changes: Vec<Change>,
 }
 
 impl SampleBuffer {
     pub fn new(capacity: usize) -> Self {
-        Self { capacity, entries: Vec::with_capacity(capacity), next_seq: 0 }
+        Self { capacity, entries: Vec::with_capacity(capacity), next_seq: 0, changes: Vec::new() }
     }
 
     /// A buffer resumed from persisted entries; `next_seq` continues after the largest.
     pub fn restore(capacity: usize, mut entries: Vec<Entry>, next_seq: u64) -> Self {
         entries.sort_by_key(|e| e.seq);
         let floor = entries.last().map_or(0, |e| e.seq + 1);
-        let mut b = Self { capacity, entries, next_seq: next_seq.max(floor) };
+        let mut b = Self { capacity, entries, next_seq: next_seq.max(floor), changes: Vec::new() };
         while b.entries.len() > capacity {
-            b.entries.remove(0);
+            let e = b.entries.remove(0);
+            b.changes.push(Change::Evicted(e.seq));
         }
         b
     }
@@ -48,9 +81,12 @@ impl SampleBuffer {
         self.next_seq += 1;
         if self.entries.len() == self.capacity {
             let victim = self.victim(&sample);
-            self.entries.remove(victim);
+            let e = self.entries.remove(victim);
+            self.changes.push(Change::Evicted(e.seq));
         }
-        self.entries.push(Entry { seq, time_ns, sample });
+        let e = Entry { seq, time_ns, sample };
+        self.changes.push(Change::Added(e.clone()));
+        self.entries.push(e);
         seq
     }
 
@@ -91,6 +127,21 @@ impl SampleBuffer {
     /// Drops entries before `from` (data of a robot that has since changed).
     pub fn forget_before(&mut self, from: u64) {
         self.entries.retain(|e| e.seq >= from);
+        self.changes.push(Change::ForgotBefore(from));
+    }
+
+    /// The changes since the last call, for the journal.
+    pub fn take_changes(&mut self) -> Vec<Change> {
+        std::mem::take(&mut self.changes)
+    }
+
+    /// How many changes wait for the journal.
+    pub fn pending_changes(&self) -> usize {
+        self.changes.len()
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
     }
 
     pub fn len(&self) -> usize {
@@ -166,5 +217,34 @@ mod tests {
         assert_eq!(b.entries().first().unwrap().seq, 4);
         let r = SampleBuffer::restore(100, b.entries().to_vec(), 0);
         assert_eq!(r.next_seq(), 10);
+    }
+
+    #[test]
+    fn the_changes_replayed_on_an_older_snapshot_give_the_buffer_back() {
+        let mut b = SampleBuffer::new(8);
+        for i in 0..5 {
+            b.push(i, sample(Tag::Random, i as f64));
+        }
+        let (snapshot, snapshot_next) = (b.entries().to_vec(), b.next_seq());
+        b.take_changes();
+        for i in 5..40 {
+            b.push(i, sample(if i.is_multiple_of(7) { Tag::Home } else { Tag::Random }, (i % 5) as f64 * 0.1));
+            if i == 30 {
+                b.forget_before(20);
+            }
+        }
+        let changes = b.take_changes();
+        assert!(changes.iter().any(|c| matches!(c, Change::Evicted(_))), "evictions happened");
+        let (mut entries, mut next) = (snapshot.clone(), snapshot_next);
+        for c in &changes {
+            c.apply(&mut entries, &mut next);
+        }
+        assert_eq!((entries.as_slice(), next), (b.entries(), b.next_seq()));
+        // Idempotent: replaying again, or over the newer buffer itself, changes nothing.
+        for c in &changes {
+            c.apply(&mut entries, &mut next);
+        }
+        assert_eq!(entries.as_slice(), b.entries());
+        assert!(b.take_changes().is_empty());
     }
 }

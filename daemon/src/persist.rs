@@ -1,5 +1,6 @@
 //! The state directory: `active.json`, `previous.json`, `candidate.json` (model files as
-//! `docs/formats.md` defines them) and `buffer.json`, guarded by an exclusive `flock` on
+//! `docs/formats.md` defines them), `buffer.json` (a snapshot of the sample buffer) and
+//! `buffer.journal` (the buffer's changes since, one JSON line each), guarded by an exclusive `flock` on
 //! the directory that the daemon takes before it reads or writes anything there
 //! ([`StateDir::lock`]), so a second daemon on the same directory refuses and touches
 //! nothing. Every file is written to a temporary name, fsynced, renamed over the old one and
@@ -9,6 +10,15 @@
 //! that does not parse, or does not fit the configured robot and cameras ([`Shape`]), is
 //! refused with the reason and moved aside under a timestamped name ([`StateDir::set_aside`]),
 //! never overwritten; the others are used.
+//!
+//! The buffer is the one file that grows with the data (up to `buffer.capacity` = 10⁶
+//! samples, hundreds of MB as JSON), so it is not rewritten whole each time: its changes are
+//! appended to the journal and fdatasynced ([`StateDir::append_buffer`], O(changes)), and
+//! only when the journal has grown as long as a snapshot is the snapshot rewritten and the
+//! journal emptied ([`StateDir::write_buffer`]). A crash while appending leaves at most a
+//! torn last line, which loading ignores; a crash between the snapshot's rename and the
+//! journal's leaves a journal the snapshot already holds, which replays to no change
+//! (`buffer::Change::apply` is idempotent).
 
 use std::fs::{self, File};
 use std::io::Write;
@@ -23,7 +33,7 @@ use calib::samples::{Sample, Tag};
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
-use crate::buffer::Entry;
+use crate::buffer::{Change, Entry};
 
 /// Which model file.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -44,6 +54,7 @@ impl Slot {
 }
 
 const BUFFER_FILE: &str = "buffer.json";
+const JOURNAL_FILE: &str = "buffer.journal";
 const BUFFER_FORMAT: &str = "ecoself-buffer";
 
 /// A persistence failure, naming the file.
@@ -73,6 +84,9 @@ pub struct Loaded {
     pub candidate: Option<ModelFile>,
     pub buffer: Option<(Vec<Entry>, u64)>,
     pub refused: Vec<Refused>,
+    /// Bytes at the end of `buffer.journal` that were not a whole line (a crash while
+    /// appending), ignored.
+    pub journal_torn_bytes: usize,
 }
 
 /// The robot and cameras the daemon is configured for: what every loaded model and buffered
@@ -115,16 +129,16 @@ impl Shape {
     }
 
     /// Why buffered sample `i` does not fit, if it does not.
-    fn check_sample(&self, i: usize, s: &Sample) -> Result<(), String> {
+    fn check_sample(&self, place: &str, s: &Sample) -> Result<(), String> {
         if s.q.len() != self.joints {
-            return Err(format!("entries[{i}].q: {} readings for {} joints", s.q.len(), self.joints));
+            return Err(format!("{place}.q: {} readings for {} joints", s.q.len(), self.joints));
         }
         if s.pixels.len() != self.images.len() {
-            return Err(format!("entries[{i}].pixels: {} for {} cameras", s.pixels.len(), self.images.len()));
+            return Err(format!("{place}.pixels: {} for {} cameras", s.pixels.len(), self.images.len()));
         }
         match s.tag {
             Tag::Arc(j) if j >= self.joints => {
-                Err(format!("entries[{i}].tag: arc{j} names no joint of {} (0-based)", self.joints))
+                Err(format!("{place}.tag: arc{j} names no joint of {} (0-based)", self.joints))
             }
             _ => Ok(()),
         }
@@ -243,13 +257,42 @@ impl StateDir {
             entries: entries.iter().map(EntryJson::from).collect(),
         };
         let text = serde_json::to_string(&doc).expect("plain data serialises");
-        let tmp = self.stage(BUFFER_FILE, text.as_bytes())?;
-        let path = self.dir.join(BUFFER_FILE);
-        fs::rename(&tmp, &path).map_err(|source| {
-            let _ = fs::remove_file(&tmp);
-            PersistError::Io { path, source }
-        })?;
+        for (name, bytes) in [(BUFFER_FILE, text.as_bytes()), (JOURNAL_FILE, &[][..])] {
+            let tmp = self.stage(name, bytes)?;
+            let path = self.dir.join(name);
+            fs::rename(&tmp, &path).map_err(|source| {
+                let _ = fs::remove_file(&tmp);
+                PersistError::Io { path, source }
+            })?;
+        }
         self.sync_dir()
+    }
+
+    /// Appends the buffer's `changes` to the journal, one JSON line each, and fdatasyncs it.
+    /// On failure the journal may end in a torn line: the caller must write a snapshot
+    /// ([`StateDir::write_buffer`]) before appending again.
+    pub fn append_buffer(&self, changes: &[Change]) -> Result<(), PersistError> {
+        let mut text = String::new();
+        for c in changes {
+            text.push_str(&serde_json::to_string(&ChangeJson::from(c)).expect("plain data serialises"));
+            text.push('\n');
+        }
+        let path = self.dir.join(JOURNAL_FILE);
+        let existed = path.exists();
+        fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(&path)
+            .and_then(|mut f| {
+                f.write_all(text.as_bytes())?;
+                f.sync_data()
+            })
+            .map_err(|source| PersistError::Io { path, source })?;
+        if existed {
+            Ok(())
+        } else {
+            self.sync_dir()
+        }
     }
 
     /// Reads everything there is; refused files are listed with the reason. Without a
@@ -292,13 +335,43 @@ impl StateDir {
             }
         }
         let path = self.dir.join(BUFFER_FILE);
-        match fs::read_to_string(&path) {
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => loaded.refused.push(Refused { path, reason: e.to_string(), version: None }),
-            Ok(text) => match parse_buffer(&text, shape) {
-                Ok(b) => loaded.buffer = Some(b),
-                Err(reason) => loaded.refused.push(Refused { path, reason, version: None }),
-            },
+        let snapshot = match fs::read_to_string(&path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(Refused { path, reason: e.to_string(), version: None }),
+            Ok(text) => {
+                parse_buffer(&text, shape).map(Some).map_err(|reason| Refused { path, reason, version: None })
+            }
+        };
+        let path = self.dir.join(JOURNAL_FILE);
+        let journal = match fs::read_to_string(&path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e.to_string()),
+            Ok(text) => parse_journal(&text, shape).map(Some),
+        };
+        match (snapshot, journal) {
+            (Err(refused), journal) => {
+                loaded.refused.push(refused);
+                if !matches!(journal, Ok(None)) {
+                    let reason = "it continues a buffer.json that was refused".to_string();
+                    loaded.refused.push(Refused { path, reason, version: None });
+                }
+            }
+            (Ok(snapshot), Err(reason)) => {
+                loaded.refused.push(Refused { path, reason, version: None });
+                loaded.buffer = snapshot;
+            }
+            (Ok(snapshot), Ok(journal)) => {
+                if let Some((changes, torn)) = journal {
+                    let (mut entries, mut next) = snapshot.unwrap_or_default();
+                    for c in &changes {
+                        c.apply(&mut entries, &mut next);
+                    }
+                    loaded.buffer = Some((entries, next));
+                    loaded.journal_torn_bytes = torn;
+                } else {
+                    loaded.buffer = snapshot;
+                }
+            }
         }
         loaded
     }
@@ -410,32 +483,75 @@ impl From<&Entry> for EntryJson {
     }
 }
 
+/// One line of `buffer.journal`: `{"added": ENTRY}`, `{"evicted": SEQ}` or
+/// `{"forgot_before": SEQ}`, ENTRY as in `buffer.json`.
+#[derive(Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+enum ChangeJson {
+    Added(EntryJson),
+    Evicted(u64),
+    ForgotBefore(u64),
+}
+
+impl From<&Change> for ChangeJson {
+    fn from(c: &Change) -> Self {
+        match c {
+            Change::Added(e) => ChangeJson::Added(EntryJson::from(e)),
+            Change::Evicted(seq) => ChangeJson::Evicted(*seq),
+            Change::ForgotBefore(seq) => ChangeJson::ForgotBefore(*seq),
+        }
+    }
+}
+
 fn parse_buffer(text: &str, shape: Option<&Shape>) -> Result<(Vec<Entry>, u64), String> {
     let doc: BufferJson = serde_json::from_str(text).map_err(|e| e.to_string())?;
     if doc.format != BUFFER_FORMAT || doc.format_version != 1 {
         return Err(format!("not an {BUFFER_FORMAT} version 1 file"));
     }
-    let mut entries = Vec::with_capacity(doc.entries.len());
-    for (i, e) in doc.entries.into_iter().enumerate() {
-        let tag = match e.tag.as_str() {
-            "home" => Tag::Home,
-            "random" => Tag::Random,
-            t => match t.strip_prefix("arc").and_then(|j| j.parse().ok()) {
-                Some(j) => Tag::Arc(j),
-                None => return Err(format!("entries[{i}].tag: unknown tag `{t}`")),
-            },
-        };
-        if e.q.iter().chain(e.pixels.iter().flatten().flatten()).any(|v| !v.is_finite()) {
-            return Err(format!("entries[{i}]: non-finite value"));
-        }
-        let pixels = e.pixels.iter().map(|p| p.map(|[u, v]| Point2::new(u, v))).collect();
-        let sample = Sample { tag, q: e.q, point: None, pixels };
-        if let Some(shape) = shape {
-            shape.check_sample(i, &sample)?;
-        }
-        entries.push(Entry { seq: e.seq, time_ns: e.time_ns, sample });
-    }
+    let entries = doc
+        .entries
+        .into_iter()
+        .enumerate()
+        .map(|(i, e)| entry(e, shape, &format!("entries[{i}]")))
+        .collect::<Result<Vec<_>, _>>()?;
     Ok((entries, doc.next_seq))
+}
+
+/// The journal's changes, and how many bytes after its last whole line were ignored.
+fn parse_journal(text: &str, shape: Option<&Shape>) -> Result<(Vec<Change>, usize), String> {
+    let whole = text.rfind('\n').map_or(0, |i| i + 1);
+    let mut changes = Vec::new();
+    for (i, line) in text[..whole].lines().enumerate() {
+        let place = format!("line {}", i + 1);
+        let c: ChangeJson = serde_json::from_str(line).map_err(|e| format!("{place}: {e}"))?;
+        changes.push(match c {
+            ChangeJson::Added(e) => Change::Added(entry(e, shape, &format!("{place}: added"))?),
+            ChangeJson::Evicted(seq) => Change::Evicted(seq),
+            ChangeJson::ForgotBefore(seq) => Change::ForgotBefore(seq),
+        });
+    }
+    Ok((changes, text.len() - whole))
+}
+
+/// A buffered sample read back and checked; `place` names it in errors.
+fn entry(e: EntryJson, shape: Option<&Shape>, place: &str) -> Result<Entry, String> {
+    let tag = match e.tag.as_str() {
+        "home" => Tag::Home,
+        "random" => Tag::Random,
+        t => match t.strip_prefix("arc").and_then(|j| j.parse().ok()) {
+            Some(j) => Tag::Arc(j),
+            None => return Err(format!("{place}.tag: unknown tag `{t}`")),
+        },
+    };
+    if e.q.iter().chain(e.pixels.iter().flatten().flatten()).any(|v| !v.is_finite()) {
+        return Err(format!("{place}: non-finite value"));
+    }
+    let pixels = e.pixels.iter().map(|p| p.map(|[u, v]| Point2::new(u, v))).collect();
+    let sample = Sample { tag, q: e.q, point: None, pixels };
+    if let Some(shape) = shape {
+        shape.check_sample(place, &sample)?;
+    }
+    Ok(Entry { seq: e.seq, time_ns: e.time_ns, sample })
 }
 
 #[cfg(test)]
@@ -523,6 +639,93 @@ mod tests {
         let (back, next) = s.load().buffer.unwrap();
         assert_eq!((back, next), (entries, 13));
         s.remove(Slot::Candidate).unwrap();
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    /// A buffer of 6 that has evicted, dropped and added since its snapshot, its changes
+    /// appended to the journal in two writes.
+    fn journalled(dir: &Path) -> (StateDir, crate::buffer::SampleBuffer) {
+        use crate::buffer::SampleBuffer;
+        let s = StateDir::open(dir).unwrap();
+        let mut b = SampleBuffer::new(6);
+        let sample = |i: u64| Sample {
+            tag: if i.is_multiple_of(5) { Tag::Home } else { Tag::Random },
+            q: vec![(i % 4) as f64 * 0.1, 0.3],
+            point: None,
+            pixels: vec![Some(Point2::new(i as f64, 2.0)), None],
+        };
+        for i in 0..4 {
+            b.push(i, sample(i));
+        }
+        b.take_changes();
+        s.write_buffer(b.entries(), b.next_seq()).unwrap();
+        for i in 4..12 {
+            b.push(i, sample(i));
+        }
+        s.append_buffer(&b.take_changes()).unwrap();
+        b.forget_before(7);
+        for i in 12..20 {
+            b.push(i, sample(i));
+        }
+        s.append_buffer(&b.take_changes()).unwrap();
+        (s, b)
+    }
+
+    #[test]
+    fn the_journal_replayed_on_the_snapshot_is_the_buffer() {
+        let dir = temp_dir("journal");
+        let (s, b) = journalled(&dir);
+        let journal = fs::read_to_string(dir.join(JOURNAL_FILE)).unwrap();
+        assert!(journal.lines().any(|l| l.starts_with("{\"evicted\":")), "{journal}");
+        assert!(journal.lines().any(|l| l.starts_with("{\"forgot_before\":7}")), "{journal}");
+        let l = s.load();
+        assert_eq!(l.buffer.unwrap(), (b.entries().to_vec(), b.next_seq()));
+        assert_eq!(l.journal_torn_bytes, 0);
+        // A snapshot empties the journal.
+        s.write_buffer(b.entries(), b.next_seq()).unwrap();
+        assert_eq!(fs::read_to_string(dir.join(JOURNAL_FILE)).unwrap(), "");
+        assert_eq!(s.load().buffer.unwrap(), (b.entries().to_vec(), b.next_seq()));
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_torn_last_line_is_ignored_and_a_corrupt_one_refuses_the_journal_not_the_snapshot() {
+        let dir = temp_dir("journal-torn");
+        let (s, b) = journalled(&dir);
+        let path = dir.join(JOURNAL_FILE);
+        let whole = fs::read_to_string(&path).unwrap();
+        // A crash while appending: half of one more line.
+        let torn = "{\"added\": {\"seq\": 20, \"ti";
+        fs::write(&path, format!("{whole}{torn}")).unwrap();
+        let l = s.load();
+        assert_eq!(l.buffer.unwrap(), (b.entries().to_vec(), b.next_seq()));
+        assert_eq!(l.journal_torn_bytes, torn.len());
+        assert!(l.refused.is_empty());
+        // A line that does not parse inside the journal: refused by line, the snapshot used.
+        let mut lines: Vec<&str> = whole.lines().collect();
+        lines[2] = "{\"evicted\": \"three\"}";
+        fs::write(&path, lines.join("\n") + "\n").unwrap();
+        let l = s.load();
+        assert_eq!(l.refused.len(), 1);
+        assert!(
+            l.refused[0].path.ends_with(JOURNAL_FILE) && l.refused[0].reason.starts_with("line 3: "),
+            "{}",
+            l.refused[0].reason
+        );
+        assert_eq!(l.buffer.unwrap().0.len(), 4, "the snapshot's entries");
+        fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_crash_between_the_snapshot_and_the_emptied_journal_loads_the_same_buffer() {
+        let dir = temp_dir("journal-crash");
+        let (s, b) = journalled(&dir);
+        let path = dir.join(JOURNAL_FILE);
+        let old = fs::read_to_string(&path).unwrap();
+        s.write_buffer(b.entries(), b.next_seq()).unwrap();
+        // The new snapshot was renamed into place, the empty journal was not.
+        fs::write(&path, old).unwrap();
+        assert_eq!(s.load().buffer.unwrap(), (b.entries().to_vec(), b.next_seq()));
         fs::remove_dir_all(dir).unwrap();
     }
 }

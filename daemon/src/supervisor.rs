@@ -235,6 +235,9 @@ pub struct Supervisor {
     job_what: String,
     faults: Faults,
     since_persist: usize,
+    /// Lines in the state directory's buffer journal; `None`: unknown, so the next persist
+    /// writes a snapshot.
+    journal_lines: Option<usize>,
     samples_total: u64,
     residuals: VecDeque<f64>,
     refused: Vec<Refused>,
@@ -260,6 +263,12 @@ impl Supervisor {
             let aside = store.set_aside(&r.path, now)?;
             tracing::error!(path = %r.path.display(), moved_to = %aside.display(), reason = %r.reason, "refusing a state file; it is moved aside for inspection and the other files are used");
             r.path = aside;
+        }
+        if loaded.journal_torn_bytes > 0 {
+            tracing::warn!(
+                bytes = loaded.journal_torn_bytes,
+                "buffer.journal ends in a torn line (a crash while appending); it is ignored, and the next write replaces the journal"
+            );
         }
         // Versions only increase: a refused model's version is never given out again.
         let refused_versions = loaded.refused.iter().filter_map(|r| r.version).max().unwrap_or(0);
@@ -311,6 +320,7 @@ impl Supervisor {
             job_what: String::new(),
             faults: Faults::default(),
             since_persist: 0,
+            journal_lines: None,
             samples_total: buffer.next_seq(),
             buffer,
             residuals: VecDeque::new(),
@@ -544,9 +554,26 @@ impl Supervisor {
     }
 
     /// Writes the buffer to the state directory.
+    /// Appends the buffer's changes to the state directory's journal, or writes a new
+    /// snapshot when the journal has grown as long as the buffer, at start (the journal may
+    /// hold what the last run left, a torn line among it) and after a failed write (an append
+    /// may have left a torn line); `crate::persist`. A failure drops the pending changes:
+    /// the snapshot that comes next holds them all.
     pub fn persist_buffer(&mut self) -> Result<(), PersistError> {
         self.since_persist = 0;
-        self.store.write_buffer(self.buffer.entries(), self.buffer.next_seq())
+        let changes = self.buffer.take_changes();
+        let snapshot = self.journal_lines.is_none_or(|n| n + changes.len() > self.buffer.capacity());
+        let written = if snapshot {
+            self.store.write_buffer(self.buffer.entries(), self.buffer.next_seq())
+        } else {
+            self.store.append_buffer(&changes)
+        };
+        self.journal_lines = match (&written, snapshot) {
+            (Err(_), _) => None,
+            (Ok(()), true) => Some(0),
+            (Ok(()), false) => self.journal_lines.map(|n| n + changes.len()),
+        };
+        written
     }
 
     /// Promotes the candidate held for approval; returns its version. `expected` (0: any) is
