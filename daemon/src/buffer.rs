@@ -228,7 +228,10 @@ mod tests {
         let (snapshot, snapshot_next) = (b.entries().to_vec(), b.next_seq());
         b.take_changes();
         for i in 5..40 {
-            b.push(i, sample(if i.is_multiple_of(7) { Tag::Home } else { Tag::Random }, (i % 5) as f64 * 0.1));
+            b.push(
+                i,
+                sample(if i.is_multiple_of(7) { Tag::Home } else { Tag::Random }, (i % 5) as f64 * 0.1),
+            );
             if i == 30 {
                 b.forget_before(20);
             }

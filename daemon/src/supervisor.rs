@@ -553,7 +553,6 @@ impl Supervisor {
         }
     }
 
-    /// Writes the buffer to the state directory.
     /// Appends the buffer's changes to the state directory's journal, or writes a new
     /// snapshot when the journal has grown as long as the buffer, at start (the journal may
     /// hold what the last run left, a torn line among it) and after a failed write (an append
@@ -763,9 +762,7 @@ impl Supervisor {
             (State::Collecting, Err(e)) if provisional => {
                 tracing::info!(reason = %e, "provisional calibration not possible yet");
             }
-            (State::Collecting, Ok(cal)) => {
-                self.activate_first(cal, format!("first calibration ({seconds:.2} s)"))
-            }
+            (State::Collecting, Ok(cal)) => self.activate_first(cal, format!("{seconds:.2} s")),
             (State::Adapting, Ok(cal)) => self.gate(cal, seconds),
             (state, Err(e)) => {
                 tracing::warn!(?state, job = %job, reason = %e, "estimation failed");
@@ -777,8 +774,8 @@ impl Supervisor {
         }
     }
 
-    /// Model 1: committed, then active (`why` goes into the transition's reason).
-    fn activate_first(&mut self, cal: Calibration, why: String) {
+    /// Model 1: committed, then active (`detail` goes into the transition's reason).
+    fn activate_first(&mut self, cal: Calibration, detail: String) {
         let version = self.last_version + 1;
         let m = Versioned::fitted(cal, version, 0, self.job_fitted);
         if let Err(e) = self.store.commit(&[(Slot::Active, Some(m.write()))]) {
@@ -794,7 +791,7 @@ impl Supervisor {
         self.provisional = None;
         self.events.push(Event::Activated { version });
         self.restart_monitoring();
-        self.transition(State::Calibrated, format!("{why}, model {version}"));
+        self.transition(State::Calibrated, format!("first calibration, model {version} ({detail})"));
     }
 
     /// A provisional fit: model 1 if its predicted pixel σ over the workspace meets the
@@ -806,11 +803,11 @@ impl Supervisor {
         let sigma = p.workspace_sigma(&ranges);
         let samples = self.job_fitted.count;
         if sigma <= c.target_sigma_px {
-            let why = format!(
-                "first calibration on {samples} samples: predicted pixel σ {sigma:.3} px ≤ {} px ({seconds:.2} s)",
+            let detail = format!(
+                "{samples} samples, predicted pixel σ {sigma:.3} px ≤ {} px, {seconds:.2} s",
                 c.target_sigma_px
             );
-            self.activate_first(p.into_calibration(), why);
+            self.activate_first(p.into_calibration(), detail);
         } else {
             tracing::info!(
                 samples,
