@@ -277,18 +277,7 @@ impl<'a> Problem<'a> {
         if traces.len() != joints {
             return Err(LatencyError::Mismatch(format!("{} traces for {joints} joints", traces.len())));
         }
-        let traces: Vec<&[(u64, f64)]> = traces.iter().map(AsRef::as_ref).collect();
-        for (j, trace) in traces.iter().enumerate() {
-            if let Some(&(t, _)) = trace.iter().find(|(_, q)| !q.is_finite()) {
-                return Err(LatencyError::NonFinite(format!("joint {j} reading at {t} ns")));
-            }
-            if let Some(w) = trace.windows(2).find(|w| w[1].0 <= w[0].0) {
-                return Err(LatencyError::Mismatch(format!(
-                    "joint {j} readings out of time order at {} ns",
-                    w[1].0
-                )));
-            }
-        }
+        let traces = checked_traces(traces)?;
         let cameras = model.cameras.len();
         for ob in observations {
             if ob.pixels.len() != cameras {
@@ -387,6 +376,25 @@ impl<'a> Problem<'a> {
             }
         }
     }
+}
+
+/// The traces as slices, each checked finite and strictly time-ordered.
+pub(crate) fn checked_traces<T: AsRef<[(u64, f64)]>>(
+    traces: &[T],
+) -> Result<Vec<&[(u64, f64)]>, LatencyError> {
+    let traces: Vec<&[(u64, f64)]> = traces.iter().map(AsRef::as_ref).collect();
+    for (j, trace) in traces.iter().enumerate() {
+        if let Some(&(t, _)) = trace.iter().find(|(_, q)| !q.is_finite()) {
+            return Err(LatencyError::NonFinite(format!("joint {j} reading at {t} ns")));
+        }
+        if let Some(w) = trace.windows(2).find(|w| w[1].0 <= w[0].0) {
+            return Err(LatencyError::Mismatch(format!(
+                "joint {j} readings out of time order at {} ns",
+                w[1].0
+            )));
+        }
+    }
+    Ok(traces)
 }
 
 /// Whether `trace` covers `[lo, hi]` with readings at most `max_gap` apart.

@@ -19,7 +19,9 @@
 
 use std::collections::BTreeMap;
 
-use crate::latency::{covers, LatencyError, LatencyEstimate, LatencyObservation, LatencyOptions};
+use crate::latency::{
+    checked_traces, covers, LatencyError, LatencyEstimate, LatencyObservation, LatencyOptions,
+};
 use crate::trace::{bracket, Bracket};
 
 /// Grid intervals over the search interval (0.5 ms over ±100 ms).
@@ -62,18 +64,7 @@ pub fn estimate<T: AsRef<[(u64, f64)]>>(
     if !(o.pixel_sigma_px.is_finite() && o.pixel_sigma_px > 0.0) || o.block_ns == 0 {
         return Err(LatencyError::Options("pixel sigma and block length must be > 0".into()));
     }
-    let traces: Vec<&[(u64, f64)]> = traces.iter().map(AsRef::as_ref).collect();
-    for (j, trace) in traces.iter().enumerate() {
-        if let Some(&(t, _)) = trace.iter().find(|(_, q)| !q.is_finite()) {
-            return Err(LatencyError::NonFinite(format!("joint {j} reading at {t} ns")));
-        }
-        if let Some(w) = trace.windows(2).find(|w| w[1].0 <= w[0].0) {
-            return Err(LatencyError::Mismatch(format!(
-                "joint {j} readings out of time order at {} ns",
-                w[1].0
-            )));
-        }
-    }
+    let traces = checked_traces(traces)?;
     let pairs = pairs(&traces, observations, o)?;
     let moving = pairs.iter().filter(|p| p.d_px > MOVING_SIGMAS * o.pixel_sigma_px).count();
     if moving < o.min_observations {

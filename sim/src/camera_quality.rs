@@ -7,7 +7,7 @@
 use crate::cameras::{chessboard_calibration, stereo_rig};
 use crate::experiments::{oracle_full, Errors};
 use crate::robots::{nico_arm, random_robot, AxisRelation, Robot};
-use crate::sampling::{Dataset, Noise, Rig, Visibility};
+use crate::sampling::{Dataset, Noise, Rig};
 use calib::camera::Camera;
 use calib::pipeline::{self, CameraPrior, Options, PriorScale};
 use rand::{Rng, SeedableRng};
@@ -118,12 +118,7 @@ pub struct QualityRun {
 /// Runs `robot` with cameras of `quality` over `seeds` seeds: 10 CPA poses per joint and
 /// 100 random training poses, 100 random test poses, realistic noise.
 pub fn run(robot: &Robot, quality: Quality, seeds: u64) -> QualityRun {
-    let rig = Rig {
-        robot: robot.clone(),
-        cameras: stereo_rig(),
-        noise: Noise::realistic(),
-        visibility: Visibility::AllCameras,
-    };
+    let rig = Rig::stereo(robot.clone(), Noise::realistic());
     let n = robot.chain.joint_count();
     let mut out = QualityRun::default();
     for seed in 0..seeds {

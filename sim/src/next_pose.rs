@@ -7,10 +7,9 @@
 //! arcs and 200 random poses.
 
 use crate::camera_quality::{given_cameras, Quality};
-use crate::cameras::stereo_rig;
 use crate::experiments::{oracle_full_prior, Errors};
 use crate::robots::Robot;
-use crate::sampling::{Dataset, Noise, Rig, Visibility};
+use crate::sampling::{Dataset, Noise, Rig};
 use calib::design::{add_pose, halton, next_pose, workspace_sigma};
 use calib::pipeline::{self, CameraPrior, Options};
 use calib::samples::Tag;
@@ -48,12 +47,7 @@ pub struct PolicyRun {
 /// `counts` poses by each policy; typical Zhang cameras (`camera_quality`), realistic noise,
 /// default options (the chessboard prior with its scale from the data), 100 test poses.
 pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
-    let rig = Rig {
-        robot: robot.clone(),
-        cameras: stereo_rig(),
-        noise: Noise::realistic(),
-        visibility: Visibility::AllCameras,
-    };
+    let rig = Rig::stereo(robot.clone(), Noise::realistic());
     let n = robot.chain.joint_count();
     let most = counts.iter().copied().max().unwrap_or(0);
     let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };

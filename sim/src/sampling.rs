@@ -87,12 +87,12 @@ impl Rig {
     /// The paper's Nico arm seen by the stereo rig (`cameras::stereo_rig`), with `noise`:
     /// the setting of most experiments, tests and benchmarks.
     pub fn nico_stereo(noise: Noise) -> Rig {
-        Rig {
-            robot: crate::robots::nico_arm(),
-            cameras: crate::cameras::stereo_rig(),
-            noise,
-            visibility: Visibility::AllCameras,
-        }
+        Rig::stereo(crate::robots::nico_arm(), noise)
+    }
+
+    /// `robot` seen by the stereo rig (`cameras::stereo_rig`), every camera needed.
+    pub fn stereo(robot: Robot, noise: Noise) -> Rig {
+        Rig { robot, cameras: crate::cameras::stereo_rig(), noise, visibility: Visibility::AllCameras }
     }
 
     /// Observes the robot at DH angles `angles`; `None` when the visibility rule fails.
