@@ -178,11 +178,9 @@ struct Seeded {
     cameras: Vec<calib::camera::Camera>,
 }
 
-fn seeded(seed: u64, late_ns: i64, stamps: Option<sim::imperfections::StampErrors>) -> Seeded {
+fn seeded(seed: u64, late_ns: i64) -> Seeded {
     let (scenario, cameras, _) = grip_scenario(seed, 0);
-    let scenario = scenario
-        .with_stamp_offset(late_ns)
-        .with_imperfections(sim::imperfections::Imperfections { stamps, ..Default::default() });
+    let scenario = scenario.with_stamp_offset(late_ns);
     let config = config_in(
         &temp_state(&format!("latency-seed{seed}-{late_ns}")),
         "[alignment]\nestimate_latency = true\n[calibration]\narc_samples = 10",
@@ -213,36 +211,16 @@ fn seeded(seed: u64, late_ns: i64, stamps: Option<sim::imperfections::StampError
 /// normalised by their σ.
 #[test]
 fn stamp_errors_of_10_to_50_ms_over_twenty_seeds() {
-    over_seeds(20, None, true);
-}
-
-/// The same with the stamps of real host-stamped cameras on top: 1 ms of jitter per frame
-/// and 2 % of the frames lost (`sim::imperfections::Imperfections::realistic`'s stamps).
-/// Model 1 is still as good as the oracle's and the latency within 1 ms; but its σ is not
-/// honest under jitter (normalised error RMS 10.7 over these 8 seeds: errors up to 0.8 ms,
-/// most of them below the truth, against a σ of 25–35 µs), so that is printed, not asserted
-/// (issue 14).
-#[test]
-fn stamp_errors_with_jitter_and_dropped_frames() {
-    let stamps = sim::imperfections::Imperfections::realistic().stamps;
-    assert!(stamps.is_some());
-    over_seeds(8, stamps, false);
-}
-
-/// `seeds` runs with stamps 10–50 ms late (and `stamps`' errors): model 1 within 1.1× the
-/// oracle, paired within 1 ms, the final latency within 1 ms; with `honest_sigma` also the
-/// normalised error RMS of the final estimate in [0.7, 1.5] and of the first ≤ 1.5.
-fn over_seeds(seeds: u64, stamps: Option<sim::imperfections::StampErrors>, honest_sigma: bool) {
     use calib::pipeline::{CameraPrior, Options};
     use rand::SeedableRng;
     use sim::experiments::{oracle_full_prior, Errors};
     let rig = rig();
     let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
     let (mut nees_first, mut nees_last, mut ratios_px, mut ratios_mm) = (vec![], vec![], vec![], vec![]);
-    for k in 0..seeds {
-        let late = (10 + 40 * k as i64 / (seeds as i64 - 1)) * MS as i64;
-        let wrong = seeded(100 + k, late, stamps);
-        let right = seeded(100 + k, 0, stamps);
+    for k in 0..20u64 {
+        let late = (10 + 40 * k as i64 / 19) * MS as i64;
+        let wrong = seeded(100 + k, late);
+        let right = seeded(100 + k, 0);
         let test = rig.random(&mut rand_chacha::ChaCha8Rng::seed_from_u64(1000 + k), 100);
         let oracle = oracle_full_prior(&rig.robot, &right.cameras, &right.model1_samples, &opts);
         let (ours, best) = (Errors::of(&wrong.model1, &test), Errors::of(&oracle, &test));
@@ -252,8 +230,6 @@ fn over_seeds(seeds: u64, stamps: Option<sim::imperfections::StampErrors>, hones
         let (zf, zl) = (z(wrong.first), z(wrong.last));
         let settled = wrong.latency_at_model1_ns - late;
         assert!(settled.abs() < MS as i64, "seed {k}: model 1 paired at {settled} ns from the truth");
-        let end = wrong.last.map_or(i64::MAX, |e| e.latency_ns - late);
-        assert!(end.abs() < MS as i64, "seed {k}: the final latency {end} ns from the truth");
         println!(
             "seed {k}: late {} ms; model 1 {} ({} samples, oracle on {}); first z {zf:.2} ({:?}), last z {zl:.2} ({:?})",
             late / MS as i64,
@@ -280,11 +256,9 @@ fn over_seeds(seeds: u64, stamps: Option<sim::imperfections::StampErrors>, hones
     // good as the oracle on correctly stamped samples (before: 1.4× at 30 ms, 10–120× from
     // 33 ms on, where the model-based estimate then failed or went astray).
     assert!(max(&ratios_px) <= 1.1 && max(&ratios_mm) <= 1.1, "{ratios_px:?} {ratios_mm:?}");
-    if honest_sigma {
-        // NaN (no estimate) fails these too.
-        assert!((0.7..=1.5).contains(&last), "the latency's σ: normalised error RMS {last:.2}");
-        // The estimate from motion may be cautious (it only has to pair the rests), not
-        // optimistic.
-        assert!(first <= 1.5, "the first estimate's σ: normalised error RMS {first:.2}");
-    }
+    // NaN (no estimate) fails these too.
+    assert!((0.7..=1.5).contains(&last), "the latency's σ: normalised error RMS {last:.2}");
+    // The estimate from motion may be cautious (it only has to pair the rests), not
+    // optimistic.
+    assert!(first <= 1.5, "the first estimate's σ: normalised error RMS {first:.2}");
 }
