@@ -158,22 +158,24 @@ fn dense_solve<P: Problem>(problem: &mut P, pinned: &[bool], opts: &Options) -> 
     }
     let dof = m.saturating_sub(nf);
     let residual_variance = if dof > 0 { 2.0 * cost / dof as f64 } else { 0.0 };
-    let zero = DVector::zeros(m);
-    let covariance =
-        normal_equations(&j, &zero, &sqrt_w, &free).0.cholesky().map(|ch| ch.inverse() * residual_variance);
+    let (jtj, gradient) = normal_equations(&j, &r, &sqrt_w, &free);
+    let covariance = jtj.clone().cholesky().map(|ch| ch.inverse() * residual_variance);
+    let final_evaluation = lm::Evaluation {
+        cost,
+        observations: blocks.len(),
+        observation_squares: blocks.iter().map(|b| r.rows_range(b.clone()).norm_squared()).sum(),
+    };
     Report {
         iterations,
         initial_cost,
-        final_evaluation: lm::Evaluation {
-            cost,
-            observations: blocks.len(),
-            observation_squares: blocks.iter().map(|b| r.rows_range(b.clone()).norm_squared()).sum(),
-        },
+        final_evaluation,
         termination,
         residual_count: m,
         free,
         covariance,
         residual_variance,
+        damping: if lambda < 0.0 { opts.initial_damping } else { lambda },
+        normal: lm::NormalEquations { jtj, gradient, evaluation: final_evaluation },
     }
 }
 

@@ -156,6 +156,14 @@ pub struct Report {
     pub covariance: Option<DMatrix<f64>>,
     /// Unbiased residual variance σ̂² = 2·cost / (m − n_free).
     pub residual_variance: f64,
+    /// The damping the solver ended with (relative to JᵀJ's diagonal, as
+    /// `Options::initial_damping`): where a fit of a slightly changed problem from this state
+    /// should start. The default start damps the weakly determined directions (a camera's
+    /// depth scale under a prior) for several iterations before they move.
+    pub damping: f64,
+    /// The normal equations at the final state: with `damping`, where a fit of a slightly
+    /// changed problem (a prior re-weighted) starts without a pass over the data.
+    pub normal: NormalEquations,
 }
 
 impl Report {
@@ -479,6 +487,8 @@ pub fn solve_from<P: Problem>(
         free: free.clone(),
         covariance: None,
         residual_variance: 0.0,
+        damping: opts.initial_damping,
+        normal: normal.clone(),
     };
     if nf == 0 || m == 0 {
         finish(&mut report, &normal.jtj, m);
@@ -582,9 +592,11 @@ pub fn solve_from<P: Problem>(
         normal = n;
     }
     report.iterations = iterations;
+    report.damping = if lambda < 0.0 { opts.initial_damping } else { lambda };
     report.final_evaluation = normal.evaluation;
     report.termination = termination;
     finish(&mut report, &normal.jtj, m);
+    report.normal = normal;
     report
 }
 

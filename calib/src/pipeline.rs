@@ -249,15 +249,21 @@ pub fn calibrate(
         .filter_map(|(s, p)| p.map(|point| PointObservation { q: s.q.clone(), point }))
         .collect();
     let cdim = model.chain.dim();
+    let (readings, pixel_data) = pixel_observations(samples);
+    let full_model = opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty();
     opts.progress.stage("3D refinement");
+    // With pixels to follow, the 3D fit only starts the full model: converged loosely, on
+    // at most `START_POINTS` of the points, evenly spread over the samples.
+    let solver_3d = solver_for(opts.loss_3d, full_model);
+    let stride = if full_model { point_data.len().div_ceil(START_POINTS) } else { 1 };
+    let point_data: Vec<PointObservation> = point_data.into_iter().step_by(stride.max(1)).collect();
     let (chain, stage, report) =
-        refine_points(&model.chain, &point_data, &pinned[..cdim], opts.loss_3d, "3D refinement")?;
+        refine_points_by(&model.chain, &point_data, &pinned[..cdim], &solver_3d, "3D refinement")?;
     model.chain = chain;
     let mut stages = vec![stage];
     let mut covariance = report.full_covariance(cdim).map(|c| embed(&c, model.dim()));
 
-    let (readings, pixel_data) = pixel_observations(samples);
-    if opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty() {
+    if full_model {
         let stage = if opts.camera_prior.is_some() { FULL_PRIOR_STAGE } else { FULL_STAGE };
         opts.progress.stage(stage);
         let (m, stage, report) = match &opts.camera_prior {
@@ -279,6 +285,12 @@ pub fn calibrate(
     }
     Ok(Calibration { model, stages, covariance, pinned })
 }
+
+/// The most points the 3D refinement fits when the full model follows it. That fit is only
+/// the full model's start, and 10⁵ points already place it far closer to its optimum than
+/// the pixels then move it; at 10⁶ samples the other 9·10⁵ cost a third of the calibration
+/// (docs/benchmarks.md).
+const START_POINTS: usize = 100_000;
 
 /// The stages of [`calibrate`] as [`Progress`] hears of them; CPA has no `StageReport`.
 const CPA_STAGE: &str = "Circle Point Analysis";
@@ -461,9 +473,20 @@ pub fn refine_points(
     loss: Loss,
     stage: &'static str,
 ) -> Result<(Chain, StageReport, Report), CalibError> {
+    refine_points_by(chain, data, pinned, &solver(loss), stage)
+}
+
+/// [`refine_points`] with the solver's settings given.
+fn refine_points_by(
+    chain: &Chain,
+    data: &[PointObservation],
+    pinned: &[bool],
+    opts: &lm::Options,
+    stage: &'static str,
+) -> Result<(Chain, StageReport, Report), CalibError> {
     let problem = PointProblem { chain: chain.clone(), data };
     let names: Vec<String> = (0..chain.dim()).map(|i| chain.parameter_name(i)).collect();
-    let (p, st, rep) = run_stage(problem, pinned, &names, loss, stage)?;
+    let (p, st, rep) = run_stage(problem, pinned, &names, opts, stage)?;
     Ok((p.chain, st, rep))
 }
 
@@ -479,7 +502,7 @@ fn refine_points_with_prior(
     };
     let names: Vec<String> = (0..chain.dim()).map(|i| chain.parameter_name(i)).collect();
     let problem = WithPrior::new(PointProblem { chain: chain.clone(), data }, s);
-    let (p, st, rep) = run_stage(problem, pinned, &names, loss, "all parameters (with prior)")?;
+    let (p, st, rep) = run_stage(problem, pinned, &names, &solver(loss), "all parameters (with prior)")?;
     Ok((p.inner.chain, st, rep))
 }
 
@@ -498,11 +521,11 @@ pub fn refine_pixels(
     let problem = ImageProblem { model: model.clone(), readings, data };
     match prior {
         None => {
-            let (p, st, rep) = run_stage(problem, pinned, &names, loss, stage)?;
+            let (p, st, rep) = run_stage(problem, pinned, &names, &solver(loss), stage)?;
             Ok((p.model, st, rep))
         }
         Some(s) => {
-            let (p, st, rep) = run_stage(WithPrior::new(problem, s), pinned, &names, loss, stage)?;
+            let (p, st, rep) = run_stage(WithPrior::new(problem, s), pinned, &names, &solver(loss), stage)?;
             Ok((p.inner.model, st, rep))
         }
     }
@@ -539,28 +562,38 @@ pub fn refine_pixels_with_camera_prior(
     let groups = prior_row_groups(model, prior);
     // The first round weighs the pixels as 1 px noise: the prior's rows as stated.
     let mut weights = [1.0; PRIOR_GROUPS.len()];
-    let mut problem = WithPrior::new(ImageProblem { model: model.clone(), readings, data }, prior.clone());
-    let (mut initial_rms, mut iterations) = (None, 0);
+    let problem = WithPrior::new(ImageProblem { model: model.clone(), readings, data }, prior.clone());
+    // Identifiability is the data's, checked once: the rounds after the first change only
+    // the prior's weights, and each starts from the normal equations where the last ended.
+    let (mut problem, mut st, mut report) =
+        run_stage(problem, pinned, &names, &solver_for(loss, true), stage)?;
+    let (initial_rms, mut iterations, mut last) = (st.initial_rms, st.iterations, false);
     for round in 1.. {
-        let (p, mut st, report) = run_stage(problem, pinned, &names, loss, stage)?;
-        problem = p;
-        let initial = *initial_rms.get_or_insert(st.initial_rms);
-        iterations += st.iterations;
         let mut fit = prior_consistency(&problem, prior, &groups, &weights, &report);
         if scale == PriorScale::Stated {
             fit.scale = [1.0; PRIOR_GROUPS.len()];
         }
-        let next: [f64; PRIOR_GROUPS.len()] = std::array::from_fn(|g| fit.pixel_sigma / fit.scale[g]);
-        let settled = next.iter().zip(&weights).all(|(n, w)| (n / w - 1.0).abs() < 0.01);
-        if settled || round == ROUNDS {
-            st.initial_rms = initial;
+        if last {
+            st.initial_rms = initial_rms;
             st.iterations = iterations;
             st.prior = Some(fit);
             return Ok((problem.inner.model, st, report));
         }
+        let next: [f64; PRIOR_GROUPS.len()] = std::array::from_fn(|g| fit.pixel_sigma / fit.scale[g]);
+        let settled = next.iter().zip(&weights).all(|(n, w)| (n / w - 1.0).abs() < 0.01);
         let factors: Vec<f64> = groups.iter().map(|&g| next[g] / weights[g]).collect();
-        problem.rescale_prior(&factors);
+        let mut start = report.normal.clone();
+        problem.rescale_prior(&factors, &mut start, &report.free);
         weights = next;
+        // The last round runs at the weights that settled, converged as any stage is; the
+        // ones before only start it. Each starts damped as the last ended, at most as a
+        // fresh fit.
+        last = settled || round + 1 == ROUNDS;
+        let damping = report.damping.min(solver(loss).initial_damping);
+        let opts = lm::Options { initial_damping: damping, ..solver_for(loss, !last) };
+        report = lm::solve_from(&mut problem, pinned, &opts, start);
+        iterations += report.iterations;
+        st = stage_report(stage, initial_rms, &report);
     }
     unreachable!("the loop returns in its last round")
 }
@@ -636,12 +669,32 @@ fn prior_consistency(
     PriorFit { scale, chi2, redundancy, pixel_sigma: pixel_sigma.max(1e-6) }
 }
 
+/// The solver's settings for a stage robust by `loss`.
+fn solver(loss: Loss) -> lm::Options {
+    lm::Options { loss, ..lm::Options::default() }
+}
+
+/// The settings for a fit that may only start another (`starts_another`: the 3D fit before
+/// the full model, a camera prior's re-weighting rounds before the last): it stops once a step
+/// lowers the cost by less than a thousandth of σ̂², its parameters then within a few
+/// hundredths of their standard error of its optimum, which the next fit leaves anyway.
+/// Converged as tightly as a final fit, these took two thirds of a large calibration's
+/// iterations (docs/benchmarks.md).
+fn solver_for(loss: Loss, starts_another: bool) -> lm::Options {
+    let opts = solver(loss);
+    if starts_another {
+        lm::Options { significance: 1e-3, ..opts }
+    } else {
+        opts
+    }
+}
+
 /// Checks identifiability, solves, and reports. The reported RMS ignores prior rows.
 fn run_stage<P: Problem>(
     mut problem: P,
     pinned: &[bool],
     names: &[String],
-    loss: Loss,
+    opts: &lm::Options,
     stage: &'static str,
 ) -> Result<(P, StageReport, Report), CalibError> {
     let m = problem.residual_count();
@@ -650,29 +703,36 @@ fn run_stage<P: Problem>(
     if m < free.len() {
         return Err(CalibError::TooFewObservations { stage, residuals: m, parameters: free.len() });
     }
-    let (plain, weighted) = lm::plain_and_weighted_normal_equations(&problem, &free, loss);
+    let (plain, weighted) = lm::plain_and_weighted_normal_equations(&problem, &free, opts.loss);
     identify::check(&plain.jtj, &free, names).map_err(|u| CalibError::Unidentifiable {
         stage,
         parameters: u.parameters,
         reason: u.reason,
     })?;
-    let rms = |e: &lm::Evaluation| (e.observation_squares / e.observations as f64).sqrt();
     let initial_rms = rms(&plain.evaluation);
-    let opts = lm::Options { loss, ..lm::Options::default() };
-    let report = lm::solve_from(&mut problem, pinned, &opts, weighted);
-    let last = report.final_evaluation;
-    let st = StageReport {
+    let report = lm::solve_from(&mut problem, pinned, opts, weighted);
+    let st = stage_report(stage, initial_rms, &report);
+    Ok((problem, st, report))
+}
+
+/// The RMS per observation, prior rows left out.
+fn rms(e: &lm::Evaluation) -> f64 {
+    (e.observation_squares / e.observations as f64).sqrt()
+}
+
+/// What a stage that started at `initial_rms` reports of its solve.
+fn stage_report(stage: &'static str, initial_rms: f64, report: &Report) -> StageReport {
+    StageReport {
         name: stage,
-        observations: last.observations,
-        free_parameters: free.len(),
+        observations: report.final_evaluation.observations,
+        free_parameters: report.free.len(),
         initial_rms,
-        final_rms: rms(&last),
+        final_rms: rms(&report.final_evaluation),
         iterations: report.iterations,
         termination: report.termination,
         held: Vec::new(),
         prior: None,
-    };
-    Ok((problem, st, report))
+    }
 }
 
 /// Square root of the prior information over the free parameters a grip does not touch:

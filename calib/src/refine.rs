@@ -4,7 +4,7 @@
 
 use crate::camera::{Camera, N_INTRINSICS};
 use crate::kinematics::Chain;
-use crate::lm::{Block, Problem};
+use crate::lm::{Block, NormalEquations, Problem};
 use crate::model::{Model, CAMERA_DIM, CAMERA_POSITION, CAMERA_ROTATION};
 use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Point2, SMatrix, Vector2, Vector3};
 
@@ -200,10 +200,32 @@ impl<P> WithPrior<P> {
     }
 
     /// Multiplies each prior row by its factor (that row's σ divided by it), keeping the
-    /// state and its distance from the centre.
-    pub fn rescale_prior(&mut self, factors: &[f64]) {
-        for (mut row, f) in self.sqrt_information.row_iter_mut().zip(factors) {
+    /// state and its distance from the centre, and `normal`, the normal equations at this
+    /// state over the parameters `free`, with it: the data's share stays, each prior row's
+    /// enters at f² its former weight. A re-weighted fit then starts without a pass over the
+    /// data. The row is the residual's and the Jacobian's: scaling one without the other
+    /// leaves normal equations that disagree with the cost, and the solver crawls to a point
+    /// the weights do not describe.
+    pub fn rescale_prior(&mut self, factors: &[f64], normal: &mut NormalEquations, free: &[usize]) {
+        assert_eq!(factors.len(), self.rows.len(), "one factor per prior row");
+        let mut column_of = vec![None; self.accumulated.len()];
+        free.iter().enumerate().for_each(|(k, &i)| column_of[i] = Some(k));
+        let residuals = &self.sqrt_information * &self.accumulated;
+        for (r, ((mut row, (columns, values)), f)) in
+            self.sqrt_information.row_iter_mut().zip(&mut self.rows).zip(factors).enumerate()
+        {
+            let gain = f * f - 1.0;
+            let local: Vec<(usize, f64)> =
+                columns.iter().zip(values.iter()).filter_map(|(&c, &v)| Some((column_of[c]?, v))).collect();
+            for &(a, va) in &local {
+                normal.gradient[a] += gain * va * residuals[r];
+                for &(b, vb) in &local {
+                    normal.jtj[(a, b)] += gain * va * vb;
+                }
+            }
+            normal.evaluation.cost += 0.5 * gain * residuals[r] * residuals[r];
             row *= *f;
+            values.iter_mut().for_each(|v| *v *= *f);
         }
     }
 }
@@ -322,6 +344,20 @@ pub(crate) mod tests {
         d[7] = 0.01;
         wp.retract(&d);
         check_jacobian(&wp, &|i| model.chain.parameter_name(i));
+        // Re-weighted, as the camera prior's variance components do between rounds: the
+        // Jacobian follows, and so do the normal equations, as a new pass builds them.
+        let factors: Vec<f64> = (0..n).map(|r| 0.5 + 0.25 * r as f64).collect();
+        let free: Vec<usize> = (0..n).filter(|i| i % 4 != 1).collect();
+        let mut normal = crate::lm::normal_equations(&wp, &free, crate::lm::Loss::Huber(2.0));
+        wp.rescale_prior(&factors, &mut normal, &free);
+        check_jacobian(&wp, &|i| model.chain.parameter_name(i));
+        let fresh = crate::lm::normal_equations(&wp, &free, crate::lm::Loss::Huber(2.0));
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-10 * (1.0 + b.abs());
+        assert!(normal.jtj.iter().zip(fresh.jtj.iter()).all(|(a, b)| close(*a, *b)), "JᵀWJ");
+        assert!(normal.gradient.iter().zip(fresh.gradient.iter()).all(|(a, b)| close(*a, *b)), "JᵀWr");
+        assert!(close(normal.evaluation.cost, fresh.evaluation.cost), "cost");
+        assert_eq!(normal.evaluation.observations, fresh.evaluation.observations);
+        assert!(close(normal.evaluation.observation_squares, fresh.evaluation.observation_squares));
     }
 
     #[test]

@@ -220,7 +220,7 @@ fn camera_quality(w: &mut String, seeds: u64) {
             .unwrap();
         }
     }
-    writeln!(w, "\nThe stated prior alone (the previous default, here with the pixels weighted by their estimated noise) costs up to 4× in 3D once the cameras are poor; no prior gives the depth stretch of the section above. The default follows the better of the two, and its pixels equal the free-camera oracle's (the prior's pull towards the given cameras is released exactly where the pixels contradict it). What no rule can do is recover the focal length the arm's workspace does not observe: with typical or poor cameras the remaining 3D error is the given focal length's error times the depth.\n").unwrap();
+    writeln!(w, "\nThe stated prior alone (the previous default, here with the pixels weighted by their estimated noise) costs up to 3× in 3D once the cameras are poor; no prior gives the depth stretch of the section above. The default follows the better of the two, and its pixels equal the free-camera oracle's (the prior's pull towards the given cameras is released exactly where the pixels contradict it). What no rule can do is recover the focal length the arm's workspace does not observe: with typical or poor cameras the remaining 3D error is the given focal length's error times the depth.\n").unwrap();
 }
 
 /// Issue 14, item 2: proposed next poses against random ones, error against pose count.
@@ -279,7 +279,7 @@ fn next_poses(w: &mut String, seeds: u64, out: &std::path::Path) {
         .unwrap();
         series.extend(curves);
     }
-    writeln!(w, "\nThe proposals choose for the pixels, and it shows there first: at every count the proposed poses predict held-out pixels better than as many random ones, and reach the oracle on 200 random poses within a few per cent well before 60. They help in 3D too, but 3D stays behind the oracle on 200 poses: with typical cameras most of the 3D error is the given focal length's, which a pose-by-pose pixel criterion does not target (an A-optimal criterion on the 3D prediction would be the next thing to try). The Nico arm's refused seeds are its CPA through a 60 mm baseline leaving joint3.d and joint2.r indistinguishable with 10 poses per arc; 100 random poses resolve them (the camera-quality table above has none).\n").unwrap();
+    writeln!(w, "\nThe proposals choose for the pixels, and it shows there first: at every count the proposed poses predict held-out pixels better than as many random ones, and reach the oracle on 200 random poses within a few per cent well before 60. In 3D they help on the Nico arm, whose proposed poses come within the oracle's 3D error from 40 on, but not on the random arms, where as many random poses do as well or better and both stay behind the oracle on 200 poses: with typical cameras most of the 3D error is the given focal length's, which a pose-by-pose pixel criterion does not target (an A-optimal criterion on the 3D prediction would be the next thing to try). The Nico arm's refused seeds are its CPA through a 60 mm baseline leaving joint3.d and joint2.r indistinguishable with 10 poses per arc; 100 random poses resolve them (the camera-quality table above has none).\n").unwrap();
     writeln!(w, "![error vs poses, proposed and random](results/next-pose.svg)\n").unwrap();
     std::fs::write(
         out.join("results/next-pose.svg"),
