@@ -421,12 +421,8 @@ fn python_mirror_defines_the_constants_as_rust_does() {
     let stdout = String::from_utf8(out.stdout).unwrap();
     let mut defined = 0;
     for ((name, value), line) in names.iter().zip(stdout.lines()) {
-        let required = name.starts_with("SERVICE_")
-            || name.starts_with("DETECTIONS_")
-            || name.starts_with("MAX_")
-            || *name == "FORMAT_VERSION";
         match line.strip_prefix(&format!("{name} ")) {
-            Some("undefined") => assert!(!required, "the Python mirror lacks {name}"),
+            Some("undefined") => panic!("the Python mirror lacks {name}"),
             Some(v) => {
                 assert_eq!(v, value, "{name}: Python (left) and Rust (right) disagree");
                 defined += 1;
@@ -435,5 +431,36 @@ fn python_mirror_defines_the_constants_as_rust_does() {
         }
     }
     assert_eq!(stdout.lines().count(), names.len());
-    assert!(defined >= 17, "only {defined} constants compared");
+    assert_eq!(defined, names.len());
+}
+
+/// A calibration-needs payload asking for a proposed pose, read from Rust's bytes by the
+/// Python mirror: the code's name found among the mirror's constants, the pose as written.
+#[test]
+fn python_reads_the_proposed_pose_rust_writes() {
+    let mut n = CalibrationNeeds::none(6);
+    n.random_needed = 17;
+    n.next_kind = NextPose::Proposed as u32;
+    for (j, q) in n.next_q.iter_mut().take(6).enumerate() {
+        *q = -1.5 + 0.6 * j as f64 + 1e-3 / 3.0;
+    }
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("python_needs");
+    std::fs::create_dir_all(&dir).unwrap();
+    let data = dir.join("needs.bin");
+    std::fs::write(&data, n.as_bytes()).unwrap();
+    let script = "import sys, ecoself_shm as m\n\
+                  n = m.CalibrationNeeds.from_buffer_copy(open(sys.argv[1], 'rb').read())\n\
+                  kinds = [k for k in dir(m) if k.startswith('NEXT_POSE_') and getattr(m, k) == n.next_kind]\n\
+                  print(n.format_version, n.n_joints, n.random_needed, *kinds, *(repr(q) for q in n.next_q[:n.n_joints]))\n";
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .arg(&data)
+        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python"))
+        .output()
+        .expect("running python3");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let q: Vec<String> = n.next_q[..6].iter().map(|q| format!("{q:?}")).collect();
+    let expected = format!("{FORMAT_VERSION} 6 17 NEXT_POSE_PROPOSED {}", q.join(" "));
+    assert_eq!(String::from_utf8(out.stdout).unwrap().trim(), expected);
 }
