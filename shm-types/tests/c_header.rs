@@ -396,9 +396,21 @@ fn c_reads_the_values_rust_writes() {
     assert_eq!(out.trim(), "2 99 123456789012 2 41:10.5,-0.25,0.29999999999999999 42:639.5,479.5,nan");
 }
 
-/// The Python mirror, imported by Python itself: every constant it defines under the
-/// header's name (without `ECOSELF_`) has Rust's value, and it defines the format version,
-/// the sizes, the detection service's settings and every service name.
+/// Runs `script` in Python with the mirror importable and `args` as `sys.argv[1:]`; its stdout.
+fn python_mirror(script: &str, args: &[&std::path::Path]) -> String {
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python"))
+        .output()
+        .expect("running python3");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// The Python mirror, imported by Python itself, defines every constant of the header under
+/// its name without `ECOSELF_`, with Rust's value.
 #[test]
 fn python_mirror_defines_the_constants_as_rust_does() {
     let (ints, strings) = constants();
@@ -411,14 +423,7 @@ fn python_mirror_defines_the_constants_as_rust_does() {
         "import ecoself_shm as m\nfor n in {:?}:\n    v = getattr(m, n, None)\n    print(n, 'undefined' if v is None else v)\n",
         names.iter().map(|(n, _)| *n).collect::<Vec<_>>()
     );
-    let out = Command::new("python3")
-        .arg("-c")
-        .arg(&script)
-        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python"))
-        .output()
-        .expect("running python3");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let stdout = String::from_utf8(out.stdout).unwrap();
+    let stdout = python_mirror(&script, &[]);
     let mut defined = 0;
     for ((name, value), line) in names.iter().zip(stdout.lines()) {
         match line.strip_prefix(&format!("{name} ")) {
@@ -452,15 +457,7 @@ fn python_reads_the_proposed_pose_rust_writes() {
                   n = m.CalibrationNeeds.from_buffer_copy(open(sys.argv[1], 'rb').read())\n\
                   kinds = [k for k in dir(m) if k.startswith('NEXT_POSE_') and getattr(m, k) == n.next_kind]\n\
                   print(n.format_version, n.n_joints, n.random_needed, *kinds, *(repr(q) for q in n.next_q[:n.n_joints]))\n";
-    let out = Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .arg(&data)
-        .current_dir(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python"))
-        .output()
-        .expect("running python3");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let q: Vec<String> = n.next_q[..6].iter().map(|q| format!("{q:?}")).collect();
     let expected = format!("{FORMAT_VERSION} 6 17 NEXT_POSE_PROPOSED {}", q.join(" "));
-    assert_eq!(String::from_utf8(out.stdout).unwrap().trim(), expected);
+    assert_eq!(python_mirror(script, &[&data]).trim(), expected);
 }
