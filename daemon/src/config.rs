@@ -37,6 +37,12 @@ pub struct Config {
     pub promotion: PromotionConfig,
 }
 
+/// Fewest kept frames for a latency estimate (`crate::latency`). Each moving frame alone pins the latency to about a
+/// tenth of a millisecond; what limits the estimate is the model's pose-dependent error,
+/// which averages out only over many poses and directions of motion: at 60 Hz a move leaves
+/// about three refused frames, so 40 span more than ten moves.
+pub const MIN_LATENCY_OBSERVATIONS: usize = 40;
+
 /// How detections are matched with encoder readings.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -279,7 +285,7 @@ impl Config {
                 format!("must be 1 ms..500 ms, got {}", a.latency_search_ns),
             );
         }
-        let min = crate::latency::MIN_OBSERVATIONS;
+        let min = MIN_LATENCY_OBSERVATIONS;
         if !(min..=100_000).contains(&a.latency_observations) {
             return bad(
                 "alignment.latency_observations",

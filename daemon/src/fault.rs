@@ -4,8 +4,6 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use crate::estimator::Job;
-
 static PANICS: AtomicU64 = AtomicU64::new(0);
 
 /// Makes the next `n` estimation jobs panic.
@@ -13,10 +11,10 @@ pub fn panic_next_jobs(n: u64) {
     PANICS.store(n, Ordering::SeqCst);
 }
 
-/// Called at the start of each job: panics when armed.
-pub(crate) fn maybe_panic(job: &Job) {
+/// Called at the start of each job (`what` it is): panics when armed.
+pub(crate) fn maybe_panic(what: &str) {
     let armed = PANICS.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1)).is_ok();
     if armed {
-        panic!("injected fault in `{}`", job.describe());
+        panic!("injected fault in `{what}`");
     }
 }

@@ -20,7 +20,7 @@
 //! so that even the first model is fitted on samples paired at the estimated latency.
 //!
 //! When, against a model: the first estimate once the latency is settled and an active model
-//! and [`MIN_OBSERVATIONS`] frames are there,
+//! and [`MIN_LATENCY_OBSERVATIONS`] frames are there,
 //! again for every new active model and after every [`REESTIMATE_AFTER`] new frames (the
 //! latency of a camera pipeline can change with its load; the newest frames then dominate
 //! the store). Each refusal is logged with its reason and the latency stays.
@@ -34,15 +34,10 @@ use calib::motion_latency;
 use calib::trace::{bracket, Bracket};
 
 use crate::aligner::Aligner;
-use crate::config::AlignmentConfig;
-use crate::supervisor::Versioned;
+use crate::config::{AlignmentConfig, MIN_LATENCY_OBSERVATIONS};
+use crate::versioned::Versioned;
 use crate::worker::{Done, Worker};
 
-/// Fewest kept frames for an estimate. Each moving frame alone pins the latency to about a
-/// tenth of a millisecond; what limits the estimate is the model's pose-dependent error,
-/// which averages out only over many poses and directions of motion: at 60 Hz a move leaves
-/// about three refused frames, so 40 span more than ten moves.
-pub const MIN_OBSERVATIONS: usize = 40;
 /// New kept frames after which the latency is estimated again.
 pub const REESTIMATE_AFTER: usize = 200;
 /// Largest σ of an estimate that is used (ns): at the arm's fastest moves (several px per
@@ -108,7 +103,7 @@ impl LatencyTracker {
             max_ns: config.camera_latency_ns + search,
             pixel_sigma_px,
             max_gap_ns: config.max_encoder_gap_ns,
-            min_observations: MIN_OBSERVATIONS,
+            min_observations: MIN_LATENCY_OBSERVATIONS,
             max_sigma_ns: MAX_SIGMA_NS,
             block_ns: BLOCK_NS,
         };
@@ -177,7 +172,7 @@ impl LatencyTracker {
         }
         let Some(active) = active else { return };
         let due = self.job_version != Some(active.version) || self.new_since_job >= REESTIMATE_AFTER;
-        if self.worker.busy() || self.kept.len() < MIN_OBSERVATIONS || !due {
+        if self.worker.busy() || self.kept.len() < MIN_LATENCY_OBSERVATIONS || !due {
             return;
         }
         let job = LatencyJob {
@@ -340,7 +335,7 @@ mod tests {
         let config = AlignmentConfig {
             estimate_latency: true,
             latency_search_ns: 10 * MS,
-            latency_observations: MIN_OBSERVATIONS,
+            latency_observations: MIN_LATENCY_OBSERVATIONS,
             ..AlignmentConfig::default()
         };
         let mut aligner = Aligner::new(config, 2, 1);
@@ -363,12 +358,12 @@ mod tests {
         }
         assert!(aligner.counters().too_fast > 200, "{:?}", aligner.counters());
         let (frames, readings) = tracker.kept();
-        assert_eq!(frames, MIN_OBSERVATIONS, "the newest frames, as many as configured");
+        assert_eq!(frames, MIN_LATENCY_OBSERVATIONS, "the newest frames, as many as configured");
         // Per joint at most each frame's window (±10 ms at 1 kHz and the readings just
         // outside), and here, with windows overlapping, the span of the frames.
         let per_joint = readings / 2;
-        assert!(per_joint <= MIN_OBSERVATIONS * 23, "{per_joint} readings per joint");
-        assert!(per_joint >= (MIN_OBSERVATIONS - 1) * 17, "{per_joint} readings per joint");
+        assert!(per_joint <= MIN_LATENCY_OBSERVATIONS * 23, "{per_joint} readings per joint");
+        assert!(per_joint >= (MIN_LATENCY_OBSERVATIONS - 1) * 17, "{per_joint} readings per joint");
         assert!(!tracker.busy(), "no estimate without an active model");
     }
 }

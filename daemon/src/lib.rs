@@ -5,7 +5,9 @@
 pub mod aligner;
 pub mod arcs;
 pub mod buffer;
+pub mod clock;
 pub mod config;
+pub mod drift;
 pub mod estimator;
 #[cfg(feature = "fault-injection")]
 pub mod fault;
@@ -21,4 +23,5 @@ pub mod simulate;
 pub mod snapshot;
 pub mod state;
 pub mod supervisor;
+pub mod versioned;
 pub mod worker;

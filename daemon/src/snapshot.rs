@@ -13,7 +13,7 @@ use shm_types::{
     PredictionReply, PredictionStatus, MAX_CAMERAS, MAX_JOINTS,
 };
 
-use crate::supervisor::Versioned;
+use crate::versioned::Versioned;
 
 /// Why a model cannot be published.
 #[derive(Debug, thiserror::Error)]

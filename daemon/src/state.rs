@@ -1,5 +1,6 @@
-//! The daemon's lifecycle, one explicit state machine. Its code is what `DaemonStatus.state`
-//! publishes.
+//! The daemon's lifecycle state as it is published (`DaemonStatus.state`) and reported in
+//! transitions. The state machine itself, whose states carry their data, is the
+//! supervisor's (`crate::supervisor`).
 
 use shm_types::DaemonState;
 
