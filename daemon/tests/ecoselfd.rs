@@ -126,6 +126,8 @@ fn serves_model_status_and_predictions_then_drains_on_sigterm() {
     }
     assert!(code.success(), "{log}");
     assert!(log.contains("draining") && log.contains("ecoselfd ready"), "{log}");
+    // It was published twice at start, once before the first tick and once by it.
+    assert_eq!(log.matches("model published").count(), 1, "the resumed model published once: {log}");
     assert!(!log.contains('\x1b'), "no terminal escape codes in a log that is not a terminal: {log:?}");
     assert!(d.join("state/buffer.json").exists(), "the buffer was persisted on SIGTERM");
     assert!(d.join("state/active.json").exists());
