@@ -300,7 +300,7 @@ fn record(log: &Path, csv: &Path, out: &Path, extra: &[&str]) -> Output {
 }
 
 #[test]
-fn garbage_lines_and_backward_stamps_are_named_counted_and_skipped() {
+fn garbage_lines_are_skipped_and_backward_stamps_held_each_named_and_counted() {
     let d = tmp("garbage");
     let extra = "(1000.020000) can0 181#0G\n(1000.000500) can0 181#01\nthis is no frame\n\
                  (1000.030000) can0 181##0"
@@ -323,13 +323,15 @@ fn garbage_lines_and_backward_stamps_are_named_counted_and_skipped() {
         );
     }
     assert!(
-        stdout.contains("15 lines, 11 frames of can0")
-            && stdout.contains("malformed: 3, time going backwards: 1"),
+        stdout.contains("15 lines, 12 frames of can0")
+            && stdout.contains("1 stamps held (the clock went back), skipped: malformed: 3;"),
         "{stdout}"
     );
     let mut times = Vec::new();
     read_file(&out, |e| times.push((e.time_ns, matches!(e.record, Record::Can(_))))).unwrap();
-    assert_eq!(times.len(), 13);
+    assert_eq!(times.len(), 14);
+    // Line 12's frame keeps its place, at line 10's stamp (1000.009 s).
+    assert_eq!(times.iter().filter(|&&t| t == (10_009_000_000, true)).count(), 2, "{times:?}");
     assert!(times.windows(2).all(|w| w[0].0 <= w[1].0), "{times:?}");
     assert_eq!(times[2], (10_002_000_000, true), "a tie puts the CAN frame first");
     assert_eq!(times[3], (10_002_000_000, false));

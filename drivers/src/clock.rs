@@ -31,6 +31,8 @@ pub struct RealtimeToMonotonic {
     offset_ns: i128,
     /// Monotonic time of the last measurement.
     measured_at_ns: u64,
+    /// The last instant converted: the converted instants never go back.
+    last_ns: u64,
 }
 
 impl RealtimeToMonotonic {
@@ -40,7 +42,7 @@ impl RealtimeToMonotonic {
     /// Measures the current offset.
     pub fn new() -> Self {
         let (offset_ns, measured_at_ns) = Self::measure();
-        Self { offset_ns, measured_at_ns }
+        Self { offset_ns, measured_at_ns, last_ns: 0 }
     }
 
     /// The offset as the midpoint of the tightest of a few monotonic–realtime–monotonic
@@ -61,6 +63,12 @@ impl RealtimeToMonotonic {
         (offset, at)
     }
 
+    /// Measures the offset now (a socket reopened after a fault), the converted instants
+    /// still never going back.
+    pub fn remeasure(&mut self) {
+        (self.offset_ns, self.measured_at_ns) = Self::measure();
+    }
+
     /// realtime − monotonic (ns) as last measured: what `ecoself record --from-candump` needs
     /// of the machine that logged (two plain clock reads can be a preemption apart).
     pub fn offset_ns(&self) -> i128 {
@@ -68,12 +76,19 @@ impl RealtimeToMonotonic {
     }
 
     /// Converts a CLOCK_REALTIME instant (ns since the epoch) to CLOCK_MONOTONIC ns,
-    /// re-measuring the offset when it is older than [`Self::REMEASURE_NS`].
+    /// re-measuring the offset when it is older than [`Self::REMEASURE_NS`]. The instants
+    /// come in the kernel's receive order, so the result never goes back: a re-measured
+    /// offset moves by microseconds (more when the realtime clock is slewed or stepped), and
+    /// two frames a few microseconds apart on either side of it came out in the wrong order
+    /// (twice in 11,078 CAN frames of a recording made in the test VM, which its readers
+    /// then refused as time going backwards).
     pub fn to_monotonic(&mut self, realtime_ns: u64) -> u64 {
         if monotonic_ns().saturating_sub(self.measured_at_ns) > Self::REMEASURE_NS {
-            (self.offset_ns, self.measured_at_ns) = Self::measure();
+            self.remeasure();
         }
-        (i128::from(realtime_ns) - self.offset_ns).max(0) as u64
+        let converted = (i128::from(realtime_ns) - self.offset_ns).max(0) as u64;
+        self.last_ns = self.last_ns.max(converted);
+        self.last_ns
     }
 }
 
@@ -101,9 +116,21 @@ mod tests {
     }
 
     #[test]
+    fn a_re_measured_offset_does_not_turn_time_back() {
+        let mut conv = RealtimeToMonotonic::new();
+        let t = realtime_ns();
+        let first = conv.to_monotonic(t);
+        // The next measurement finds realtime 7 µs further ahead of monotonic.
+        conv.offset_ns += 7_000;
+        assert_eq!(conv.to_monotonic(t + 2_000), first, "held, not 5 µs back");
+        assert_eq!(conv.to_monotonic(t + 10_000), first + 3_000, "and on from the new offset");
+    }
+
+    #[test]
     fn keeps_differences_between_timestamps() {
         let mut conv = RealtimeToMonotonic::new();
         let t = realtime_ns();
-        assert_eq!(conv.to_monotonic(t + 5_000) - conv.to_monotonic(t), 5_000);
+        let first = conv.to_monotonic(t);
+        assert_eq!(conv.to_monotonic(t + 5_000) - first, 5_000);
     }
 }

@@ -189,6 +189,8 @@ pub struct LogCounts {
     pub other_interface: u64,
     /// Frames candump reported lost (`DROPCOUNT:`).
     pub dropped_by_candump: u64,
+    /// Frames stamped before the frame ahead of them, given that frame's stamp.
+    pub held: u64,
     pub skipped: Skipped,
 }
 
@@ -222,6 +224,7 @@ impl<R: BufRead> CandumpReader<R> {
                 frames: 0,
                 other_interface: 0,
                 dropped_by_candump: 0,
+                held: 0,
                 skipped: Skipped::new(path),
             },
         }
@@ -284,15 +287,26 @@ impl<R: BufRead> CandumpReader<R> {
                     self.offset_ns
                 );
             };
-            if self.last_ns.is_some_and(|last| monotonic < last) {
-                let back = self.last_ns.unwrap_or(0) - monotonic;
-                self.counts.skipped.add(
-                    at,
-                    "time going backwards",
-                    &format!("stamp {:.6} s before the previous frame's", back as f64 * 1e-9),
-                );
-                continue;
-            }
+            // The lines are in the kernel's receive order, so a stamp before the previous
+            // frame's is the logging machine's realtime clock stepped back, not a frame out of
+            // order: the frame keeps its place and takes the previous stamp, as the daemon's
+            // driver does with its own conversion (`drivers::clock::RealtimeToMonotonic`), so
+            // an import and a recording of the same run hold the same frames.
+            let monotonic = match self.last_ns.filter(|&last| monotonic < last) {
+                Some(last) => {
+                    self.counts.held += 1;
+                    if self.counts.held <= Skipped::SHOWN {
+                        eprintln!(
+                            "ecoself: warning: {}:{at}: stamp {:.6} s before the previous frame's: \
+                             given the previous frame's stamp (the realtime clock went back)",
+                            self.path.display(),
+                            (last - monotonic) as f64 * 1e-9
+                        );
+                    }
+                    last
+                }
+                None => monotonic,
+            };
             self.last_ns = Some(monotonic);
             frame.time_ns = monotonic;
             self.counts.frames += 1;
@@ -384,18 +398,18 @@ mod tests {
     }
 
     #[test]
-    fn the_reader_converts_stamps_and_skips_garbage_and_backward_times() {
+    fn the_reader_converts_stamps_skips_garbage_and_holds_backward_times() {
         let log = "(100.000001) can0 181#01\nrubbish\n(100.000002) can1 181#02\n(100.000000) can0 181#03\n\
                    DROPCOUNT: dropped 2 CAN frames on 'can0' socket (total drops 2)\n(100.000003) can0 181#04\n";
         let (frames, counts) = read_all(log, Some("can0"), 90_000_000_000).unwrap();
         let got: Vec<_> = frames.iter().map(|f| (f.time_ns, f.payload()[0])).collect();
-        assert_eq!(got, [(10_000_001_000, 1), (10_000_003_000, 4)]);
+        assert_eq!(got, [(10_000_001_000, 1), (10_000_001_000, 3), (10_000_003_000, 4)], "a stamp back held");
         assert_eq!(
-            (counts.lines, counts.frames, counts.other_interface, counts.dropped_by_candump),
-            (6, 2, 1, 2)
+            (counts.lines, counts.frames, counts.other_interface, counts.dropped_by_candump, counts.held),
+            (6, 3, 1, 2, 1)
         );
-        assert_eq!(counts.skipped.total(), 2);
-        assert_eq!(counts.skipped.summary(), "malformed: 1, time going backwards: 1");
+        assert_eq!(counts.skipped.total(), 1);
+        assert_eq!(counts.skipped.summary(), "malformed: 1");
         // A second interface with none chosen, and an offset that does not fit, are fatal.
         let e = read_all(log, None, 0).unwrap_err().to_string();
         assert!(e.contains("t.log:3: a frame of interface `can1` in a log of `can0`"), "{e}");

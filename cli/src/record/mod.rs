@@ -66,7 +66,7 @@ pub struct Skipped {
 
 impl Skipped {
     /// Skips reported one by one per input file; the rest are only counted.
-    const SHOWN: u64 = 10;
+    pub(crate) const SHOWN: u64 = 10;
 
     fn new(path: &Path) -> Self {
         Self { path: path.to_path_buf(), by_reason: BTreeMap::new() }
@@ -177,12 +177,14 @@ fn import(a: &RecordArgs, log: &Path, csv: &Path) -> Result<()> {
         counts.detections
     );
     outln!(
-        "{}: {} lines, {} frames of {}, {} of other interfaces, skipped: {}; candump reported {} frames lost",
+        "{}: {} lines, {} frames of {}, {} of other interfaces, {} stamps held (the clock went back), \
+         skipped: {}; candump reported {} frames lost",
         log.display(),
         c.lines,
         c.frames,
         can.interface().unwrap_or("-"),
         c.other_interface,
+        c.held,
         c.skipped.summary(),
         c.dropped_by_candump
     );

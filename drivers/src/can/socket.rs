@@ -366,7 +366,7 @@ impl CanFrameReader {
                 self.socket = Some(s);
                 self.generation += 1;
                 self.dropped = 0;
-                self.clock = RealtimeToMonotonic::new();
+                self.clock.remeasure();
                 self.backoff = Duration::from_millis(self.config.reconnect_min_ms);
             }
             Err(e) => {
