@@ -55,6 +55,12 @@ if ! "$venv/bin/python" -c 'import can, mcap, jsonschema' 2>/dev/null; then
   "$venv/bin/pip" install -q python-can==4.6.1 mcap==1.6.0 jsonschema==4.26.0
 fi
 
+# eclipse-zenoh is the independent Zenoh client of the fleet bridge's test (cli/tests/fleet.rs).
+if ! "$venv/bin/python" -c 'import zenoh' 2>/dev/null; then
+  step "python: eclipse-zenoh into $venv"
+  "$venv/bin/pip" install -q eclipse-zenoh==1.10.2
+fi
+
 # websocket-client drives headless Chromium over the DevTools protocol in the calibration
 # report's browser test (cli/tests/report.rs, cli/tests/report_chromium.py).
 if ! "$venv/bin/python" -c 'import websocket' 2>/dev/null; then
@@ -80,6 +86,9 @@ export ECOSELF_PIPELINE_RECORDING="$root/target/pipeline-detections.bin"
 rm -f "$ECOSELF_PIPELINE_RECORDING"
 cargo test --workspace
 [[ -s "$ECOSELF_PIPELINE_RECORDING" ]] || { echo "the camera pipeline test wrote no recording" >&2; exit 1; }
+
+step "the fleet bridge: cargo test -p ecoself-cli --features fleet (Zenoh, off by default)"
+cargo test -p ecoself-cli --features fleet --bin ecoself --test fleet
 
 # --- the Debian package ------------------------------------------------------------------
 step "Debian package: build, lintian, install, check, purge (packaging/deb/test.sh)"

@@ -4,6 +4,8 @@
 mod camera_io;
 mod commands;
 mod files;
+#[cfg(feature = "fleet")]
+mod fleet;
 mod html_report;
 mod online;
 mod record;
@@ -11,6 +13,7 @@ mod replay;
 mod report;
 mod stdout;
 mod stereo_calibrate;
+mod stop;
 mod urdf;
 
 use std::path::PathBuf;
@@ -68,6 +71,10 @@ enum Command {
     Record(record::RecordArgs),
     /// Replay a recording through the daemon's loop (runs `ecoselfd replay`).
     Replay(replay::ReplayArgs),
+    /// Put this robot's daemon on Zenoh: its models, status and events under
+    /// `ecoself/ROBOT/`, and queries for them (docs/fleet.md; cargo feature `fleet`).
+    #[cfg(feature = "fleet")]
+    Bridge(fleet::BridgeArgs),
     /// A calibration report as one self-contained HTML file: residuals over each image and
     /// against each joint's reading, the fit stages, the parameters with σ (and with
     /// `--previous`, each one's change in σ).
@@ -106,6 +113,8 @@ fn main() {
         Command::Rollback(a) => online::command(shm_types::CommandKind::Rollback, a),
         Command::Record(a) => record::run(a),
         Command::Replay(a) => replay::run(a),
+        #[cfg(feature = "fleet")]
+        Command::Bridge(a) => fleet::bridge(a),
         Command::Report(a) => html_report::run(a),
         Command::Completions { shell } => {
             // Into memory first, then through `out!`: the generator panics on a closed pipe.

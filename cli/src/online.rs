@@ -210,7 +210,7 @@ pub fn model(a: ModelArgs) -> Result<()> {
 /// The published model as a model file: its parameters, and the σ the snapshot carries
 /// (0 where it publishes none: pinned parameters, the cameras' poses, or a model without a
 /// covariance). The file is checked by the same parser that reads `--model` files.
-fn published_model_file(m: &ModelSnapshot) -> Result<String> {
+pub(crate) fn published_model_file(m: &ModelSnapshot) -> Result<String> {
     let (nj, nc) = (m.n_joints as usize, m.n_cameras as usize);
     if nj > m.joints.len() || nc > m.cameras.len() {
         bail!("the published model claims {nj} joints and {nc} cameras, more than a snapshot holds");

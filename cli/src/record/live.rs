@@ -155,19 +155,10 @@ pub fn record_live(
     })
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::Relaxed);
-}
-
 /// Records until SIGINT/SIGTERM (or `duration_s`), then closes the file and prints what
 /// was recorded.
 pub fn run(config: &Path, out: &Path, split_mb: u64, duration_s: Option<f64>) -> Result<()> {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-        unsafe { libc::signal(sig, on_signal as *const () as libc::sighandler_t) };
-    }
+    let stop = crate::stop::on_sigint_or_sigterm();
     let duration = match duration_s {
         Some(s) if s.is_finite() && s > 0.0 => Some(Duration::from_secs_f64(s)),
         Some(s) => anyhow::bail!("--duration-s {s}: want a positive number of seconds"),
@@ -177,7 +168,7 @@ pub fn run(config: &Path, out: &Path, split_mb: u64, duration_s: Option<f64>) ->
         anyhow::bail!("--split-mb 0: want a size in MB");
     }
     let options = RecorderOptions { split_bytes: Some(split_mb << 20), ..Default::default() };
-    let s = record_live(config, out, options, duration, &STOP)?;
+    let s = record_live(config, out, options, duration, stop)?;
     let c = s.counts;
     crate::stdout::outln!(
         "{}: can {}, detections {}, status {}, needs {}, model {}",

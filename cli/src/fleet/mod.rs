@@ -1,0 +1,8 @@
+//! The fleet side (cargo feature `fleet`, off by default so the default build stays free of
+//! Zenoh): `ecoself bridge` puts one robot's daemon on Zenoh (docs/fleet.md).
+
+mod bridge;
+mod config;
+mod keys;
+
+pub use bridge::{run as bridge, BridgeArgs};
