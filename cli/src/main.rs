@@ -75,6 +75,10 @@ enum Command {
     /// `ecoself/ROBOT/`, and queries for them (docs/fleet.md; cargo feature `fleet`).
     #[cfg(feature = "fleet")]
     Bridge(fleet::BridgeArgs),
+    /// Every bridged robot over Zenoh: list, model, diff, events (docs/fleet.md; cargo
+    /// feature `fleet`).
+    #[cfg(feature = "fleet")]
+    Fleet(fleet::FleetArgs),
     /// A calibration report as one self-contained HTML file: residuals over each image and
     /// against each joint's reading, the fit stages, the parameters with σ (and with
     /// `--previous`, each one's change in σ).
@@ -115,6 +119,8 @@ fn main() {
         Command::Replay(a) => replay::run(a),
         #[cfg(feature = "fleet")]
         Command::Bridge(a) => fleet::bridge(a),
+        #[cfg(feature = "fleet")]
+        Command::Fleet(a) => fleet::fleet(a),
         Command::Report(a) => html_report::run(a),
         Command::Completions { shell } => {
             // Into memory first, then through `out!`: the generator panics on a closed pipe.

@@ -140,3 +140,149 @@ fn a_robot_id_that_could_reach_other_keys_is_refused_before_anything_starts() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `ecoself fleet …` against the given endpoints: (success, stdout, stderr).
+fn fleet(endpoints: &[String], args: &[&str]) -> (bool, String, String) {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_ecoself"));
+    c.arg("fleet");
+    for e in endpoints {
+        c.args(["--connect", e]);
+    }
+    let out = c.args(args).output().unwrap();
+    let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    (out.status.success(), text(&out.stdout), text(&out.stderr))
+}
+
+/// A model with σ 0.1 on every parameter, so changes read in σ.
+fn with_sigma(tool_mm: f64) -> calib::pipeline::Calibration {
+    let mut c = calibration(tool_mm);
+    let dim = c.model.dim();
+    c.covariance = Some(nalgebra::DMatrix::identity(dim, dim) * 0.01);
+    c
+}
+
+#[test]
+fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge_catches_up() {
+    let robots = ["arm-a", "arm-b", "arm-c"];
+    let daemons: Vec<Daemon> = robots
+        .iter()
+        .map(|r| {
+            Daemon::start(&format!("fleet3-{r}"), "[promotion]\nrequire_approval = true", |s| {
+                s.write_model(Slot::Previous, &with_sigma(0.0), 1, 0).unwrap();
+                s.write_model(Slot::Active, &with_sigma(40.0), 2, 1).unwrap();
+                s.write_model(Slot::Candidate, &with_sigma(100.0), 3, 2).unwrap();
+            })
+        })
+        .collect();
+    let endpoints: Vec<String> = robots.iter().map(|_| free_endpoint()).collect();
+    let configs: Vec<_> = robots
+        .iter()
+        .zip(&daemons)
+        .zip(&endpoints)
+        .map(|((r, d), e)| bridge_config(&d.dir, r, d, e))
+        .collect();
+    let mut bridges: Vec<Option<Child>> = configs.iter().map(|c| Some(bridge(c))).collect();
+
+    // The list: every robot, once each has put a status.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let list = loop {
+        let (ok, stdout, stderr) = fleet(&endpoints, &["list", "--json"]);
+        assert!(ok, "{stderr}");
+        let rows: Value = serde_json::from_str(&stdout).unwrap();
+        if rows.as_array().unwrap().len() == 3 || std::time::Instant::now() > deadline {
+            break rows;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    let names: Vec<&str> = list.as_array().unwrap().iter().map(|r| r["robot"].as_str().unwrap()).collect();
+    assert_eq!(names, robots, "{list}");
+    for r in list.as_array().unwrap() {
+        assert_eq!((r["model_version"].as_u64(), r["candidate_version"].as_u64()), (Some(2), Some(3)), "{r}");
+        assert_eq!(r["state"], "adapting", "a candidate waits: {r}");
+        assert!(r["status_age_s"].as_f64().unwrap() < 5.0, "{r}");
+    }
+
+    // A robot's model: what its daemon publishes, to stdout and to a file.
+    let (ok, published) = daemons[1].cli(&["model", "--json"]);
+    assert!(ok, "{published}");
+    let (ok, fetched, stderr) = fleet(&endpoints, &["model", "arm-b"]);
+    assert!(ok, "{stderr}");
+    assert_eq!(
+        serde_json::from_str::<Value>(&fetched).unwrap(),
+        serde_json::from_str::<Value>(&published).unwrap()
+    );
+    let file = daemons[1].dir.join("fetched.json");
+    let (ok, _, stderr) = fleet(&endpoints, &["model", "arm-b", "--out", file.to_str().unwrap()]);
+    assert!(ok && std::fs::read_to_string(&file).unwrap() == fetched, "{stderr}");
+
+    // A promotion on one robot, watched by `ecoself fleet events`.
+    let mut watch = Command::new(env!("CARGO_BIN_EXE_ecoself"));
+    watch.arg("fleet");
+    for e in &endpoints {
+        watch.args(["--connect", e]);
+    }
+    let mut watch = watch.args(["events", "--count", "1"]).stdout(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    let start = std::time::Instant::now();
+    let (ok, said) = daemons[1].cli(&["approve", "--version", "3"]);
+    assert!(ok, "{said}");
+    let line = BufReader::new(watch.stdout.take().unwrap()).lines().next().unwrap().unwrap();
+    let seen = start.elapsed();
+    assert!(watch.wait().unwrap().success());
+    let event: Value = serde_json::from_str(&line).unwrap();
+    assert_eq!((event["robot"].as_str(), event["event"].as_str()), (Some("arm-b"), Some("model")), "{event}");
+    assert_eq!(event["version"].as_u64(), Some(3), "{event}");
+    println!(
+        "model 3 of arm-b in `ecoself fleet events` {} ms after `ecoself approve` started",
+        seen.as_millis()
+    );
+    assert!(seen < std::time::Duration::from_millis(500), "{} ms", seen.as_millis());
+
+    // The change between its two models, in σ of 0.1 mm: the tool moved 60 mm, and only
+    // the tool, largest component first.
+    let (ok, diff, stderr) = fleet(&endpoints, &["diff", "arm-b", "2", "3", "--json"]);
+    assert!(ok, "{stderr}");
+    let diff: Value = serde_json::from_str(&diff).unwrap();
+    let changes = diff["changes"].as_array().unwrap();
+    let tool: Vec<&Value> = changes.iter().take(3).collect();
+    assert!(tool.iter().all(|c| c["parameter"].as_str().unwrap().starts_with("tool.")), "{diff}");
+    let moved = tool.iter().map(|c| c["delta"].as_f64().unwrap().powi(2)).sum::<f64>().sqrt();
+    assert!((moved - 60.0).abs() < 1e-6, "{moved} mm: {diff}");
+    for c in &tool {
+        assert!(
+            (c["delta_sigmas"].as_f64().unwrap() - c["delta"].as_f64().unwrap() / 0.1).abs() < 1e-6,
+            "{c}"
+        );
+    }
+    assert!(changes[3..].iter().all(|c| c["delta"].as_f64().unwrap() == 0.0), "{diff}");
+
+    // Robot b's bridge restarts; meanwhile its daemon rolls back (model 4). The new bridge
+    // serves the latest model.
+    stop(bridges[1].take().unwrap());
+    let (ok, said) = daemons[1].cli(&["rollback", "--version", "3"]);
+    assert!(ok, "{said}");
+    bridges[1] = Some(bridge(&configs[1]));
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let version = loop {
+        let (_, text, _) = fleet(&endpoints, &["model", "arm-b"]);
+        let v = serde_json::from_str::<Value>(&text).ok().and_then(|m| m["version"].as_u64());
+        if v == Some(4) || std::time::Instant::now() > deadline {
+            break v;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert_eq!(version, Some(4), "the restarted bridge serves the latest model");
+
+    // Bad input: an id that could reach other keys, a robot nobody bridges.
+    let (ok, _, stderr) = fleet(&endpoints, &["model", "a/b"]);
+    assert!(!ok && stderr.contains("robot `a/b`: `a/b`: `/` is not allowed"), "{stderr}");
+    let (ok, _, stderr) = fleet(&endpoints, &["--timeout-ms", "300", "model", "nobody"]);
+    assert!(!ok && stderr.contains("no reply on ecoself/nobody/model within 300 ms"), "{stderr}");
+
+    for b in bridges.into_iter().flatten() {
+        stop(b);
+    }
+    for d in daemons {
+        d.stop();
+    }
+}

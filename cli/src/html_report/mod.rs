@@ -4,7 +4,7 @@
 //! offset or gear error shows there before anywhere else), the fit stages, and every
 //! parameter with its σ, what held it, and (`--previous`) how far it moved in σ.
 
-mod parameters;
+pub(crate) mod parameters;
 mod plots;
 mod residuals;
 
