@@ -330,16 +330,27 @@ pub struct CommandArgs {
 pub fn command(kind: CommandKind, a: CommandArgs) -> Result<()> {
     let node = a.at.node()?;
     let client = CommandClient::new(&node)?;
-    let request = CommandRequest::new(std::process::id().into(), kind, a.version.unwrap_or(0));
+    let active = send_command(&client, kind, a.version.unwrap_or(0), Duration::from_millis(a.at.timeout_ms))?;
+    outln!("model {active} is active");
+    Ok(())
+}
+
+/// Sends `kind` for `version` (0: whichever) and waits up to `timeout` for the daemon's
+/// answer: the model active after it, or why nothing changed (`ecoself approve`/`rollback`,
+/// and the same commands from the fleet through `ecoself bridge`).
+pub(crate) fn send_command(
+    client: &CommandClient,
+    kind: CommandKind,
+    version: u64,
+    timeout: Duration,
+) -> Result<u64> {
+    let request = CommandRequest::new(std::process::id().into(), kind, version);
     let reply = client
-        .request(&request, Duration::from_millis(a.at.timeout_ms))?
-        .with_context(|| format!("no reply from ecoselfd within {} ms", a.at.timeout_ms))?;
+        .request(&request, timeout)?
+        .with_context(|| format!("no reply from ecoselfd within {} ms", timeout.as_millis()))?;
     let (active, candidate) = (reply.active_model_version, reply.candidate_model_version);
     match CommandStatus::from_code(reply.status) {
-        Some(CommandStatus::Ok) => {
-            outln!("model {active} is active");
-            Ok(())
-        }
+        Some(CommandStatus::Ok) => Ok(active),
         Some(CommandStatus::NoCandidate) => {
             bail!("no candidate waits for approval (model {active} is active)")
         }
@@ -347,8 +358,7 @@ pub fn command(kind: CommandKind, a: CommandArgs) -> Result<()> {
             bail!("there is no previous model to return to (model {active} is active)")
         }
         Some(CommandStatus::VersionMismatch) => bail!(
-            "refused: --version {} is not the {} (active model {active}, candidate {})",
-            a.version.unwrap_or(0),
+            "refused: --version {version} is not the {} (active model {active}, candidate {})",
             if kind == CommandKind::Approve { "candidate" } else { "active model" },
             if candidate == 0 { "none".to_string() } else { candidate.to_string() }
         ),

@@ -21,10 +21,12 @@ fn free_endpoint() -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
-fn bridge_config(dir: &Path, robot: &str, d: &Daemon, listen: &str) -> std::path::PathBuf {
+/// A bridge for `d` as robot `robot`, listening on `listen`; commands from the fleet passed
+/// on if `allow`.
+fn bridge_config(dir: &Path, robot: &str, d: &Daemon, listen: &str, allow: bool) -> std::path::PathBuf {
     let path = dir.join(format!("bridge-{robot}.toml"));
     let text = format!(
-        "robot_id = {robot:?}\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[zenoh]\nlisten = [{listen:?}]\n[status]\nrate_hz = 10\n",
+        "robot_id = {robot:?}\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[zenoh]\nlisten = [{listen:?}]\n[status]\nrate_hz = 10\n[commands]\nallow = {allow}\n",
         d.ipc.root_path, d.ipc.prefix
     );
     std::fs::write(&path, text).unwrap();
@@ -61,7 +63,7 @@ fn pythons_zenoh_reads_the_models_status_and_events_the_bridge_puts() {
     let (ok, published) = d.cli(&["model", "--json"]);
     assert!(ok, "{published}");
     let endpoint = free_endpoint();
-    let b = bridge(&bridge_config(&d.dir, "arm-1", &d, &endpoint));
+    let b = bridge(&bridge_config(&d.dir, "arm-1", &d, &endpoint, false));
 
     let mut py = Command::new(support::python())
         .arg(support::workspace().join("cli/tests/fleet_zenoh.py"))
@@ -175,11 +177,12 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
         })
         .collect();
     let endpoints: Vec<String> = robots.iter().map(|_| free_endpoint()).collect();
+    // Only robot c's bridge passes commands from the fleet.
     let configs: Vec<_> = robots
         .iter()
         .zip(&daemons)
         .zip(&endpoints)
-        .map(|((r, d), e)| bridge_config(&d.dir, r, d, e))
+        .map(|((r, d), e)| bridge_config(&d.dir, r, d, e, *r == "arm-c"))
         .collect();
     let mut bridges: Vec<Option<Child>> = configs.iter().map(|c| Some(bridge(c))).collect();
 
@@ -272,6 +275,25 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
         std::thread::sleep(std::time::Duration::from_millis(100));
     };
     assert_eq!(version, Some(4), "the restarted bridge serves the latest model");
+
+    // Approve from the fleet: refused where the bridge does not allow it (robot a, nothing
+    // changes), then on robot c only for the expected version.
+    let (ok, _, stderr) = fleet(&endpoints, &["approve", "arm-a", "--version", "3"]);
+    assert!(!ok && stderr.contains("robot arm-a's bridge does not pass commands from the fleet"), "{stderr}");
+    let (ok, stdout, stderr) = fleet(&endpoints, &["approve", "arm-c", "--version", "7"]);
+    assert!(
+        !ok && stderr.contains("refused: --version 7 is not the candidate (active model 2, candidate 3)"),
+        "{stdout}{stderr}"
+    );
+    let (ok, stdout, stderr) = fleet(&endpoints, &["approve", "arm-c", "--version", "3"]);
+    assert!(ok && stdout.contains("robot arm-c: model 3 is active"), "{stdout}{stderr}");
+    let (ok, stdout, stderr) = fleet(&endpoints, &["rollback", "arm-c", "--version", "3"]);
+    assert!(ok && stdout.contains("robot arm-c: model 4 is active"), "{stdout}{stderr}");
+    for (d, active) in [(&daemons[0], 2), (&daemons[2], 4)] {
+        let (ok, text) = d.cli(&["model", "--json"]);
+        assert!(ok, "{text}");
+        assert_eq!(serde_json::from_str::<Value>(&text).unwrap()["version"].as_u64(), Some(active));
+    }
 
     // Bad input: an id that could reach other keys, a robot nobody bridges.
     let (ok, _, stderr) = fleet(&endpoints, &["model", "a/b"]);

@@ -2,7 +2,8 @@
 //! model and status over iceoryx2, as every other local client does, and puts them under
 //! `ecoself/ROBOT/`: each new model as model JSON, the status at the configured rate, what
 //! changed as numbered events; and answers queries for the latest model, the models it has
-//! seen, and the status. It never writes to the daemon.
+//! seen, and the status. It writes to the daemon only an approve or rollback asked on
+//! `ecoself/ROBOT/command`, and only when its configuration allows it.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -11,10 +12,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
 use clap::Args;
-use drivers::ipc::{IpcNode, LatestSubscriber, ModelWatcher};
+use drivers::ipc::{CommandClient, IpcNode, LatestSubscriber, ModelWatcher};
 use recording::json::{state_name, status_json};
 use serde_json::{json, Value};
-use shm_types::{service_names, CalibrationNeeds, DaemonStatus, ModelSnapshot};
+use shm_types::{service_names, CalibrationNeeds, CommandKind, DaemonStatus, ModelSnapshot};
 use zenoh::bytes::Encoding;
 use zenoh::query::Query;
 use zenoh::Wait;
@@ -25,6 +26,8 @@ use crate::stdout::outln;
 
 /// How long the loop waits for a new model before it looks at the status again.
 const POLL: Duration = Duration::from_millis(10);
+/// How long a command from the fleet waits for the daemon's answer.
+const COMMAND_TIMEOUT: Duration = Duration::from_secs(5);
 
 #[derive(Args)]
 pub struct BridgeArgs {
@@ -73,6 +76,12 @@ pub fn run(a: BridgeArgs) -> Result<()> {
             .map_err(|e| anyhow!("declaring the queryable {}: {e}", robot.key(topic)))?;
         queryables.push(q);
     }
+    // Commands are answered on this thread, where the daemon's command client lives.
+    let commands = session
+        .declare_queryable(robot.key(Topic::Command))
+        .wait()
+        .map_err(|e| anyhow!("declaring the queryable {}: {e}", robot.key(Topic::Command)))?;
+    let command_client = if config.commands_allowed { Some(CommandClient::new(&node)?) } else { None };
     outln!("bridging robot {robot} (ecoself/{robot}/…); SIGINT or SIGTERM stops");
     let started_ms = unix_ms();
     let mut events = Numbered::new(&robot, started_ms);
@@ -97,6 +106,11 @@ pub fn run(a: BridgeArgs) -> Result<()> {
             put(&model_pub, text)?;
             put(&events_pub, events.message(model_event(&m)))?;
             model_version = m.model_version;
+        }
+        while let Ok(Some(query)) = commands.try_recv() {
+            if let Some(event) = command(&query, command_client.as_ref(), &robot) {
+                put(&events_pub, events.message(event))?;
+            }
         }
         last_needs = needs.latest()?.or(last_needs);
         if let Some(s) = statuses.latest()? {
@@ -151,6 +165,10 @@ fn model_event(m: &ModelSnapshot) -> Value {
     json!({ "event": "model", "version": m.model_version, "parent": m.parent_version })
 }
 
+fn command_event(action: &str, version: u64, result: &str) -> Value {
+    json!({ "event": "command", "action": action, "version": version, "result": result })
+}
+
 /// What changed from status `old` (none: the first one seen) to `new`, as events.
 fn changes(old: Option<&DaemonStatus>, new: &DaemonStatus) -> Vec<Value> {
     let mut out = Vec::new();
@@ -192,7 +210,7 @@ fn answer(query: &Query, topic: Topic, held: &Held) {
         },
         Topic::Models => Ok(json!({ "versions": held.models.keys().collect::<Vec<_>>() }).to_string()),
         Topic::Status => held.status.clone().ok_or("no status seen yet".to_owned()),
-        Topic::Events => Err("events are put, not queried".to_owned()),
+        Topic::Events | Topic::Command => Err(format!("{} is not answered here", topic.name())),
     };
     let sent = match reply {
         Ok(text) => query.reply(query.key_expr().clone(), text).encoding(Encoding::APPLICATION_JSON).wait(),
@@ -201,6 +219,52 @@ fn answer(query: &Query, topic: Topic, held: &Held) {
     if let Err(e) = sent {
         eprintln!("ecoself: warning: answering a query on {}: {e}", query.key_expr());
     }
+}
+
+/// Carries out an approve or rollback asked on `ecoself/ROBOT/command` (`?action=…;version=N`)
+/// if `client` is there (the configuration allows commands), and answers it; the event to
+/// put, for a command passed to the daemon.
+fn command(query: &Query, client: Option<&CommandClient>, robot: &RobotId) -> Option<Value> {
+    let p = query.parameters();
+    let action = p.get("action").unwrap_or("");
+    let kind = match action {
+        "approve" => Some(CommandKind::Approve),
+        "rollback" => Some(CommandKind::Rollback),
+        _ => None,
+    };
+    let version = p.get("version").and_then(|v| v.parse::<u64>().ok()).filter(|&v| v > 0);
+    let (result, event) = match (kind, version, client) {
+        (None, _, _) => (Err(format!("action=`{action}`: want approve or rollback")), None),
+        (_, None, _) => (
+            Err("version=N is required: the candidate (approve) or the active model (rollback) the \
+                 command is meant for, as `ecoself fleet list` shows it"
+                .to_owned()),
+            None,
+        ),
+        (_, _, None) => (
+            Err(format!(
+                "robot {robot}'s bridge does not pass commands from the fleet (its commands.allow is false)"
+            )),
+            None,
+        ),
+        (Some(kind), Some(version), Some(client)) => {
+            let done = crate::online::send_command(client, kind, version, COMMAND_TIMEOUT)
+                .map_err(|e| e.to_string());
+            let result =
+                done.as_ref().map_or_else(|e| e.clone(), |active| format!("model {active} is active"));
+            let event = command_event(action, version, &result);
+            let reply = done.map(|active| json!({ "action": action, "active_version": active }).to_string());
+            (reply, Some(event))
+        }
+    };
+    let sent = match result {
+        Ok(text) => query.reply(query.key_expr().clone(), text).encoding(Encoding::APPLICATION_JSON).wait(),
+        Err(why) => query.reply_err(why).wait(),
+    };
+    if let Err(e) = sent {
+        eprintln!("ecoself: warning: answering a command on {}: {e}", query.key_expr());
+    }
+    event
 }
 
 fn unix_ms() -> u64 {
@@ -244,6 +308,7 @@ mod tests {
         after.candidate_model_version = 5;
         let mut made: Vec<Value> = changes(Some(&before), &after);
         made.insert(0, model_event(&ModelSnapshot::empty(5)));
+        made.push(command_event("approve", 5, "model 5 is active"));
         let mut made: Vec<(String, Vec<String>)> = made.iter().map(fields).collect();
         let mut documented = documented_events();
         for (_, f) in made.iter_mut().chain(documented.iter_mut()) {

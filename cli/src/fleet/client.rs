@@ -1,6 +1,6 @@
 //! `ecoself fleet`: the operator's view of every bridged robot (docs/fleet.md, "ecoself
-//! fleet"): the list, a robot's model, the change between two of its models in σ, and the
-//! events as they happen. Read-only: it only queries and subscribes.
+//! fleet"): the list, a robot's model, the change between two of its models in σ, the
+//! events as they happen; and approve or rollback through a bridge that allows commands.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -55,6 +55,20 @@ enum FleetCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Promote the candidate robot ROBOT holds for approval (its bridge must allow commands).
+    Approve {
+        robot: String,
+        /// The candidate's version, as `list` shows it: nothing changes if it is not.
+        #[arg(long)]
+        version: u64,
+    },
+    /// Return robot ROBOT to its previous model (its bridge must allow commands).
+    Rollback {
+        robot: String,
+        /// The active model's version, as `list` shows it: nothing changes if it is not.
+        #[arg(long)]
+        version: u64,
+    },
     /// Print the robots' events as they arrive, one JSON line each, until SIGINT/SIGTERM or
     /// --count events.
     Events {
@@ -79,6 +93,12 @@ pub fn run(a: FleetArgs) -> Result<()> {
             }
         }
         FleetCommand::Diff { robot, a, b, json } => diff(&session, &robot_id(&robot)?, a, b, timeout, json),
+        FleetCommand::Approve { robot, version } => {
+            command(&session, &robot_id(&robot)?, "approve", version, timeout)
+        }
+        FleetCommand::Rollback { robot, version } => {
+            command(&session, &robot_id(&robot)?, "rollback", version, timeout)
+        }
         FleetCommand::Events { count } => events(&session, count),
     }
 }
@@ -245,6 +265,29 @@ fn diff(
     for (name, delta, sigmas) in rows {
         outln!("{name:>16}  Δ {delta:+.6}  {}", sigmas.map_or("σ unknown".into(), |s| format!("{s:+.2} σ")));
     }
+    Ok(())
+}
+
+/// Asks robot `robot`'s bridge to `action` (approve, rollback) for model `version`.
+fn command(
+    session: &zenoh::Session,
+    robot: &RobotId,
+    action: &str,
+    version: u64,
+    timeout: Duration,
+) -> Result<()> {
+    let key = robot.key(Topic::Command);
+    let replies = get(session, &format!("{key}?action={action};version={version}"), timeout)?;
+    let Some((_, reply)) = replies.into_iter().next() else {
+        bail!(
+            "no reply on {key} within {} ms: is robot {robot}'s bridge running and reachable?",
+            timeout.as_millis()
+        );
+    };
+    let text = reply.map_err(|why| anyhow!("robot {robot}: {why}"))?;
+    let v: Value =
+        serde_json::from_str(&text).with_context(|| format!("robot {robot}: the reply `{text}`"))?;
+    outln!("robot {robot}: model {} is active", v["active_version"]);
     Ok(())
 }
 

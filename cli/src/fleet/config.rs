@@ -18,6 +18,8 @@ pub struct BridgeConfig {
     pub zenoh: ZenohConfig,
     /// Status puts per second.
     pub status_rate_hz: f64,
+    /// Whether approve and rollback from the fleet are passed to the daemon.
+    pub commands_allowed: bool,
 }
 
 /// How the bridge joins Zenoh.
@@ -54,6 +56,17 @@ struct File {
     zenoh: ZenohConfig,
     #[serde(default)]
     status: Status,
+    #[serde(default)]
+    commands: Commands,
+}
+
+#[derive(Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Commands {
+    /// Off by default: whoever can reach the Zenoh network could otherwise change the
+    /// robot's model.
+    #[serde(default)]
+    allow: bool,
 }
 
 #[derive(Deserialize)]
@@ -106,7 +119,13 @@ impl BridgeConfig {
         if !(rate.is_finite() && rate > 0.0 && rate <= 100.0) {
             bail!("{at}: status.rate_hz: must be > 0 and ≤ 100, got {rate}");
         }
-        Ok(BridgeConfig { robot, ipc: f.ipc, zenoh: f.zenoh, status_rate_hz: rate })
+        Ok(BridgeConfig {
+            robot,
+            ipc: f.ipc,
+            zenoh: f.zenoh,
+            status_rate_hz: rate,
+            commands_allowed: f.commands.allow,
+        })
     }
 
     /// The Zenoh session's configuration: the file's, with the explicit keys over it.
@@ -147,6 +166,7 @@ mod tests {
             (c.robot.to_string(), c.status_rate_hz, c.zenoh.mode.as_str()),
             ("arm-1".into(), 1.0, "peer")
         );
+        assert!(!c.commands_allowed, "commands from the fleet are off unless enabled");
         c.session(Path::new("bridge.toml")).unwrap();
         for (text, needle) in [
             (

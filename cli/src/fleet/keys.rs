@@ -53,13 +53,15 @@ pub enum Topic {
     Models,
     /// Put at the configured rate, and queryable: the daemon's status.
     Status,
-    /// Put: what changed (a model, the state, an alarm, a candidate), numbered.
+    /// Put: what changed (a model, the state, an alarm, a candidate, a command), numbered.
     Events,
+    /// Queryable: approve or roll back, when the bridge accepts commands.
+    Command,
 }
 
 impl Topic {
     #[cfg(test)]
-    pub const ALL: [Topic; 4] = [Topic::Model, Topic::Models, Topic::Status, Topic::Events];
+    pub const ALL: [Topic; 5] = [Topic::Model, Topic::Models, Topic::Status, Topic::Events, Topic::Command];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -67,6 +69,7 @@ impl Topic {
             Topic::Models => "models",
             Topic::Status => "status",
             Topic::Events => "events",
+            Topic::Command => "command",
         }
     }
 }
