@@ -24,32 +24,61 @@ fn free_endpoint() -> String {
 /// A bridge for `d` as robot `robot`, listening on `listen`; commands from the fleet passed
 /// on if `allow`.
 fn bridge_config(dir: &Path, robot: &str, d: &Daemon, listen: &str, allow: bool) -> std::path::PathBuf {
+    bridge_config_with(dir, robot, d, &format!("listen = [{listen:?}]"), allow)
+}
+
+/// A bridge for `d` as robot `robot` with `zenoh` as its `[zenoh]` table.
+fn bridge_config_with(dir: &Path, robot: &str, d: &Daemon, zenoh: &str, allow: bool) -> std::path::PathBuf {
     let path = dir.join(format!("bridge-{robot}.toml"));
     let text = format!(
-        "robot_id = {robot:?}\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[zenoh]\nlisten = [{listen:?}]\n[status]\nrate_hz = 10\n[commands]\nallow = {allow}\n",
+        "robot_id = {robot:?}\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[zenoh]\n{zenoh}\n[status]\nrate_hz = 10\n[commands]\nallow = {allow}\n",
         d.ipc.root_path, d.ipc.prefix
     );
     std::fs::write(&path, text).unwrap();
     path
 }
 
-fn bridge(config: &Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_ecoself"))
-        .args(["bridge", "--config"])
-        .arg(config)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+/// A child process of the test, killed if the test ends without stopping it (a failed
+/// assertion), so that no bridge outlives its test holding shared memory.
+struct Running(Option<Child>);
+
+impl Running {
+    fn spawn(c: &mut Command) -> Running {
+        Running(Some(c.spawn().unwrap()))
+    }
+
+    fn child(&mut self) -> &mut Child {
+        self.0.as_mut().expect("running until stopped")
+    }
+
+    /// SIGTERM, then what it printed; it must have exited 0.
+    fn stop(mut self) -> Output {
+        let child = self.0.take().expect("running until stopped");
+        // SAFETY: plain kill(2) on our own child.
+        assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        out
+    }
 }
 
-/// SIGTERM, then what the bridge printed; it must have exited 0.
-fn stop(child: Child) -> Output {
-    // SAFETY: plain kill(2) on our own child.
-    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "bridge: {}", String::from_utf8_lossy(&out.stderr));
-    out
+impl Drop for Running {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn bridge(config: &Path) -> Running {
+    Running::spawn(
+        Command::new(env!("CARGO_BIN_EXE_ecoself"))
+            .args(["bridge", "--config"])
+            .arg(config)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    )
 }
 
 #[test]
@@ -65,20 +94,20 @@ fn pythons_zenoh_reads_the_models_status_and_events_the_bridge_puts() {
     let endpoint = free_endpoint();
     let b = bridge(&bridge_config(&d.dir, "arm-1", &d, &endpoint, false));
 
-    let mut py = Command::new(support::python())
-        .arg(support::workspace().join("cli/tests/fleet_zenoh.py"))
-        .args([&endpoint, "arm-1", "3"])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(py.stdout.take().unwrap()).lines();
+    let mut py = Running::spawn(
+        Command::new(support::python())
+            .arg(support::workspace().join("cli/tests/fleet_zenoh.py"))
+            .args([&endpoint, "arm-1", "3"])
+            .stdout(Stdio::piped()),
+    );
+    let mut lines = BufReader::new(py.child().stdout.take().unwrap()).lines();
     assert_eq!(lines.next().unwrap().unwrap(), "ready", "the Python client read the model first");
     let approved_ms = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_millis();
     let (ok, said) = d.cli(&["approve", "--version", "3"]);
     assert!(ok, "{said}");
     let got: Value = serde_json::from_str(&lines.next().unwrap().unwrap()).unwrap();
-    assert!(py.wait().unwrap().success());
-    let out = stop(b);
+    assert!(py.child().wait().unwrap().success());
+    let out = b.stop();
     assert!(String::from_utf8_lossy(&out.stdout).contains("bridge stopped"));
 
     // The model as a query answers it: the model JSON `ecoself model --json` prints.
@@ -184,7 +213,7 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
         .zip(&endpoints)
         .map(|((r, d), e)| bridge_config(&d.dir, r, d, e, *r == "arm-c"))
         .collect();
-    let mut bridges: Vec<Option<Child>> = configs.iter().map(|c| Some(bridge(c))).collect();
+    let mut bridges: Vec<Option<Running>> = configs.iter().map(|c| Some(bridge(c))).collect();
 
     // The list: every robot, once each has put a status.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
@@ -224,14 +253,14 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
     for e in &endpoints {
         watch.args(["--connect", e]);
     }
-    let mut watch = watch.args(["events", "--count", "1"]).stdout(Stdio::piped()).spawn().unwrap();
+    let mut watch = Running::spawn(watch.args(["events", "--count", "1"]).stdout(Stdio::piped()));
     std::thread::sleep(std::time::Duration::from_millis(1000));
     let start = std::time::Instant::now();
     let (ok, said) = daemons[1].cli(&["approve", "--version", "3"]);
     assert!(ok, "{said}");
-    let line = BufReader::new(watch.stdout.take().unwrap()).lines().next().unwrap().unwrap();
+    let line = BufReader::new(watch.child().stdout.take().unwrap()).lines().next().unwrap().unwrap();
     let seen = start.elapsed();
-    assert!(watch.wait().unwrap().success());
+    assert!(watch.child().wait().unwrap().success());
     let event: Value = serde_json::from_str(&line).unwrap();
     assert_eq!((event["robot"].as_str(), event["event"].as_str()), (Some("arm-b"), Some("model")), "{event}");
     assert_eq!(event["version"].as_u64(), Some(3), "{event}");
@@ -261,7 +290,7 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
 
     // Robot b's bridge restarts; meanwhile its daemon rolls back (model 4). The new bridge
     // serves the latest model.
-    stop(bridges[1].take().unwrap());
+    bridges[1].take().unwrap().stop();
     let (ok, said) = daemons[1].cli(&["rollback", "--version", "3"]);
     assert!(ok, "{said}");
     bridges[1] = Some(bridge(&configs[1]));
@@ -302,9 +331,88 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
     assert!(!ok && stderr.contains("no reply on ecoself/nobody/model within 300 ms"), "{stderr}");
 
     for b in bridges.into_iter().flatten() {
-        stop(b);
+        b.stop();
     }
     for d in daemons {
         d.stop();
     }
+}
+
+/// The Python router on `endpoint`, once it listens.
+fn router(endpoint: &str) -> Running {
+    let mut r = Running::spawn(
+        Command::new(support::python())
+            .arg(support::workspace().join("cli/tests/zenoh_router.py"))
+            .arg(endpoint)
+            .stdout(Stdio::piped()),
+    );
+    let mut line = String::new();
+    BufReader::new(r.child().stdout.as_mut().unwrap()).read_line(&mut line).unwrap();
+    assert_eq!(line.trim(), "router up");
+    r
+}
+
+#[test]
+fn a_router_restarted_mid_run_loses_no_model_version() {
+    let d = Daemon::start("fleet-router", "[promotion]\nrequire_approval = true", |s| {
+        s.write_model(Slot::Previous, &with_sigma(0.0), 1, 0).unwrap();
+        s.write_model(Slot::Active, &with_sigma(40.0), 2, 1).unwrap();
+        s.write_model(Slot::Candidate, &with_sigma(100.0), 3, 2).unwrap();
+    });
+    let at = free_endpoint();
+    let r = router(&at);
+    let zenoh = format!("mode = \"client\"\nconnect = [{at:?}]");
+    let b = bridge(&bridge_config_with(&d.dir, "arm-r", &d, &zenoh, false));
+    let mut watch = Running::spawn(
+        Command::new(env!("CARGO_BIN_EXE_ecoself"))
+            .args(["fleet", "--connect", &at, "events"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
+    let (tx, lines) = std::sync::mpsc::channel::<Value>();
+    let out = watch.child().stdout.take().unwrap();
+    let reader = std::thread::spawn(move || {
+        for line in BufReader::new(out).lines() {
+            let _ = tx.send(serde_json::from_str(&line.unwrap()).unwrap());
+        }
+    });
+    let wait_for = |want: u64| {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        while let Ok(e) = lines.recv_timeout(deadline.saturating_duration_since(std::time::Instant::now())) {
+            println!("event: {e}");
+            if e["event"] == "model" && e["version"].as_u64() == Some(want) {
+                return e;
+            }
+        }
+        panic!("no event for model {want}");
+    };
+    // Through the router: the watcher sees model 3 once it is approved.
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let (ok, said) = d.cli(&["approve", "--version", "3"]);
+    assert!(ok, "{said}");
+    let live = wait_for(3);
+    assert!(live.get("recovered").is_none(), "{live}");
+    // The router goes; model 4 (a rollback) is made while nobody can hear it; the router
+    // comes back on the same endpoint.
+    r.stop();
+    let (ok, said) = d.cli(&["rollback", "--version", "3"]);
+    assert!(ok, "{said}");
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let r = router(&at);
+    let recovered = wait_for(4);
+    println!(
+        "model 4, made while the router was down, in `ecoself fleet events` after its restart: {recovered}"
+    );
+    // The rollback restored model 2: its parent.
+    assert_eq!(
+        (recovered["robot"].as_str(), recovered["parent"].as_u64()),
+        (Some("arm-r"), Some(2)),
+        "{recovered}"
+    );
+    assert_eq!(recovered["recovered"], true, "lost with the router, and fetched from the bridge");
+    watch.stop();
+    reader.join().unwrap();
+    b.stop();
+    r.stop();
+    d.stop();
 }

@@ -18,6 +18,8 @@ conf = zenoh.Config()
 conf.insert_json5("mode", '"peer"')
 conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
 conf.insert_json5("scouting/multicast/enabled", "false")
+# No shared-memory transport: it would leave its segment in /dev/shm.
+conf.insert_json5("transport/shared_memory/enabled", "false")
 session = zenoh.open(conf)
 key = f"ecoself/{robot}"
 

@@ -99,7 +99,7 @@ pub fn run(a: FleetArgs) -> Result<()> {
         FleetCommand::Rollback { robot, version } => {
             command(&session, &robot_id(&robot)?, "rollback", version, timeout)
         }
-        FleetCommand::Events { count } => events(&session, count),
+        FleetCommand::Events { count } => events(&session, count, timeout),
     }
 }
 
@@ -291,21 +291,111 @@ fn command(
     Ok(())
 }
 
-/// Prints every robot's events as they arrive.
-fn events(session: &zenoh::Session, count: Option<usize>) -> Result<()> {
+/// Prints every robot's events as they arrive. Messages are checked (an object naming the
+/// robot of its key, numbered); one that is not is named on stderr and skipped. No model
+/// version is left out: when a robot's events skip numbers, its bridge restarted, or its
+/// status shows a model newer than the last model event (messages lost while the network
+/// was down), the models in between are fetched from its bridge and printed as model events
+/// with `"recovered": true`.
+fn events(session: &zenoh::Session, count: Option<usize>, timeout: Duration) -> Result<()> {
     let stop = crate::stop::on_sigint_or_sigterm();
-    let key = format!("{ROOT}/*/{}", Topic::Events.name());
-    let sub = session.declare_subscriber(&key).wait().map_err(|e| anyhow!("subscribing to {key}: {e}"))?;
-    let mut seen = 0;
-    while !stop.load(std::sync::atomic::Ordering::Relaxed) && count.is_none_or(|n| seen < n) {
-        match sub.recv_timeout(Duration::from_millis(100)) {
-            Ok(Some(sample)) => {
-                outln!("{}", text(sample.payload())?);
-                seen += 1;
+    let subscribe = |topic: Topic| {
+        let key = format!("{ROOT}/*/{}", topic.name());
+        session.declare_subscriber(&key).wait().map_err(|e| anyhow!("subscribing to {key}: {e}"))
+    };
+    let (events, statuses) = (subscribe(Topic::Events)?, subscribe(Topic::Status)?);
+    let mut robots: std::collections::BTreeMap<String, Seen> = Default::default();
+    let mut printed = 0;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) && count.is_none_or(|n| printed < n) {
+        while let Ok(Some(sample)) = statuses.try_recv() {
+            let Some((robot, m)) = checked(&sample) else { continue };
+            let newest = m["status"]["model_version"].as_u64().unwrap_or(0);
+            let seen = robots.entry(robot.clone()).or_default();
+            if seen.model.is_some_and(|v| newest > v) {
+                printed += recover(session, &robot, seen, newest, timeout);
             }
-            Ok(None) => {}
-            Err(e) => bail!("receiving on {key}: {e}"),
+        }
+        let sample = match events.recv_timeout(Duration::from_millis(100)) {
+            Ok(Some(sample)) => sample,
+            Ok(None) => continue,
+            Err(e) => bail!("receiving events: {e}"),
+        };
+        let Some((robot, m)) = checked(&sample) else { continue };
+        let (started, seq) = (m["bridge_started_unix_ms"].as_u64(), m["seq"].as_u64());
+        let seen = robots.entry(robot.clone()).or_default();
+        let model = (m["event"] == "model").then(|| m["version"].as_u64()).flatten();
+        let lost = seen.started.is_some() && (seen.started != started || seq != seen.seq.map(|s| s + 1));
+        if lost {
+            printed += recover(session, &robot, seen, model.map_or(u64::MAX, |v| v - 1), timeout);
+        }
+        (seen.started, seen.seq) = (started, seq);
+        if model.is_none() || model > seen.model {
+            outln!("{m}");
+            printed += 1;
+            seen.model = model.or(seen.model);
         }
     }
     Ok(())
+}
+
+/// What `events` has seen of one robot.
+#[derive(Default)]
+struct Seen {
+    started: Option<u64>,
+    seq: Option<u64>,
+    /// The newest model version printed.
+    model: Option<u64>,
+}
+
+/// The message of `sample`, if it is one: a JSON object numbered by a bridge, naming the
+/// robot its key is under. Otherwise named on stderr.
+fn checked(sample: &zenoh::sample::Sample) -> Option<(String, Value)> {
+    let key = sample.key_expr().as_str();
+    let robot = key.split('/').nth(1).unwrap_or("");
+    let why = match text(sample.payload())
+        .and_then(|t| serde_json::from_str::<Value>(&t).map_err(|e| anyhow!(e)))
+    {
+        Err(e) => format!("not JSON: {e}"),
+        Ok(m) if m["robot"] != robot => format!("names robot {} under robot {robot}'s key", m["robot"]),
+        Ok(m) if m["seq"].as_u64().is_none() || m["bridge_started_unix_ms"].as_u64().is_none() => {
+            "no seq or bridge_started_unix_ms: not a bridge's message".into()
+        }
+        Ok(m) => return Some((robot.to_owned(), m)),
+    };
+    eprintln!("ecoself: warning: {key}: {why}; skipped");
+    None
+}
+
+/// Prints the models of `robot` after the last one printed, up to `until`, that its bridge
+/// holds, as recovered model events; returns how many.
+fn recover(session: &zenoh::Session, robot: &str, seen: &mut Seen, until: u64, timeout: Duration) -> usize {
+    let Some(after) = seen.model else { return 0 };
+    let models = format!("{ROOT}/{robot}/{}", Topic::Models.name());
+    let versions: Vec<u64> = match get(session, &models, timeout).ok().and_then(|r| r.into_iter().next()) {
+        Some((_, Ok(t))) => serde_json::from_str::<Value>(&t)
+            .ok()
+            .and_then(|v| v["versions"].as_array().map(|a| a.iter().filter_map(Value::as_u64).collect()))
+            .unwrap_or_default(),
+        _ => {
+            eprintln!("ecoself: warning: {models}: no answer; models after {after} may be missing");
+            return 0;
+        }
+    };
+    let mut n = 0;
+    for v in versions.into_iter().filter(|&v| v > after && v <= until) {
+        let key = format!("{ROOT}/{robot}/{}?version={v}", Topic::Model.name());
+        let parent = get(session, &key, timeout)
+            .ok()
+            .and_then(|r| r.into_iter().next())
+            .and_then(|(_, r)| r.ok())
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .map(|m| m["parent_version"].clone());
+        outln!(
+            "{}",
+            json!({ "robot": robot, "event": "model", "version": v, "parent": parent, "recovered": true })
+        );
+        seen.model = Some(v);
+        n += 1;
+    }
+    n
 }
