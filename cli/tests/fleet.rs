@@ -124,6 +124,16 @@ fn pythons_zenoh_reads_the_models_status_and_events_the_bridge_puts() {
     };
     refused("unknown_version", "model 999 is not held by the bridge; it holds 2");
     refused("bad_version", "version=`abc`: want a model version");
+    // A prediction, forwarded to the daemon: model 2's point at those readings.
+    let p = &got["prediction"];
+    assert_eq!(p[0], "ok", "{p}");
+    let p: Value = serde_json::from_str(p[1].as_str().unwrap()).unwrap();
+    let want = v2.model.predict_point(&[0.1, -0.2, 0.3, 0.4]);
+    let xyz: Vec<f64> = p["xyz_mm"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!(xyz.iter().zip(want.iter()).all(|(a, b)| (a - b).abs() < 1e-9), "{p} vs {want}");
+    assert_eq!((p["model_version"].as_u64(), p["cameras"].as_array().unwrap().len()), (Some(2), 2), "{p}");
+    refused("prediction_not_a_number", "q: `abc` is not a number");
+    refused("prediction_two_joints", "ecoselfd refused the prediction: WrongJointCount");
     // The status, by query and as put, with the robot and its number.
     let sq = &got["status_query"];
     assert_eq!((sq["robot"].as_str(), sq["status"]["model_version"].as_u64()), (Some("arm-1"), Some(2)));

@@ -1,6 +1,6 @@
 """The independent Zenoh client of cli/tests/fleet.rs: the Python `eclipse-zenoh` package,
-written from docs/fleet.md. Connects to ENDPOINT, reads robot ROBOT's model, models and
-status by query, then prints `ready`, subscribes to its events and status, and prints one
+written from docs/fleet.md. Connects to ENDPOINT, reads robot ROBOT's model, models,
+status and a prediction by query, then prints `ready`, subscribes to its events and status, and prints one
 JSON line with what it got once an event for model WANT_VERSION and three status messages
 arrived (or after 20 s).
 
@@ -46,6 +46,9 @@ result = {
     "models": json.loads(get(f"{key}/models")[1]),
     "unknown_version": get(f"{key}/model?version=999"),
     "bad_version": get(f"{key}/model?version=abc"),
+    "prediction": get(f"{key}/predict?q=0.1,-0.2,0.3,0.4"),
+    "prediction_not_a_number": get(f"{key}/predict?q=0.1,abc"),
+    "prediction_two_joints": get(f"{key}/predict?q=0.1,0.2"),
     "status_query": None,
     "status": [],
     "events": [],

@@ -12,10 +12,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
 use clap::Args;
-use drivers::ipc::{CommandClient, IpcNode, LatestSubscriber, ModelWatcher};
+use drivers::ipc::{CommandClient, IpcNode, LatestSubscriber, ModelWatcher, PredictionClient};
 use recording::json::{state_name, status_json};
 use serde_json::{json, Value};
-use shm_types::{service_names, CalibrationNeeds, CommandKind, DaemonStatus, ModelSnapshot};
+use shm_types::{
+    service_names, CalibrationNeeds, CommandKind, DaemonStatus, ModelSnapshot, PredictionRequest,
+    PredictionStatus,
+};
 use zenoh::bytes::Encoding;
 use zenoh::query::Query;
 use zenoh::Wait;
@@ -28,6 +31,8 @@ use crate::stdout::outln;
 const POLL: Duration = Duration::from_millis(10);
 /// How long a command from the fleet waits for the daemon's answer.
 const COMMAND_TIMEOUT: Duration = Duration::from_secs(5);
+/// How long a prediction waits for the daemon's (it answers in microseconds).
+const PREDICTION_TIMEOUT: Duration = Duration::from_secs(1);
 
 #[derive(Args)]
 pub struct BridgeArgs {
@@ -82,6 +87,13 @@ pub fn run(a: BridgeArgs) -> Result<()> {
         .wait()
         .map_err(|e| anyhow!("declaring the queryable {}: {e}", robot.key(Topic::Command)))?;
     let command_client = if config.commands_allowed { Some(CommandClient::new(&node)?) } else { None };
+    // Predictions too: the daemon's prediction client lives on this thread.
+    let predictions = session
+        .declare_queryable(robot.key(Topic::Predict))
+        .wait()
+        .map_err(|e| anyhow!("declaring the queryable {}: {e}", robot.key(Topic::Predict)))?;
+    let prediction_client = PredictionClient::new(&node)?;
+    let mut prediction_id = 0;
     outln!("bridging robot {robot} (ecoself/{robot}/…); SIGINT or SIGTERM stops");
     let started_ms = unix_ms();
     let mut events = Numbered::new(&robot, started_ms);
@@ -111,6 +123,10 @@ pub fn run(a: BridgeArgs) -> Result<()> {
             if let Some(event) = command(&query, command_client.as_ref(), &robot) {
                 put(&events_pub, events.message(event))?;
             }
+        }
+        while let Ok(Some(query)) = predictions.try_recv() {
+            prediction_id += 1;
+            predict(&query, &prediction_client, prediction_id);
         }
         last_needs = needs.latest()?.or(last_needs);
         if let Some(s) = statuses.latest()? {
@@ -165,6 +181,55 @@ fn model_event(m: &ModelSnapshot) -> Value {
     json!({ "event": "model", "version": m.model_version, "parent": m.parent_version })
 }
 
+/// Answers `?q=R1,R2,…` (one reading per joint, motor rad) on `ecoself/ROBOT/predict` with
+/// the daemon's prediction (`ecoself predict --q`), as JSON.
+fn predict(query: &Query, client: &PredictionClient, id: u64) {
+    let readings: Result<Vec<f64>, String> = match query.parameters().get("q") {
+        None => Err("q=R1,R2,… is required: one reading per joint (motor rad)".to_owned()),
+        Some(text) => text
+            .split(',')
+            .map(|v| v.trim().parse::<f64>().map_err(|_| format!("q: `{v}` is not a number")))
+            .collect(),
+    };
+    let result = readings
+        .and_then(|q| {
+            if q.len() > shm_types::MAX_JOINTS {
+                return Err(format!("q: at most {} readings, got {}", shm_types::MAX_JOINTS, q.len()));
+            }
+            let reply = client
+                .request(&PredictionRequest::new(id, &q), PREDICTION_TIMEOUT)
+                .map_err(|e| e.to_string())?
+                .ok_or("no reply from ecoselfd within 1 s")?;
+            match PredictionStatus::from_code(reply.status) {
+                Some(PredictionStatus::Ok) => Ok(reply),
+                Some(s) => Err(format!("ecoselfd refused the prediction: {s:?}")),
+                None => Err(format!("ecoselfd answered with unknown status {}", reply.status)),
+            }
+        })
+        .map(|r| {
+            let cameras: Vec<Value> = r.cameras[..r.n_cameras as usize]
+                .iter()
+                .map(|c| {
+                    json!({ "visible": c.visible == 1, "u": c.u, "v": c.v, "sigma_u": c.sigma_u, "sigma_v": c.sigma_v })
+                })
+                .collect();
+            json!({
+                "model_version": r.model_version,
+                "xyz_mm": r.xyz_mm,
+                "xyz_sigma_mm": r.xyz_sigma_mm(),
+                "cameras": cameras,
+            })
+            .to_string()
+        });
+    let sent = match result {
+        Ok(text) => query.reply(query.key_expr().clone(), text).encoding(Encoding::APPLICATION_JSON).wait(),
+        Err(why) => query.reply_err(why).wait(),
+    };
+    if let Err(e) = sent {
+        eprintln!("ecoself: warning: answering a prediction on {}: {e}", query.key_expr());
+    }
+}
+
 fn command_event(action: &str, version: u64, result: &str) -> Value {
     json!({ "event": "command", "action": action, "version": version, "result": result })
 }
@@ -210,7 +275,9 @@ fn answer(query: &Query, topic: Topic, held: &Held) {
         },
         Topic::Models => Ok(json!({ "versions": held.models.keys().collect::<Vec<_>>() }).to_string()),
         Topic::Status => held.status.clone().ok_or("no status seen yet".to_owned()),
-        Topic::Events | Topic::Command => Err(format!("{} is not answered here", topic.name())),
+        Topic::Events | Topic::Command | Topic::Predict => {
+            Err(format!("{} is not answered here", topic.name()))
+        }
     };
     let sent = match reply {
         Ok(text) => query.reply(query.key_expr().clone(), text).encoding(Encoding::APPLICATION_JSON).wait(),

@@ -57,11 +57,14 @@ pub enum Topic {
     Events,
     /// Queryable: approve or roll back, when the bridge accepts commands.
     Command,
+    /// Queryable: the daemon's prediction at given joint readings.
+    Predict,
 }
 
 impl Topic {
     #[cfg(test)]
-    pub const ALL: [Topic; 5] = [Topic::Model, Topic::Models, Topic::Status, Topic::Events, Topic::Command];
+    pub const ALL: [Topic; 6] =
+        [Topic::Model, Topic::Models, Topic::Status, Topic::Events, Topic::Predict, Topic::Command];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -70,6 +73,7 @@ impl Topic {
             Topic::Status => "status",
             Topic::Events => "events",
             Topic::Command => "command",
+            Topic::Predict => "predict",
         }
     }
 }
