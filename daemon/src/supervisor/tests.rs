@@ -227,6 +227,14 @@ impl Bench {
         assert!(self.sup.estimating());
     }
 
+    /// Model 1 of `a`, monitored for 5 samples, then an alarm and samples of `changed`:
+    /// adapting.
+    fn adapting(&mut self, a: &Model, changed: &Model) {
+        self.calibrated(a);
+        self.poses(a, 5);
+        self.alarm_and_adapt(changed);
+    }
+
     /// The transitions reported since the last call, as (from, to).
     fn transitions(&mut self) -> Vec<(State, State)> {
         self.sup
@@ -392,9 +400,7 @@ fn an_alarm_adapts_and_a_candidate_that_passes_the_gate_is_promoted() {
 fn rejected_candidates_return_to_drift_and_the_third_gives_the_alarm_up() {
     let (a, t, worse) = (robot(20.0), robot(60.0), robot(120.0));
     let mut b = Bench::new("reject", FEW, false);
-    b.calibrated(&a);
-    b.poses(&a, 5);
-    b.alarm_and_adapt(&t);
+    b.adapting(&a, &t);
     b.transitions();
     // A candidate worse than the active model on the held-out samples.
     b.answer(fitted(worse));
@@ -421,9 +427,7 @@ fn rejected_candidates_return_to_drift_and_the_third_gives_the_alarm_up() {
 fn a_candidate_that_cannot_be_written_is_rejected_and_nothing_changes() {
     let (a, t) = (robot(20.0), robot(60.0));
     let mut b = Bench::new("candidate-unwritable", FEW, false);
-    b.calibrated(&a);
-    b.poses(&a, 5);
-    b.alarm_and_adapt(&t);
+    b.adapting(&a, &t);
     b.block("active.json");
     b.transitions();
     b.answer(fitted(t.clone()));
@@ -440,9 +444,7 @@ fn a_candidate_that_cannot_be_written_is_rejected_and_nothing_changes() {
 fn a_held_candidate_waits_ignoring_samples_and_approve_checks_the_version_and_the_disk() {
     let (a, t) = (robot(20.0), robot(60.0));
     let mut b = Bench::new("approve", FEW, true);
-    b.calibrated(&a);
-    b.poses(&a, 5);
-    b.alarm_and_adapt(&t);
+    b.adapting(&a, &t);
     b.transitions();
     b.answer(fitted(t.clone()));
     assert_eq!(b.sup.state(), State::Adapting);
@@ -488,9 +490,7 @@ fn rollback_restores_the_previous_model_as_a_new_version_and_only_once_it_is_wri
 fn a_rollback_while_adapting_drops_the_candidate_that_arrives_after() {
     let (a, t) = (robot(20.0), robot(60.0));
     let mut b = Bench::new("rollback-adapting", FEW, false);
-    b.calibrated(&a);
-    b.poses(&a, 5);
-    b.alarm_and_adapt(&t);
+    b.adapting(&a, &t);
     b.answer(fitted(t.clone()));
     b.poses(&t, 3);
     b.alarm_and_adapt(&a);
@@ -540,9 +540,7 @@ fn a_restart_resumes_every_state_from_the_state_directory() {
 fn a_candidate_whose_active_model_was_refused_can_still_be_approved() {
     let (a, t) = (robot(20.0), robot(60.0));
     let mut b = Bench::new("approve-no-active", FEW, true);
-    b.calibrated(&a);
-    b.poses(&a, 5);
-    b.alarm_and_adapt(&t);
+    b.adapting(&a, &t);
     b.answer(fitted(t));
     let dir = b.dir.clone();
     std::fs::write(dir.join("active.json"), "{ not a model").unwrap();
