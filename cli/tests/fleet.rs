@@ -51,6 +51,13 @@ impl Running {
         self.0.as_mut().expect("running until stopped")
     }
 
+    /// What it printed once it exited by itself; it must have exited 0.
+    fn stop_exited(mut self) -> Output {
+        let out = self.0.take().expect("running until stopped").wait_with_output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        out
+    }
+
     /// SIGTERM, then what it printed; it must have exited 0.
     fn stop(mut self) -> Output {
         let child = self.0.take().expect("running until stopped");
@@ -124,6 +131,12 @@ fn pythons_zenoh_reads_the_models_status_and_events_the_bridge_puts() {
     };
     refused("unknown_version", "model 999 is not held by the bridge; it holds 2");
     refused("bad_version", "version=`abc`: want a model version");
+    // Everything the bridge put is under its own robot's keys.
+    let keys = got["keys"].as_array().unwrap();
+    assert!(
+        !keys.is_empty() && keys.iter().all(|k| k.as_str().unwrap().starts_with("ecoself/arm-1/")),
+        "{keys:?}"
+    );
     // A prediction, forwarded to the daemon: model 2's point at those readings.
     let p = &got["prediction"];
     assert_eq!(p[0], "ok", "{p}");
@@ -242,6 +255,10 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
         assert_eq!((r["model_version"].as_u64(), r["candidate_version"].as_u64()), (Some(2), Some(3)), "{r}");
         assert_eq!(r["state"], "adapting", "a candidate waits: {r}");
         assert!(r["status_age_s"].as_f64().unwrap() < 5.0, "{r}");
+        assert!(
+            (0.0..60.0).contains(&r["model_age_s"].as_f64().unwrap()),
+            "published at the daemon's start: {r}"
+        );
     }
 
     // A robot's model: what its daemon publishes, to stdout and to a file.
@@ -425,4 +442,46 @@ fn a_router_restarted_mid_run_loses_no_model_version() {
     b.stop();
     r.stop();
     d.stop();
+}
+
+#[test]
+fn messages_that_are_not_a_bridges_are_named_and_skipped_by_the_fleet() {
+    use zenoh::Wait;
+    // A rogue peer on the endpoint the fleet client connects to.
+    let at = free_endpoint();
+    let mut c = zenoh::Config::default();
+    c.insert_json5("listen/endpoints", &format!("[{at:?}]")).unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
+    let rogue = zenoh::open(c).wait().unwrap();
+    let mut watch = Running::spawn(
+        Command::new(env!("CARGO_BIN_EXE_ecoself"))
+            .args(["fleet", "--connect", &at, "events", "--count", "1"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
+    let good = r#"{"robot":"arm-x","seq":1,"bridge_started_unix_ms":5,"time_unix_ms":6,"event":"state","from":null,"to":"monitoring"}"#;
+    let foreign = r#"{"robot":"arm-y","seq":1,"bridge_started_unix_ms":5,"time_unix_ms":6,"event":"model","version":9,"parent":8}"#;
+    let key = "ecoself/arm-x/events";
+    // Until the watcher has subscribed: the two bad messages, then the good one it stops at.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while watch.child().try_wait().unwrap().is_none() && std::time::Instant::now() < deadline {
+        for text in ["{ not json", foreign, r#"{"robot":"arm-x"}"#, good] {
+            rogue.put(key, text).wait().unwrap();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+    let out = watch.stop_exited();
+    let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        serde_json::from_str::<Value>(stdout.trim()).unwrap(),
+        serde_json::from_str::<Value>(good).unwrap()
+    );
+    for needle in [
+        "ecoself/arm-x/events: not JSON",
+        "ecoself/arm-x/events: names robot \"arm-y\" under robot arm-x's key; skipped",
+        "ecoself/arm-x/events: no seq or bridge_started_unix_ms: not a bridge's message; skipped",
+    ] {
+        assert!(stderr.contains(needle), "{needle}: {stderr}");
+    }
+    rogue.close().wait().unwrap();
 }

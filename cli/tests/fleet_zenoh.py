@@ -52,6 +52,7 @@ result = {
     "status_query": None,
     "status": [],
     "events": [],
+    "keys": [],
 }
 while result["status_query"] is None and time.monotonic() < deadline:
     got = get(f"{key}/status")
@@ -78,6 +79,12 @@ def on_status(sample):
         result["status"].append(json.loads(sample.payload.to_string()))
 
 
+def on_any(sample):
+    with lock:
+        result["keys"].append(str(sample.key_expr))
+
+
+everything = session.declare_subscriber("ecoself/**", on_any)
 events = session.declare_subscriber(f"{key}/events", on_event)
 status = session.declare_subscriber(f"{key}/status", on_status)
 print("ready", flush=True)
@@ -93,4 +100,5 @@ with lock:
     print(json.dumps(result), flush=True)
 events.undeclare()
 status.undeclare()
+everything.undeclare()
 session.close()

@@ -100,7 +100,8 @@ pub fn run(a: BridgeArgs) -> Result<()> {
     let mut statuses_sent = Numbered::new(&robot, started_ms);
     let period = Duration::from_secs_f64(1.0 / config.status_rate_hz);
     let mut next_status = Instant::now();
-    let (mut model_version, mut last_status, mut last_needs) = (0, None::<DaemonStatus>, None);
+    let (mut model_version, mut model_created_ms, mut last_status, mut last_needs) =
+        (0, None::<u64>, None::<DaemonStatus>, None);
     let put = |p: &zenoh::pubsub::Publisher, text: String| {
         p.put(text).wait().map_err(|e| anyhow!("put on {}: {e}", p.key_expr()))
     };
@@ -118,6 +119,7 @@ pub fn run(a: BridgeArgs) -> Result<()> {
             put(&model_pub, text)?;
             put(&events_pub, events.message(model_event(&m)))?;
             model_version = m.model_version;
+            model_created_ms = Some(m.created_realtime_ns / 1_000_000);
         }
         while let Ok(Some(query)) = commands.try_recv() {
             if let Some(event) = command(&query, command_client.as_ref(), &robot) {
@@ -137,7 +139,10 @@ pub fn run(a: BridgeArgs) -> Result<()> {
         }
         if let Some(s) = last_status.as_ref().filter(|_| Instant::now() >= next_status) {
             next_status += period;
-            let text = statuses_sent.message(json!({ "status": status_json(s, last_needs.as_ref()) }));
+            let text = statuses_sent.message(json!({
+                "model_created_unix_ms": model_created_ms,
+                "status": status_json(s, last_needs.as_ref()),
+            }));
             held.lock().unwrap_or_else(|p| p.into_inner()).status = Some(text.clone());
             put(&status_pub, text)?;
         }

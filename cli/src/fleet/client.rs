@@ -30,8 +30,8 @@ pub struct FleetArgs {
 
 #[derive(Subcommand)]
 enum FleetCommand {
-    /// Every robot that answers: state, model version, candidate, alarms, recent residual,
-    /// age of its status.
+    /// Every robot that answers: state, model version and age, candidate, alarms, recent
+    /// residual, age of its status.
     List {
         /// One JSON array, for scripts.
         #[arg(long)]
@@ -165,7 +165,7 @@ fn list(session: &zenoh::Session, timeout: Duration, as_json: bool) -> Result<()
             }
         };
         let s = &m["status"];
-        let age_s = m["time_unix_ms"].as_u64().map(|t| (now_ms as f64 - t as f64) * 1e-3);
+        let age_s = |key: &str| m[key].as_u64().map(|t| (now_ms as f64 - t as f64) * 1e-3);
         rows.push(json!({
             "robot": m["robot"],
             "state": s["state"],
@@ -173,7 +173,8 @@ fn list(session: &zenoh::Session, timeout: Duration, as_json: bool) -> Result<()
             "candidate_version": s["candidate_version"],
             "alarms": s["alarms"],
             "recent_residual_px": s["recent_residual_px"],
-            "status_age_s": age_s,
+            "model_age_s": age_s("model_created_unix_ms"),
+            "status_age_s": age_s("time_unix_ms"),
         }));
     }
     rows.sort_by(|a, b| a["robot"].as_str().cmp(&b["robot"].as_str()));
@@ -181,14 +182,15 @@ fn list(session: &zenoh::Session, timeout: Duration, as_json: bool) -> Result<()
         outln!("{}", Value::Array(rows));
         return Ok(());
     }
-    outln!("robot  state  model  candidate  alarms  residual_px  status_age_s");
+    outln!("robot  state  model  model_age_s  candidate  alarms  residual_px  status_age_s");
     for r in &rows {
         let num = |k: &str| r[k].as_f64().map_or("-".into(), |v| format!("{v:.2}"));
         outln!(
-            "{} {} {} {} {} {} {}",
+            "{} {} {} {} {} {} {} {}",
             r["robot"].as_str().unwrap_or("?"),
             r["state"].as_str().unwrap_or("?"),
             r["model_version"],
+            num("model_age_s"),
             r["candidate_version"],
             r["alarms"],
             num("recent_residual_px"),
