@@ -31,6 +31,10 @@ use crate::stdout::outln;
 const POLL: Duration = Duration::from_millis(10);
 /// How long a command from the fleet waits for the daemon's answer.
 const COMMAND_TIMEOUT: Duration = Duration::from_secs(5);
+/// Models the bridge keeps for `?version=N` queries (about 4.5 kB each): a bridge that runs
+/// for years must not grow without bound, and an operator comparing models reaches back
+/// over weeks of daily adaptations.
+const HISTORY: usize = 100;
 /// How long a prediction waits for the daemon's (it answers in microseconds).
 const PREDICTION_TIMEOUT: Duration = Duration::from_secs(1);
 
@@ -44,10 +48,20 @@ pub struct BridgeArgs {
 /// What the queryables answer from, shared with their callbacks.
 #[derive(Default)]
 struct Held {
-    /// Model JSON by version: every model seen since the bridge started.
+    /// Model JSON by version: the newest [`HISTORY`] models seen since the bridge started.
     models: BTreeMap<u64, String>,
     /// The last status message.
     status: Option<String>,
+}
+
+impl Held {
+    /// Keeps model `version`, forgetting the oldest beyond [`HISTORY`].
+    fn add_model(&mut self, version: u64, text: String) {
+        self.models.insert(version, text);
+        while self.models.len() > HISTORY {
+            self.models.pop_first();
+        }
+    }
 }
 
 pub fn run(a: BridgeArgs) -> Result<()> {
@@ -115,7 +129,7 @@ pub fn run(a: BridgeArgs) -> Result<()> {
         };
         if let Some(m) = changed.filter(|m| m.model_version != model_version) {
             let text = crate::online::published_model_file(&m)?;
-            held.lock().unwrap_or_else(|p| p.into_inner()).models.insert(m.model_version, text.clone());
+            held.lock().unwrap_or_else(|p| p.into_inner()).add_model(m.model_version, text.clone());
             put(&model_pub, text)?;
             put(&events_pub, events.message(model_event(&m)))?;
             model_version = m.model_version;
@@ -391,6 +405,16 @@ mod tests {
         let first: Vec<_> = changes(None, &after).iter().map(|e| e["event"].clone()).collect();
         assert_eq!(first, ["state", "candidate"]);
         assert!(changes(Some(&after), &after).is_empty(), "nothing changed, no event");
+    }
+
+    #[test]
+    fn the_bridge_keeps_the_newest_hundred_models() {
+        let mut h = Held::default();
+        for v in 1..=105 {
+            h.add_model(v, format!("model {v}"));
+        }
+        assert_eq!(h.models.len(), HISTORY);
+        assert_eq!((h.models.keys().next(), h.models.keys().last()), (Some(&6), Some(&105)));
     }
 
     #[test]
