@@ -18,7 +18,7 @@ use nalgebra::{Matrix3, Vector3};
 use recording::json::{state_name, status_json};
 use shm_types::{
     service_names, CalibrationNeeds, CommandKind, CommandRequest, CommandStatus, DaemonStatus, ModelSnapshot,
-    NextPose, PredictionRequest, PredictionStatus,
+    NextPose, PredictionReply, PredictionRequest, PredictionStatus,
 };
 
 /// Where the daemon's iceoryx2 services live.
@@ -282,19 +282,10 @@ pub(crate) fn published_model_file(m: &ModelSnapshot) -> Result<String> {
 }
 
 pub fn query(q: &[f64], at: &Placement) -> Result<()> {
-    if q.len() > shm_types::MAX_JOINTS {
-        bail!("--q: at most {} readings, got {}", shm_types::MAX_JOINTS, q.len());
-    }
     let node = at.node()?;
     let client = PredictionClient::new(&node)?;
-    let reply = client
-        .request(&PredictionRequest::new(1, q), Duration::from_millis(at.timeout_ms))?
-        .with_context(|| format!("no reply from ecoselfd within {} ms", at.timeout_ms))?;
-    match PredictionStatus::from_code(reply.status) {
-        Some(PredictionStatus::Ok) => {}
-        Some(s) => bail!("ecoselfd refused the query: {s:?}"),
-        None => bail!("ecoselfd answered with unknown status {}", reply.status),
-    }
+    let reply = request_prediction(&client, 1, q, Duration::from_millis(at.timeout_ms))
+        .map_err(|e| anyhow::anyhow!("--q: {e}"))?;
     let sd = reply.xyz_sigma_mm();
     let x = reply.xyz_mm;
     outln!(
@@ -315,6 +306,28 @@ pub fn query(q: &[f64], at: &Placement) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Asks the daemon for its prediction at readings `q` (request `id`), waiting up to
+/// `timeout`: the reply, or why there is none (`ecoself predict --q`, and the bridge's
+/// predictions for the fleet).
+pub(crate) fn request_prediction(
+    client: &PredictionClient,
+    id: u64,
+    q: &[f64],
+    timeout: Duration,
+) -> Result<PredictionReply> {
+    if q.len() > shm_types::MAX_JOINTS {
+        bail!("at most {} readings, got {}", shm_types::MAX_JOINTS, q.len());
+    }
+    let reply = client
+        .request(&PredictionRequest::new(id, q), timeout)?
+        .with_context(|| format!("no reply from ecoselfd within {} ms", timeout.as_millis()))?;
+    match PredictionStatus::from_code(reply.status) {
+        Some(PredictionStatus::Ok) => Ok(reply),
+        Some(s) => bail!("ecoselfd refused the prediction: {s:?}"),
+        None => bail!("ecoselfd answered with unknown status {}", reply.status),
+    }
 }
 
 #[derive(Args)]

@@ -15,10 +15,7 @@ use clap::Args;
 use drivers::ipc::{CommandClient, IpcNode, LatestSubscriber, ModelWatcher, PredictionClient};
 use recording::json::{state_name, status_json};
 use serde_json::{json, Value};
-use shm_types::{
-    service_names, CalibrationNeeds, CommandKind, DaemonStatus, ModelSnapshot, PredictionRequest,
-    PredictionStatus,
-};
+use shm_types::{service_names, CalibrationNeeds, CommandKind, DaemonStatus, ModelSnapshot};
 use zenoh::bytes::Encoding;
 use zenoh::query::Query;
 use zenoh::Wait;
@@ -212,18 +209,7 @@ fn predict(query: &Query, client: &PredictionClient, id: u64) {
     };
     let result = readings
         .and_then(|q| {
-            if q.len() > shm_types::MAX_JOINTS {
-                return Err(format!("q: at most {} readings, got {}", shm_types::MAX_JOINTS, q.len()));
-            }
-            let reply = client
-                .request(&PredictionRequest::new(id, &q), PREDICTION_TIMEOUT)
-                .map_err(|e| e.to_string())?
-                .ok_or("no reply from ecoselfd within 1 s")?;
-            match PredictionStatus::from_code(reply.status) {
-                Some(PredictionStatus::Ok) => Ok(reply),
-                Some(s) => Err(format!("ecoselfd refused the prediction: {s:?}")),
-                None => Err(format!("ecoselfd answered with unknown status {}", reply.status)),
-            }
+            crate::online::request_prediction(client, id, &q, PREDICTION_TIMEOUT).map_err(|e| e.to_string())
         })
         .map(|r| {
             let cameras: Vec<Value> = r.cameras[..r.n_cameras as usize]
@@ -240,12 +226,18 @@ fn predict(query: &Query, client: &PredictionClient, id: u64) {
             })
             .to_string()
         });
+    reply(query, result, "prediction");
+}
+
+/// Answers `query` with `result`: JSON, or an error reply with the reason; a reply that
+/// cannot be sent (the querier gone) is only logged.
+fn reply(query: &Query, result: Result<String, String>, what: &str) {
     let sent = match result {
         Ok(text) => query.reply(query.key_expr().clone(), text).encoding(Encoding::APPLICATION_JSON).wait(),
         Err(why) => query.reply_err(why).wait(),
     };
     if let Err(e) = sent {
-        eprintln!("ecoself: warning: answering a prediction on {}: {e}", query.key_expr());
+        eprintln!("ecoself: warning: answering a {what} on {}: {e}", query.key_expr());
     }
 }
 
@@ -279,7 +271,7 @@ fn changes(old: Option<&DaemonStatus>, new: &DaemonStatus) -> Vec<Value> {
 
 /// Answers one query on `topic` from what the bridge holds.
 fn answer(query: &Query, topic: Topic, held: &Held) {
-    let reply = match topic {
+    let result = match topic {
         Topic::Model => match query.parameters().get("version") {
             None => {
                 held.models.last_key_value().map(|(_, m)| m.clone()).ok_or("no model seen yet".to_owned())
@@ -298,13 +290,7 @@ fn answer(query: &Query, topic: Topic, held: &Held) {
             Err(format!("{} is not answered here", topic.name()))
         }
     };
-    let sent = match reply {
-        Ok(text) => query.reply(query.key_expr().clone(), text).encoding(Encoding::APPLICATION_JSON).wait(),
-        Err(why) => query.reply_err(why).wait(),
-    };
-    if let Err(e) = sent {
-        eprintln!("ecoself: warning: answering a query on {}: {e}", query.key_expr());
-    }
+    reply(query, result, "query");
 }
 
 /// Carries out an approve or rollback asked on `ecoself/ROBOT/command` (`?action=…;version=N`)
@@ -343,13 +329,7 @@ fn command(query: &Query, client: Option<&CommandClient>, robot: &RobotId) -> Op
             (reply, Some(event))
         }
     };
-    let sent = match result {
-        Ok(text) => query.reply(query.key_expr().clone(), text).encoding(Encoding::APPLICATION_JSON).wait(),
-        Err(why) => query.reply_err(why).wait(),
-    };
-    if let Err(e) = sent {
-        eprintln!("ecoself: warning: answering a command on {}: {e}", query.key_expr());
-    }
+    reply(query, result, "command");
     event
 }
 
