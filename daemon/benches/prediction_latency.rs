@@ -6,7 +6,10 @@
 //! `PredictionClient`. The client times each round trip (send to reply in hand) and prints
 //! p50/p99/p99.9/max; this process prints the loop thread's CPU.
 //!
-//!     cargo bench -p daemon --bench prediction_latency [-- SECONDS]
+//! Before the client, a floor client measures the platform's own round trip between two
+//! processes (a byte over pipes, nothing of ecoself or iceoryx2) under the same load.
+//!
+//!     cargo bench -p daemon --bench prediction_latency [-- SECONDS] [--realtime-priority=N]
 
 mod common;
 
@@ -29,9 +32,18 @@ fn main() {
         let config = IpcConfig { root_path: args[i + 1].clone().into(), prefix: args[i + 2].clone() };
         return client(&config, args[i + 3].parse().unwrap());
     }
+    if let Some(i) = args.iter().position(|a| a == "--floor") {
+        return floor(args[i + 1].parse().unwrap());
+    }
+    if args.iter().any(|a| a == "--echo") {
+        return echo();
+    }
     let seconds: u64 = args.iter().skip(1).find_map(|a| a.parse().ok()).unwrap_or(20);
+    // `prediction.realtime_priority` of the daemon's configuration.
+    let priority: Option<u8> =
+        args.iter().find_map(|a| a.strip_prefix("--realtime-priority=")).map(|p| p.parse().unwrap());
     let ipc = drivers::mock::isolated_ipc("predlat");
-    let Load { daemon: mut l, end_ns, producer, state_dir: _dir } = Load::start(seconds + 1);
+    let Load { daemon: mut l, end_ns, producer, state_dir: _dir } = Load::start(FLOOR_SECONDS + seconds + 1);
     // The daemon starts from the nominal model (version 1), as `ecoselfd` with `nominal_model`.
     let predictor = |l: &common::BenchLoop| {
         let a = l.supervisor().active().expect("an active model");
@@ -52,11 +64,12 @@ fn main() {
         quantile(&compute_us, 0.5),
         quantile(&compute_us, 0.99)
     );
-    let predictions = PredictionService::spawn(&ipc, "ecoselfd-predictions", predictor(&l)).unwrap();
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .args(["--client", ipc.root_path.to_str().unwrap(), &ipc.prefix, &seconds.to_string()])
-        .spawn()
-        .unwrap();
+    let predictions =
+        PredictionService::spawn(&ipc, "ecoselfd-predictions", predictor(&l), priority).unwrap();
+    let spawn = |args: &[&str]| Command::new(std::env::current_exe().unwrap()).args(args).spawn().unwrap();
+    // First the platform's floor under the same load, then the prediction client.
+    let mut floor = Some(spawn(&["--floor", &FLOOR_SECONDS.to_string()]));
+    let mut child = None;
     let (cpu0, process0, wall0) = (thread_cpu_s(), process_cpu_s(), Instant::now());
     let mut promoted = 0;
     while monotonic_ns() < end_ns {
@@ -65,7 +78,17 @@ fn main() {
             predictions.set_predictor(predictor(&l));
             promoted += 1;
         }
+        if floor.as_mut().is_some_and(|f| f.try_wait().unwrap().is_some()) {
+            assert!(floor.take().unwrap().wait().unwrap().success(), "floor client failed");
+            child = Some(spawn(&[
+                "--client",
+                ipc.root_path.to_str().unwrap(),
+                &ipc.prefix,
+                &seconds.to_string(),
+            ]));
+        }
     }
+    let mut child = child.expect("the floor client ended before the load did");
     let loop_cpu = thread_cpu_s() - cpu0;
     let wall = wall0.elapsed().as_secs_f64();
     let process_cpu = process_cpu_s() - process0;
@@ -89,6 +112,71 @@ fn main() {
     let left = drivers::mock::discard_isolated(&ipc);
     assert!(left.is_empty(), "left behind: {left:?}");
     assert!(status.success(), "client: {status}");
+}
+
+/// How long the platform's floor is measured before the prediction client starts.
+const FLOOR_SECONDS: u64 = 5;
+
+/// The platform's floor for a round trip between two processes, with nothing of ecoself or
+/// iceoryx2 in it: one byte to an echo process over a pipe and back over another, at 1 kHz,
+/// timed like the prediction client. Two wake-ups across processes, as a prediction has;
+/// what a prediction takes beyond this is ecoself's and iceoryx2's.
+fn floor(seconds: u64) {
+    use std::io::{Read, Write};
+    let mut echo = Command::new(std::env::current_exe().unwrap())
+        .arg("--echo")
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (mut to, mut from) = (echo.stdin.take().unwrap(), echo.stdout.take().unwrap());
+    let mut byte = [0u8; 1];
+    to.write_all(&byte).unwrap();
+    from.read_exact(&mut byte).unwrap();
+    let n = seconds * 1000;
+    let mut rtt_us = Vec::with_capacity(n as usize);
+    let mut next = Instant::now();
+    for i in 0..n {
+        next += PERIOD;
+        if let Some(rest) = next.checked_duration_since(Instant::now()) {
+            std::thread::sleep(rest);
+        }
+        let t0 = Instant::now();
+        to.write_all(&[i as u8]).unwrap();
+        from.read_exact(&mut byte).unwrap();
+        rtt_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        assert_eq!(byte[0], i as u8);
+    }
+    drop(to);
+    assert!(echo.wait().unwrap().success());
+    print_quantiles(
+        &format!("platform floor (one byte over two pipes to another process and back), {n} at 1 kHz"),
+        rtt_us,
+    );
+}
+
+/// The other end of [`floor`]: echoes each byte until its input closes.
+fn echo() {
+    use std::io::{Read, Write};
+    let (mut input, mut output) = (std::io::stdin().lock(), std::io::stdout().lock());
+    let mut byte = [0u8; 1];
+    while input.read_exact(&mut byte).is_ok() {
+        output.write_all(&byte).unwrap();
+        output.flush().unwrap();
+    }
+}
+
+/// Prints `label: p50 …, p99 …, p99.9 …, max …` of round trips in µs.
+fn print_quantiles(label: &str, mut rtt_us: Vec<f64>) {
+    rtt_us.sort_by(f64::total_cmp);
+    let p = |x: f64| quantile(&rtt_us, x);
+    println!(
+        "{label}: p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
+        p(0.5),
+        p(0.99),
+        p(0.999),
+        rtt_us.last().copied().unwrap_or(f64::NAN)
+    );
 }
 
 /// The readings of request `i`: every joint moving, within the arm's limits.
@@ -121,14 +209,8 @@ fn client(config: &IpcConfig, seconds: u64) {
         assert_eq!(PredictionStatus::from_code(reply.status), Some(PredictionStatus::Ok));
         versions.insert(reply.model_version);
     }
-    rtt_us.sort_by(f64::total_cmp);
-    let p = |x: f64| quantile(&rtt_us, x);
-    println!(
-        "prediction round trip from another process, {n} requests at 1 kHz (models {versions:?}): \
-         p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs",
-        p(0.5),
-        p(0.99),
-        p(0.999),
-        rtt_us.last().copied().unwrap_or(f64::NAN)
+    print_quantiles(
+        &format!("prediction round trip from another process, {n} requests at 1 kHz (models {versions:?})"),
+        rtt_us,
     );
 }

@@ -35,6 +35,8 @@ pub struct Config {
     pub drift: DriftConfig,
     #[serde(default)]
     pub promotion: PromotionConfig,
+    #[serde(default)]
+    pub prediction: PredictionConfig,
 }
 
 /// Fewest kept frames for a latency estimate (`crate::latency`). Each moving frame alone pins the latency to about a
@@ -192,6 +194,25 @@ pub struct PromotionConfig {
 impl Default for PromotionConfig {
     fn default() -> Self {
         Self { train_samples: 20, holdout_samples: 6, max_holdout_ratio: 3.0, require_approval: false }
+    }
+}
+
+/// How the thread that answers prediction requests is scheduled.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PredictionConfig {
+    /// SCHED_FIFO priority (1–99) of the prediction thread alone, 0 for the normal
+    /// scheduler. A controller that asks every cycle waits for the reply, so on a busy
+    /// computer the reply must not queue behind the estimator or other programs; the
+    /// estimator and the loop stay at normal priority, so a long fit cannot starve the
+    /// machine. Under systemd it takes a drop-in (docs/daemon.md, "Real-time predictions").
+    pub realtime_priority: u8,
+}
+
+impl PredictionConfig {
+    /// The SCHED_FIFO priority, `None` for the normal scheduler.
+    pub fn fifo_priority(&self) -> Option<u8> {
+        (self.realtime_priority > 0).then_some(self.realtime_priority)
     }
 }
 
@@ -390,6 +411,15 @@ impl Config {
         if !(p.max_holdout_ratio.is_finite() && p.max_holdout_ratio >= 1.0) {
             return bad("promotion.max_holdout_ratio", format!("must be ≥ 1, got {}", p.max_holdout_ratio));
         }
+        if self.prediction.realtime_priority > 99 {
+            return bad(
+                "prediction.realtime_priority",
+                format!(
+                    "SCHED_FIFO priorities are 1..=99 (0: off), got {}",
+                    self.prediction.realtime_priority
+                ),
+            );
+        }
         Ok(())
     }
 }
@@ -456,6 +486,8 @@ node_id = 2
             ("[calibration]\ntarget_sigma_px = inf", "calibration.target_sigma_px"),
             ("[drift]\nfalse_alarm_interval = 10.0", "drift.false_alarm_interval"),
             ("[promotion]\nmax_holdout_ratio = 0.5", "promotion.max_holdout_ratio"),
+            ("[prediction]\nrealtime_priority = 100", "prediction.realtime_priority"),
+            ("[prediction]\nrealtime_priority = -1", "prediction.realtime_priority"),
             ("[ipc]\nprefix = \"\"", "ipc.prefix"),
             ("[ipc]\nprefix = \"a/b\"", "ipc.prefix"),
             (

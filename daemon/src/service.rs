@@ -14,8 +14,8 @@ use calib::model::{resolve_pins, Model};
 use drivers::can::CanEncoderDriver;
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{
-    CommandServer, DetectionSubscriber, DetectionValidator, ImageSize, IpcNode, LatestPublisher,
-    ModelPublisher, PredictionService, Predictor,
+    check_fifo_priority, CommandServer, DetectionSubscriber, DetectionValidator, ImageSize, IpcNode,
+    LatestPublisher, ModelPublisher, PredictionService, Predictor,
 };
 use nalgebra::Vector3;
 use sd_notify::NotifyState;
@@ -55,6 +55,8 @@ pub enum ServiceError {
     PrefixInUse { prefix: String, root: PathBuf, source: drivers::ipc::IpcError },
     #[error("can: {0}")]
     Can(#[from] drivers::can::ConfigError),
+    #[error("prediction.realtime_priority = {priority}: {}: {}; under systemd the unit needs a drop-in (docs/daemon.md, \"Real-time predictions\")", .source.what, .source.detail)]
+    Realtime { priority: u8, source: drivers::ipc::IpcError },
 }
 
 fn read_file(p: &Path) -> Result<String, ServiceError> {
@@ -71,7 +73,13 @@ pub struct Startup {
 impl Startup {
     /// Reads and checks the configuration at `path` and the files it names.
     pub fn load(path: &Path) -> Result<Startup, ServiceError> {
-        Self::check(Config::load(path)?, path, read_file)
+        let startup = Self::check(Config::load(path)?, path, read_file)?;
+        // Tried here, before the state directory is touched, so `--check-config` refuses a
+        // priority the process may not use as the start would (a replay needs none).
+        if let Some(priority) = startup.config.prediction.fifo_priority() {
+            check_fifo_priority(priority).map_err(|source| ServiceError::Realtime { priority, source })?;
+        }
+        Ok(startup)
     }
 
     /// The configuration at `path` for a replay whose state is in `state_dir`, which must not
@@ -260,7 +268,15 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     let needs_pub = LatestPublisher::<CalibrationNeeds>::new(&node, service_names::NEEDS)?;
     // Predictions are answered on a thread of their own as each request arrives; the loop
     // only hands it a new predictor when the active model changes.
-    let predictions = PredictionService::spawn(&config.ipc, "ecoselfd-predictions", predictor(&supervisor))?;
+    let priority = config.prediction.fifo_priority();
+    let predictions =
+        PredictionService::spawn(&config.ipc, "ecoselfd-predictions", predictor(&supervisor), priority)
+            .map_err(|source| match priority {
+                Some(priority) if source.what.contains("SCHED_FIFO") => {
+                    ServiceError::Realtime { priority, source }
+                }
+                _ => source.into(),
+            })?;
     let commands = CommandServer::new(&node)?;
     let mut l =
         DaemonLoop::new(supervisor, config.alignment, joints, sizes.len(), encoders, detections, model_pub);

@@ -439,3 +439,77 @@ fn under_systemd_the_log_goes_to_the_journal_with_its_fields() {
     assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// The scheduling policy and priority util-linux's `chrt` reads for thread `tid`.
+fn chrt(tid: &str) -> (String, String) {
+    let out = Command::new("chrt").args(["-p", tid]).output().expect("chrt (util-linux)");
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let field = |what: &str| {
+        text.lines()
+            .find(|l| l.contains(what))
+            .and_then(|l| l.rsplit(": ").next())
+            .unwrap_or_else(|| panic!("chrt -p {tid}: no {what}: {text}"))
+            .trim()
+            .to_string()
+    };
+    (field("policy"), field("priority"))
+}
+
+/// `prediction.realtime_priority`: the prediction thread alone runs under SCHED_FIFO at that
+/// priority (as util-linux's `chrt` reads it; the loop and the estimator stay under the normal
+/// scheduler), and where the process may not use real-time scheduling (no CAP_SYS_NICE and
+/// RLIMIT_RTPRIO 0, as under the shipped unit without its drop-in) `--check-config` and the
+/// start refuse, naming the key, before the state directory exists.
+#[test]
+fn a_realtime_prediction_thread_runs_under_sched_fifo_or_the_daemon_refuses_naming_the_key() {
+    // SAFETY: getuid(2) has no preconditions.
+    assert_eq!(unsafe { libc::getuid() }, 0, "this test sets real-time priorities: run it as root (CI does)");
+    let d = dir("rt");
+    let ipc = isolated_ipc("rt");
+    let config = write_config(&d, &ipc, "[prediction]\nrealtime_priority = 23");
+    let text = std::fs::read_to_string(&config).unwrap();
+    // A table opened first would swallow the top-level keys: move it to the end.
+    let (table, rest) = text.split_at(text.find("state_dir").unwrap());
+    std::fs::write(&config, format!("{rest}\n{table}")).unwrap();
+
+    // Without CAP_SYS_NICE (dropped from the bounding set, so the exec'd root process has
+    // none) and with RLIMIT_RTPRIO 0.
+    let unprivileged = |args: &[&str]| {
+        Command::new("prlimit")
+            .args(["--rtprio=0:0", "setpriv", "--bounding-set=-sys_nice", "--"])
+            .arg(env!("CARGO_BIN_EXE_ecoselfd"))
+            .arg("--config")
+            .arg(&config)
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    for args in [&["--check-config"][..], &[][..]] {
+        let out = unprivileged(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("prediction.realtime_priority = 23: run the prediction thread under SCHED_FIFO at priority 23: Operation not permitted"),
+            "{args:?}: {stderr}"
+        );
+        assert!(!d.join("state").exists(), "{args:?}: refused before the state directory was made");
+    }
+
+    let child = start_and_wait(&config, &ipc);
+    let tasks = std::fs::read_dir(format!("/proc/{}/task", child.id())).unwrap();
+    let mut policies = std::collections::BTreeMap::new();
+    for t in tasks {
+        let tid = t.unwrap().file_name().into_string().unwrap();
+        let name = std::fs::read_to_string(format!("/proc/{}/task/{tid}/comm", child.id())).unwrap();
+        policies.insert(format!("{} {tid}", name.trim()), chrt(&tid));
+    }
+    let (status, log) = stop_with(child, libc::SIGTERM);
+    assert!(status.success(), "{log}");
+    let fifo: Vec<_> = policies.iter().filter(|(_, (p, _))| p != "SCHED_OTHER").collect();
+    assert_eq!(fifo.len(), 1, "only the prediction thread is real-time: {policies:?}");
+    let (thread, (policy, priority)) = fifo[0];
+    assert!(thread.starts_with("predictions "), "{policies:?}");
+    assert_eq!((policy.as_str(), priority.as_str()), ("SCHED_FIFO", "23"), "{policies:?}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -219,7 +219,7 @@ impl Predictor for SumPredictor {
 fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
     isolated("predict", |config| {
         let service =
-            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 0 })).unwrap();
+            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 0 }), None).unwrap();
         let node = IpcNode::new(config, "controller").unwrap();
         let client = PredictionClient::new(&node).unwrap();
         let ask = |req: PredictionRequest| {
@@ -260,7 +260,7 @@ fn a_plain_iceoryx2_client_that_signals_nothing_is_answered_too() {
     use iceoryx2::prelude::*;
     isolated("predict-plain", |config| {
         let service =
-            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 7 })).unwrap();
+            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 7 }), None).unwrap();
         // What a C or Python client does with iceoryx2 alone: no "requested" event.
         let node = NodeBuilder::new()
             .config(&config.iceoryx2().unwrap())
