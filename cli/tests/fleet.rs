@@ -4,6 +4,9 @@
 //! CLI binary in another process.
 
 mod daemon_harness;
+/// The CLI tests' JSON helpers (jq, the documented-keys check).
+#[path = "support/mod.rs"]
+mod json_support;
 #[path = "../../tests/tests/support/mod.rs"]
 mod support;
 
@@ -13,6 +16,7 @@ use std::process::{Child, Command, Output, Stdio};
 
 use daemon::persist::Slot;
 use daemon_harness::{calibration, Daemon};
+use json_support::{assert_documented, documented_keys, jq};
 use serde_json::Value;
 
 /// A loopback endpoint on a port that was free a moment ago.
@@ -240,15 +244,22 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
 
     // The list: every robot, once each has put a status.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
-    let list = loop {
+    let (list, list_json) = loop {
         let (ok, stdout, stderr) = fleet(&endpoints, &["list", "--json"]);
         assert!(ok, "{stderr}");
         let rows: Value = serde_json::from_str(&stdout).unwrap();
         if rows.as_array().unwrap().len() == 3 || std::time::Instant::now() > deadline {
-            break rows;
+            break (rows, stdout);
         }
         std::thread::sleep(std::time::Duration::from_millis(100));
     };
+    // Read by jq as well: the keys docs/fleet.md lists, and their values.
+    let documented = documented_keys("fleet.md", "### `ecoself fleet list --json`");
+    assert_documented(&[&list_json], &documented, "fleet list --json");
+    let checks = r#"[.[].robot] == ["arm-a", "arm-b", "arm-c"]
+        and all(.[]; .state == "adapting" and .model_version == 2 and .candidate_version == 3
+            and .alarms == 0 and .recent_residual_px == null and .model_age_s >= 0 and .status_age_s < 5)"#;
+    assert_eq!(jq(&list_json, checks), "true", "{list_json}");
     let names: Vec<&str> = list.as_array().unwrap().iter().map(|r| r["robot"].as_str().unwrap()).collect();
     assert_eq!(names, robots, "{list}");
     for r in list.as_array().unwrap() {
@@ -301,6 +312,12 @@ fn three_robots_in_one_fleet_list_models_diffs_and_events_and_a_restarted_bridge
     // the tool, largest component first.
     let (ok, diff, stderr) = fleet(&endpoints, &["diff", "arm-b", "2", "3", "--json"]);
     assert!(ok, "{stderr}");
+    let documented = documented_keys("fleet.md", "### `ecoself fleet diff --json`");
+    assert_documented(&[&diff], &documented, "fleet diff --json");
+    let checks = r#".robot == "arm-b" and .from == 2 and .to == 3
+        and ([.changes[:3][].parameter] | all(startswith("tool.")))
+        and ([.changes[].delta_sigmas | select(. != null) | fabs] | . == (sort | reverse))"#;
+    assert_eq!(jq(&diff, checks), "true", "{diff}");
     let diff: Value = serde_json::from_str(&diff).unwrap();
     let changes = diff["changes"].as_array().unwrap();
     let tool: Vec<&Value> = changes.iter().take(3).collect();
