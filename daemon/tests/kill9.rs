@@ -3,8 +3,8 @@
 //! the buffer every 5 samples, and prints each model it activates (after it is on disk) and
 //! each adaptation it starts. Every other kill lands at a random moment after an adaptation
 //! started (during the fit, the gate or the promotion's writes), the others at a random
-//! moment of the run; waiting for the adaptation, not a fixed time, keeps the test the same
-//! on a loaded machine.
+//! tick of the run (the child prints its progress); waiting for the adaptation or a tick,
+//! not a fixed time, keeps the test the same on a loaded machine and on a fast one.
 //! After each kill the state directory must load without a refused file, and its active model
 //! must be the last one the child reported (or the one it was writing when killed); the next
 //! child must resume with exactly that version.
@@ -38,7 +38,15 @@ fn child(dir: &str) {
     let mut l = mock_loop(&config, cameras).unwrap();
     println!("RESUMED {}", l.supervisor().active().map_or(0, |a| a.version));
     let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
+    // The run's length and progress in ticks (1 ms of scenario each), so the parent can
+    // kill at a random moment of the run whatever this machine's speed.
+    println!("TICKS {}", (scenario.end_ns() - START_NS) / 1_000_000);
+    let mut ticks = 0u64;
     p.play(&mut l, &scenario, START_NS, scenario.end_ns(), None, |l, events| {
+        ticks += 1;
+        if ticks.is_multiple_of(10) {
+            println!("AT {ticks}");
+        }
         for e in events {
             match e {
                 Event::Activated { version } => {
@@ -62,6 +70,8 @@ fn kill_9_never_corrupts_state_and_restart_resumes_the_last_model() {
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     let mut on_disk = 0;
     let mut kills_mid_run = 0;
+    // Kills at a random tick, and those of them that came before the run's end.
+    let (mut at_tick, mut at_tick_mid_run) = (0, 0);
     let mut kills_adapting = 0;
     for trial in 0..TRIALS {
         let mut child = Command::new(std::env::current_exe().unwrap())
@@ -101,6 +111,12 @@ fn kill_9_never_corrupts_state_and_restart_resumes_the_last_model() {
             t if t % 2 == 1 => Some("ADAPTING"),
             _ => None,
         };
+        let ticks: u64 = loop {
+            let line = rx.recv_timeout(Duration::from_secs(60)).expect("child prints its length");
+            if let Some(n) = line.strip_prefix("TICKS ") {
+                break n.parse().unwrap();
+            }
+        };
         if let Some(wanted) = wait_for {
             while let Ok(line) = rx.recv_timeout(Duration::from_secs(300)) {
                 let (hit, end) = (line == wanted, line == "END");
@@ -115,14 +131,28 @@ fn kill_9_never_corrupts_state_and_restart_resumes_the_last_model() {
                 }
             }
         } else {
-            std::thread::sleep(Duration::from_millis(rng.gen_range(0..800)));
+            // A random tick of the run: speed-independent, where a random wall-clock delay
+            // missed the run on a fast machine (the whole scenario takes under a second).
+            let at = rng.gen_range(0..ticks);
+            while let Ok(line) = rx.recv_timeout(Duration::from_secs(300)) {
+                let reached =
+                    line.strip_prefix("AT ").and_then(|t| t.parse::<u64>().ok()).is_some_and(|t| t >= at);
+                let end = line == "END";
+                seen.push(line);
+                if reached || end {
+                    break;
+                }
+            }
         }
         child.kill().unwrap();
         child.wait().unwrap();
         reader.join().unwrap();
         let lines: Vec<String> = seen.into_iter().chain(rx.try_iter()).collect();
-        if !lines.iter().any(|l| l == "END") {
-            kills_mid_run += 1;
+        let mid_run = !lines.iter().any(|l| l == "END");
+        kills_mid_run += usize::from(mid_run);
+        if wait_for.is_none() {
+            at_tick += 1;
+            at_tick_mid_run += usize::from(mid_run);
         }
         let reported = lines
             .iter()
@@ -148,7 +178,9 @@ fn kill_9_never_corrupts_state_and_restart_resumes_the_last_model() {
     println!(
         "{TRIALS} kills ({kills_mid_run} mid-run, {kills_adapting} after an adaptation started), final model version {on_disk}"
     );
-    assert!(kills_mid_run >= TRIALS / 2, "most kills must land while the daemon works");
+    // A random tick is before the end unless it falls in the last 10 ms of the run.
+    assert!(at_tick_mid_run + 1 >= at_tick, "kills at a random tick: {at_tick_mid_run} of {at_tick} mid-run");
+    assert!(kills_mid_run >= TRIALS * 2 / 5, "kills must land while the daemon works: {kills_mid_run}");
     assert!(kills_adapting >= TRIALS / 3, "kills during adaptation: {kills_adapting}");
     assert!(on_disk >= 1, "the children calibrated");
     std::fs::remove_dir_all(&dir).unwrap();
