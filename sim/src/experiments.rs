@@ -43,6 +43,9 @@ impl std::fmt::Display for Stat {
 pub struct Errors {
     pub mm: Vec<f64>,
     pub px: Vec<f64>,
+    /// 3D against where the marker really was (`Dataset::marker`; the same as `mm` on a
+    /// perfect arm).
+    pub marker_mm: Vec<f64>,
 }
 
 impl Errors {
@@ -74,8 +77,13 @@ impl Errors {
     }
 
     pub fn add(&mut self, model: &Model, test: &Dataset) {
-        for (s, x) in test.samples.iter().zip(&test.truth) {
+        // A dataset assembled by hand may carry no markers; its marker errors stay empty.
+        let markers = (test.marker.len() == test.samples.len()).then_some(&test.marker);
+        for (k, (s, x)) in test.samples.iter().zip(&test.truth).enumerate() {
             self.mm.push((model.predict_point(&s.q) - x).norm());
+            if let Some(m) = markers {
+                self.marker_mm.push((model.predict_point(&s.q) - m[k]).norm());
+            }
             if model.cameras.is_empty() {
                 continue;
             }
@@ -94,6 +102,10 @@ impl Errors {
 
     pub fn px(&self) -> Stat {
         Stat::of(&self.px)
+    }
+
+    pub fn marker_mm(&self) -> Stat {
+        Stat::of(&self.marker_mm)
     }
 }
 
@@ -316,6 +328,61 @@ pub fn stereo_data_with(
     let test = arm.random(&mut rng, 100);
     let cams = chessboard_calibration(&rig.cameras, &mut rng);
     (train, test, cams)
+}
+
+/// Issue 14's messy simulator, effect by effect: the Nico arm of the stereo experiment
+/// (15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise)
+/// perfect, with each effect of [`Imperfections::realistic`] alone (the stamps aside: the
+/// batch rig has no time), and with all of them. Each arm is calibrated as `ecoself
+/// calibrate` does by default (the full model under the chessboard-grade camera prior), and
+/// its geometric oracle is the same refinement started at the true arm.
+pub struct MessyRow {
+    pub arm: &'static str,
+    pub run: Comparison,
+    /// Each calibrated seed's mean 3D error against the marker (mm), ours.
+    pub seed_marker_mm: Vec<f64>,
+    /// Seeds the pipeline refused, with the reason (they count for neither column).
+    pub refused: Vec<(u64, String)>,
+}
+
+/// The arms of [`messy_arm`]: the perfect one first, all effects last.
+pub fn messy_arms() -> Vec<(&'static str, Imperfections)> {
+    let (real, none) = (Imperfections::realistic(), Imperfections::none());
+    vec![
+        ("perfect", none.clone()),
+        ("backlash", Imperfections { backlash: real.backlash.clone(), ..none.clone() }),
+        ("compliance", Imperfections { compliance: real.compliance.clone(), ..none.clone() }),
+        ("marker offset", Imperfections { marker_offset: real.marker_offset, ..none.clone() }),
+        ("disc bias", Imperfections { disc: real.disc, ..none.clone() }),
+        ("all four", Imperfections { stamps: None, ..real }),
+    ]
+}
+
+pub fn messy_arm(scale: Scale) -> Vec<MessyRow> {
+    let rig = rig(nico_arm(), Visibility::AllCameras);
+    let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
+    messy_arms()
+        .into_iter()
+        .map(|(arm, imperfections)| {
+            let mut row =
+                MessyRow { arm, run: Comparison::default(), seed_marker_mm: Vec::new(), refused: Vec::new() };
+            for seed in 0..scale.seeds {
+                let (train, test, calibration) = stereo_data_with(&rig, &imperfections, seed);
+                let cams = &calibration.cameras;
+                match pipeline::calibrate(&train.samples, 4, Some(cams), &opts) {
+                    Ok(ours) => {
+                        row.seed_marker_mm.push(Errors::of(&ours.model, &test).marker_mm().mean);
+                        row.run.ours.add(&ours.model, &test);
+                        row.run
+                            .oracle
+                            .add(&oracle_full_prior(&rig.robot, cams, &train.samples, &opts), &test);
+                    }
+                    Err(e) => row.refused.push((seed, e.to_string())),
+                }
+            }
+            row
+        })
+        .collect()
 }
 
 /// Shoulder→elbow and elbow→end-effector distances, as measured on the real robot: the

@@ -9,7 +9,7 @@
 use crate::camera_quality::{given_cameras, Quality};
 use crate::experiments::{oracle_full_prior, Errors};
 use crate::robots::Robot;
-use crate::sampling::{Dataset, Noise, Rig};
+use crate::sampling::{Noise, Rig};
 use calib::design::{add_pose, halton, next_pose, workspace_sigma};
 use calib::pipeline::{self, CameraPrior, Options};
 use calib::samples::Tag;
@@ -70,7 +70,7 @@ pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
         out.oracle_200.add(&oracle_full_prior(robot, &cams, &oracle_data, &opts), &test);
 
         // Proposed: refit every few poses, take the most informative candidate the rig sees.
-        let mut proposed = Dataset { samples: arcs.samples.clone(), truth: arcs.truth.clone() };
+        let mut proposed = arcs.clone();
         let mut candidates = halton(&robot.limits, CANDIDATES, seed as usize * CANDIDATES);
         let (mut fit, mut fitted_on) = (None, None);
         while proposed.len() < arcs.len() + most {
@@ -97,6 +97,8 @@ pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
                 out.proposed_angles.push(a);
                 proposed.samples.push(s);
                 proposed.truth.push(x);
+                // A perfect arm: the marker is the end-effector.
+                proposed.marker.push(x);
             }
         }
         let fit = |extra: &[calib::samples::Sample]| {

@@ -52,12 +52,17 @@ pub struct Dataset {
     /// True end-effector position of each sample: the geometric DH model's at the commanded
     /// readings, also with imperfections (they move what the sensors see, not the truth).
     pub truth: Vec<Vector3<f64>>,
+    /// Where the marker's centre really was (world mm): `truth` moved by every imperfection
+    /// the marker has (backlash, compliance, its offset), so equal to it on a perfect arm.
+    /// What a controller's tool point does, for comparing a model with the arm as it is.
+    pub marker: Vec<Vector3<f64>>,
 }
 
 impl Dataset {
     pub fn extend(&mut self, other: Dataset) {
         self.samples.extend(other.samples);
         self.truth.extend(other.truth);
+        self.marker.extend(other.marker);
     }
 
     pub fn len(&self) -> usize {
@@ -70,7 +75,11 @@ impl Dataset {
 
     /// The first `n` samples.
     pub fn take(&self, n: usize) -> Dataset {
-        Dataset { samples: self.samples[..n].to_vec(), truth: self.truth[..n].to_vec() }
+        Dataset {
+            samples: self.samples[..n].to_vec(),
+            truth: self.truth[..n].to_vec(),
+            marker: self.marker[..n].to_vec(),
+        }
     }
 }
 
@@ -158,6 +167,16 @@ impl Sampler<'_> {
         tag: Tag,
         angles: &[f64],
     ) -> Option<(Sample, Vector3<f64>)> {
+        self.observe_marker(rng, tag, angles).map(|(s, x, _)| (s, x))
+    }
+
+    /// [`Sampler::observe`], with where the marker's centre really was.
+    fn observe_marker<R: Rng>(
+        &mut self,
+        rng: &mut R,
+        tag: Tag,
+        angles: &[f64],
+    ) -> Option<(Sample, Vector3<f64>, Vector3<f64>)> {
         let rig = self.rig;
         let imperfect = self.imperfections;
         let sides = self.approach.visit(angles);
@@ -181,7 +200,7 @@ impl Sampler<'_> {
             Visibility::Tracker => Some(seen + gaussian3(rng, rig.noise.tracker_mm)),
             Visibility::AllCameras => None,
         };
-        Some((Sample { tag, q, point, pixels }, x))
+        Some((Sample { tag, q, point, pixels }, x, seen))
     }
 
     /// [`Rig::cpa`] with this sampler's arm.
@@ -192,7 +211,7 @@ impl Sampler<'_> {
         let per_side = per_joint.div_ceil(2);
         for j in 0..robot.limits.len() {
             if j == 0 || home_each_arc {
-                out.push(self.observe(rng, Tag::Home, &home));
+                out.push(self.observe_marker(rng, Tag::Home, &home));
             }
             let (lo, hi) = robot.limits[j];
             let mut taken = 0;
@@ -203,7 +222,7 @@ impl Sampler<'_> {
                 let f = (k / 2 + 1) as f64 / per_side as f64;
                 let mut a = home.clone();
                 a[j] = if k % 2 == 0 { home[j] + f * (hi - home[j]) } else { home[j] - f * (home[j] - lo) };
-                if let Some(s) = self.observe(rng, Tag::Arc(j), &a) {
+                if let Some(s) = self.observe_marker(rng, Tag::Arc(j), &a) {
                     out.push(Some(s));
                     taken += 1;
                 }
@@ -217,17 +236,18 @@ impl Sampler<'_> {
         let mut out = Dataset::default();
         while out.len() < count {
             let a: Vec<f64> = self.rig.robot.limits.iter().map(|&(lo, hi)| rng.gen_range(lo..hi)).collect();
-            out.push(self.observe(rng, Tag::Random, &a));
+            out.push(self.observe_marker(rng, Tag::Random, &a));
         }
         out
     }
 }
 
 impl Dataset {
-    fn push(&mut self, s: Option<(Sample, Vector3<f64>)>) {
-        if let Some((sample, x)) = s {
+    fn push(&mut self, s: Option<(Sample, Vector3<f64>, Vector3<f64>)>) {
+        if let Some((sample, x, marker)) = s {
             self.samples.push(sample);
             self.truth.push(x);
+            self.marker.push(marker);
         }
     }
 }

@@ -120,8 +120,8 @@ fn compliance_and_the_disc_bias_are_small_systematic_errors_on_the_nico_arm() {
 }
 
 /// Calibrates the Nico arm from the stereo experiment's data (60 CPA + 100 random poses,
-/// chessboard-calibrated cameras) of a perfect arm, of one with each effect alone and of a
-/// realistically messy one, three ways (kinematic learning; the full model without a camera
+/// chessboard-calibrated cameras) of a perfect arm, of one with each effect alone and of one
+/// with all four (`experiments::messy_arms`), three ways (kinematic learning; the full model without a camera
 /// prior; under the cameras' own calibration covariance), and prints the mean test errors:
 /// pixels against the (messy) detections, 3D against the geometric DH truth. Asserted: every
 /// calibration converges, every figure is finite, and the two well-posed variants stay
@@ -131,15 +131,7 @@ fn compliance_and_the_disc_bias_are_small_systematic_errors_on_the_nico_arm() {
 fn the_pipeline_still_calibrates_a_messy_nico_arm() {
     use calib::pipeline::CameraPrior;
     let rig = Rig::nico_stereo(Noise::realistic());
-    let (real, none) = (Imperfections::realistic(), Imperfections::none());
-    let arms = [
-        ("perfect", none.clone()),
-        ("backlash", Imperfections { backlash: real.backlash.clone(), ..none.clone() }),
-        ("compliance", Imperfections { compliance: real.compliance.clone(), ..none.clone() }),
-        ("marker offset", Imperfections { marker_offset: real.marker_offset, ..none.clone() }),
-        ("disc bias", Imperfections { disc: real.disc, ..none.clone() }),
-        ("realistic", real.clone()),
-    ];
+    let arms = sim::experiments::messy_arms();
     println!("| seed | arm | kinematic px | mm | full model px | mm | own prior px | mm |");
     println!("|---|---|---|---|---|---|---|---|");
     for seed in [1u64, 2] {
@@ -167,4 +159,27 @@ fn the_pipeline_still_calibrates_a_messy_nico_arm() {
             println!("{row}");
         }
     }
+}
+
+/// `Dataset::marker` is where the marker really was: the end-effector itself on a perfect
+/// arm, the offset turned into the last frame away from it with a marker offset, and moved
+/// by the sag under compliance.
+#[test]
+fn a_datasets_marker_is_the_truth_moved_by_the_markers_imperfections() {
+    let rig = Rig::nico_stereo(Noise::none());
+    let real = Imperfections::realistic();
+    let offset = real.marker_offset.unwrap();
+    let data = |imperfections: &Imperfections| {
+        rig.sampler(imperfections).random(&mut ChaCha8Rng::seed_from_u64(3), 30)
+    };
+    let perfect = data(&Imperfections::none());
+    assert_eq!(perfect.marker, perfect.truth);
+    let moved = data(&Imperfections { marker_offset: Some(offset), ..Imperfections::none() });
+    assert_eq!(moved.marker.len(), moved.samples.len());
+    for (m, x) in moved.marker.iter().zip(&moved.truth) {
+        assert!(((m - x).norm() - offset.norm()).abs() < 1e-9, "{} vs {}", (m - x).norm(), offset.norm());
+    }
+    let sagged = data(&Imperfections { compliance: real.compliance.clone(), ..Imperfections::none() });
+    let sag: Vec<f64> = sagged.marker.iter().zip(&sagged.truth).map(|(m, x)| (m - x).norm()).collect();
+    assert!(sag.iter().all(|&d| d > 0.0) && sag.iter().all(|&d| d < 20.0), "{sag:?}");
 }

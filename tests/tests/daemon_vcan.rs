@@ -373,6 +373,7 @@ impl FromScratch {
         let data = sim::sampling::Dataset {
             samples: samples(&fitted),
             truth: fitted.iter().map(|e| truth.predict_point(&e.sample.q)).collect(),
+            marker: Vec::new(),
         };
         println!("fitted samples against the truth: {} px", Errors::of(&truth, &data).px());
         let model1 = bench.state().load().active.expect("active.json").calibration;
@@ -621,6 +622,7 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
         &sim::sampling::Dataset {
             samples: samples(&used),
             truth: used.iter().map(|u| truth.predict_point(&u.sample.q)).collect(),
+            marker: Vec::new(),
         },
     );
     println!("training samples against the truth: {} px", clean.px());

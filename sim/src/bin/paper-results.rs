@@ -182,6 +182,8 @@ fn main() {
     camera_quality(w, seeds);
     section("next poses");
     next_poses(w, seeds, &out);
+    section("messy arm");
+    messy_arm(w, scale);
     drop(line);
     std::fs::write(out.join("results.md"), md).unwrap();
     eprintln!("wrote {}", out.join("results.md").display());
@@ -221,6 +223,34 @@ fn camera_quality(w: &mut String, seeds: u64) {
         }
     }
     writeln!(w, "\nThe stated prior alone (the previous default, here with the pixels weighted by their estimated noise) costs up to 3× in 3D once the cameras are poor; no prior gives the depth stretch of the section above. The default follows the better of the two, and its pixels equal the free-camera oracle's (the prior's pull towards the given cameras is released exactly where the pixels contradict it). What no rule can do is recover the focal length the arm's workspace does not observe: with typical or poor cameras the remaining 3D error is the given focal length's error times the depth.\n").unwrap();
+}
+
+/// Issue 14's messy simulator: what the geometric model loses, effect by effect.
+fn messy_arm(w: &mut String, scale: Scale) {
+    let rows = experiments::messy_arm(scale);
+    writeln!(w, "## The messy simulator: what the geometric model loses, effect by effect\n").unwrap();
+    writeln!(w, "The stereo experiment's Nico arm and data ({} seeds; 15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise), on an arm that is a perfect DH chain, then with each effect of `sim::imperfections` alone at its realistic size (docs/simulator.md: backlash 0.33° per joint, gravity compliance of about 50 N·m/rad, the marker 3.5 mm off the tool point, a disc marker of 10 mm radius whose detected centre shifts with the viewing angle), then with all four. *Ours* is `ecoself calibrate` with no flags (the full model under the chessboard-grade camera prior); the *oracle* is the same refinement started at the true geometric arm: both fit the geometric model, which has no term for any of these effects, so the oracle shows what the best geometric model gets from the data and the ratios to the perfect arm what the effect costs. Pixels are against the (messy) detections of 100 held-out poses; 3D against the true geometric end-effector (the DH chain at the commanded readings, so a sagging arm or a marker off the tool point counts as error), and against where the marker really was (what the cameras see and a controller's tool point does: the arm as it is). The extended model that learns backlash and compliance (issue 14, item 5) is not built yet.\n", scale.seeds).unwrap();
+    writeln!(w, "| arm | ours 2D (px) | oracle 2D (px) | ours 3D (mm) | oracle 3D (mm) | ours 3D vs the marker (mm) | worst seed vs the marker | 2D / perfect | 3D vs the marker / perfect | refused seeds |").unwrap();
+    writeln!(w, "|---|---|---|---|---|---|---|---|---|---|").unwrap();
+    let perfect = &rows[0].run.ours;
+    let (ppx, pmm) = (perfect.px().mean, perfect.marker_mm().mean);
+    for r in &rows {
+        let (px, mm, marker) = (r.run.ours.px().mean, r.run.ours.mm().mean, r.run.ours.marker_mm().mean);
+        let worst = r.seed_marker_mm.iter().copied().fold(f64::NAN, f64::max);
+        let refused: Vec<String> = r.refused.iter().map(|(s, _)| s.to_string()).collect();
+        writeln!(
+            w,
+            "| {} | {px:.3} | {:.3} | {mm:.3} | {:.3} | {marker:.3} | {worst:.2} | {:.2} | {:.2} | {} |",
+            r.arm,
+            r.run.oracle.px().mean,
+            r.run.oracle.mm().mean,
+            px / ppx,
+            marker / pmm,
+            if refused.is_empty() { "—".into() } else { refused.join(", ") }
+        )
+        .unwrap();
+    }
+    writeln!(w).unwrap();
 }
 
 /// Issue 14, item 2: proposed next poses against random ones, error against pose count.
