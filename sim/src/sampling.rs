@@ -78,7 +78,8 @@ impl Dataset {
         Dataset {
             samples: self.samples[..n].to_vec(),
             truth: self.truth[..n].to_vec(),
-            marker: self.marker[..n].to_vec(),
+            // A dataset assembled by hand may carry no markers.
+            marker: self.marker.iter().take(n).copied().collect(),
         }
     }
 }
