@@ -80,9 +80,10 @@ impl Errors {
         // A dataset assembled by hand may carry no markers; its marker errors stay empty.
         let markers = (test.marker.len() == test.samples.len()).then_some(&test.marker);
         for (k, (s, x)) in test.samples.iter().zip(&test.truth).enumerate() {
-            self.mm.push((model.predict_point(&s.q) - x).norm());
+            let predicted = model.predict_point(&s.q);
+            self.mm.push((predicted - x).norm());
             if let Some(m) = markers {
-                self.marker_mm.push((model.predict_point(&s.q) - m[k]).norm());
+                self.marker_mm.push((predicted - m[k]).norm());
             }
             if model.cameras.is_empty() {
                 continue;
@@ -330,12 +331,7 @@ pub fn stereo_data_with(
     (train, test, cams)
 }
 
-/// Issue 14's messy simulator, effect by effect: the Nico arm of the stereo experiment
-/// (15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise)
-/// perfect, with each effect of [`Imperfections::realistic`] alone (the stamps aside: the
-/// batch rig has no time), and with all of them. Each arm is calibrated as `ecoself
-/// calibrate` does by default (the full model under the chessboard-grade camera prior), and
-/// its geometric oracle is the same refinement started at the true arm.
+/// One arm of [`messy_arm`].
 pub struct MessyRow {
     pub arm: &'static str,
     pub run: Comparison,
@@ -358,6 +354,12 @@ pub fn messy_arms() -> Vec<(&'static str, Imperfections)> {
     ]
 }
 
+/// Issue 14's messy simulator, effect by effect: the Nico arm of the stereo experiment
+/// (15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise)
+/// perfect, with each effect of [`Imperfections::realistic`] alone (the stamps aside: the
+/// batch rig has no time), and with all of them. Each arm is calibrated as `ecoself
+/// calibrate` does by default (the full model under the chessboard-grade camera prior), and
+/// its geometric oracle is the same refinement started at the true arm.
 pub fn messy_arm(scale: Scale) -> Vec<MessyRow> {
     let rig = rig(nico_arm(), Visibility::AllCameras);
     let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
@@ -371,8 +373,9 @@ pub fn messy_arm(scale: Scale) -> Vec<MessyRow> {
                 let cams = &calibration.cameras;
                 match pipeline::calibrate(&train.samples, 4, Some(cams), &opts) {
                     Ok(ours) => {
-                        row.seed_marker_mm.push(Errors::of(&ours.model, &test).marker_mm().mean);
+                        let before = row.run.ours.marker_mm.len();
                         row.run.ours.add(&ours.model, &test);
+                        row.seed_marker_mm.push(Stat::of(&row.run.ours.marker_mm[before..]).mean);
                         row.run
                             .oracle
                             .add(&oracle_full_prior(&rig.robot, cams, &train.samples, &opts), &test);
