@@ -10,6 +10,11 @@
 //! processes (a byte over pipes, nothing of ecoself or iceoryx2) under the same load.
 //!
 //!     cargo bench -p daemon --bench prediction_latency [-- SECONDS] [--realtime-priority=N]
+//!         [--client-realtime-priority=M]
+//!
+//! `N` is the daemon's `prediction.realtime_priority` (and the floor's echo process runs
+//! at it too); `M` puts both clients under SCHED_FIFO, as a controller's update loop runs
+//! (ros2_control's controller manager asks for priority 50).
 
 mod common;
 
@@ -28,20 +33,28 @@ const PERIOD: Duration = Duration::from_millis(1);
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    let priority = |flag: &str| -> Option<u8> {
+        args.iter().find_map(|a| a.strip_prefix(flag)).map(|p| p.parse().unwrap())
+    };
+    // `prediction.realtime_priority` of the daemon's configuration, and the clients'.
+    let (priority, client_priority) =
+        (priority("--realtime-priority="), priority("--client-realtime-priority="));
     if let Some(i) = args.iter().position(|a| a == "--client") {
+        set_fifo_priority(client_priority);
         let config = IpcConfig { root_path: args[i + 1].clone().into(), prefix: args[i + 2].clone() };
         return client(&config, args[i + 3].parse().unwrap());
     }
     if let Some(i) = args.iter().position(|a| a == "--floor") {
-        return floor(args[i + 1].parse().unwrap());
+        set_fifo_priority(client_priority);
+        return floor(args[i + 1].parse().unwrap(), priority);
     }
     if args.iter().any(|a| a == "--echo") {
+        set_fifo_priority(priority);
         return echo();
     }
     let seconds: u64 = args.iter().skip(1).find_map(|a| a.parse().ok()).unwrap_or(20);
-    // `prediction.realtime_priority` of the daemon's configuration.
-    let priority: Option<u8> =
-        args.iter().find_map(|a| a.strip_prefix("--realtime-priority=")).map(|p| p.parse().unwrap());
+    let priority_args: Vec<String> =
+        args.iter().filter(|a| a.contains("realtime-priority=")).cloned().collect();
     let ipc = drivers::mock::isolated_ipc("predlat");
     let Load { daemon: mut l, end_ns, producer, state_dir: _dir } = Load::start(FLOOR_SECONDS + seconds + 1);
     // The daemon starts from the nominal model (version 1), as `ecoselfd` with `nominal_model`.
@@ -66,7 +79,9 @@ fn main() {
     );
     let predictions =
         PredictionService::spawn(&ipc, "ecoselfd-predictions", predictor(&l), priority).unwrap();
-    let spawn = |args: &[&str]| Command::new(std::env::current_exe().unwrap()).args(args).spawn().unwrap();
+    let spawn = |args: &[&str]| {
+        Command::new(std::env::current_exe().unwrap()).args(args).args(&priority_args).spawn().unwrap()
+    };
     // First the platform's floor under the same load, then the prediction client.
     let mut floor = Some(spawn(&["--floor", &FLOOR_SECONDS.to_string()]));
     let mut child = None;
@@ -121,10 +136,11 @@ const FLOOR_SECONDS: u64 = 5;
 /// iceoryx2 in it: one byte to an echo process over a pipe and back over another, at 1 kHz,
 /// timed like the prediction client. Two wake-ups across processes, as a prediction has;
 /// what a prediction takes beyond this is ecoself's and iceoryx2's.
-fn floor(seconds: u64) {
+fn floor(seconds: u64, echo_priority: Option<u8>) {
     use std::io::{Read, Write};
     let mut echo = Command::new(std::env::current_exe().unwrap())
         .arg("--echo")
+        .args(echo_priority.map(|p| format!("--realtime-priority={p}")))
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
         .spawn()
@@ -163,6 +179,13 @@ fn echo() {
     while input.read_exact(&mut byte).is_ok() {
         output.write_all(&byte).unwrap();
         output.flush().unwrap();
+    }
+}
+
+/// Puts this process's main thread under SCHED_FIFO at `priority`, if given.
+fn set_fifo_priority(priority: Option<u8>) {
+    if let Some(p) = priority {
+        drivers::ipc::set_fifo_priority(p).unwrap();
     }
 }
 

@@ -184,7 +184,7 @@ pub fn check_fifo_priority(priority: u8) -> Result<(), IpcError> {
 
 /// Puts the calling thread (only it: Linux schedules threads, and 0 is the caller) under
 /// SCHED_FIFO at `priority`.
-fn set_fifo_priority(priority: u8) -> Result<(), IpcError> {
+pub fn set_fifo_priority(priority: u8) -> Result<(), IpcError> {
     let param = libc::sched_param { sched_priority: i32::from(priority) };
     // SAFETY: `param` is a valid sched_param that outlives the call.
     if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {

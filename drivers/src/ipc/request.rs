@@ -8,6 +8,12 @@
 //! the server notifies "answered" after replying, so the client sleeps in the kernel until
 //! its reply is there instead of polling on a timer. A client that does not notify (an older
 //! or a plain iceoryx2 one) is still answered at the server's next poll.
+//!
+//! Both sides sleep in one `ppoll` on the listener's socket ([`wait_readable`]) and then
+//! drain it without blocking, rather than in the listener's own `timed_wait`: that switches
+//! the socket to blocking mode, sets a receive timeout and back again on every wake, five
+//! system calls more per side and round trip (counted with `strace -c`), which a 1 kHz
+//! controller pays in its latency.
 
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
@@ -61,12 +67,10 @@ where
         Ok(Self { service, wake, server, requested, answered })
     }
 
-    /// Blocks until a client signals a request or `timeout` passes.
+    /// Blocks until a client signals a request or `timeout` passes. The signal is consumed
+    /// by [`Self::serve_pending`].
     pub(crate) fn wait(&self, timeout: Duration) -> Result<(), IpcError> {
-        self.requested
-            .timed_wait(|_| {}, timeout)
-            .map_err(ipc_err(format!("wait on {}", self.wake.requested)))?;
-        Ok(())
+        wait_readable(&self.requested, timeout).map_err(ipc_err(format!("wait on {}", self.wake.requested)))
     }
 
     /// Connects new clients and answers every pending request with `answer`, then wakes the
@@ -137,9 +141,29 @@ where
             if now >= deadline {
                 return Ok(None);
             }
-            self.answered
-                .timed_wait(|_| {}, deadline - now)
-                .map_err(ipc_err(format!("wait on {}", self.wake.answered)))?;
+            let waiting = format!("wait on {}", self.wake.answered);
+            wait_readable(&self.answered, deadline - now).map_err(ipc_err(waiting.clone()))?;
+            self.answered.try_wait(|_| {}).map_err(ipc_err(waiting))?;
         }
     }
+}
+
+/// Sleeps until `listener` has a signal to take or `timeout` passes (an interrupted sleep
+/// returns early, as a timeout would), without taking the signal.
+fn wait_readable(listener: &Listener<ipc::Service>, timeout: Duration) -> Result<(), std::io::Error> {
+    // SAFETY: the descriptor belongs to `listener`, which outlives the call and does not close it.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut poll = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+    let timeout = libc::timespec {
+        tv_sec: timeout.as_secs().min(libc::time_t::MAX as u64) as libc::time_t,
+        tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+    };
+    // SAFETY: one valid pollfd, a valid timespec, and no signal mask to change.
+    if unsafe { libc::ppoll(&mut poll, 1, &timeout, std::ptr::null()) } < 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() != std::io::ErrorKind::Interrupted {
+            return Err(e);
+        }
+    }
+    Ok(())
 }
