@@ -10,11 +10,13 @@
 //! processes (a byte over pipes, nothing of ecoself or iceoryx2) under the same load.
 //!
 //!     cargo bench -p daemon --bench prediction_latency [-- SECONDS] [--realtime-priority=N]
-//!         [--client-realtime-priority=M]
+//!         [--client-realtime-priority=M] [--cpu=C]
 //!
 //! `N` is the daemon's `prediction.realtime_priority` (and the floor's echo process runs
 //! at it too); `M` puts both clients under SCHED_FIFO, as a controller's update loop runs
-//! (ros2_control's controller manager asks for priority 50).
+//! (ros2_control's controller manager asks for priority 50); `C` is the daemon's
+//! `prediction.cpus = [C]`, with both clients and the echo on that CPU too, as a
+//! controller on an isolated core with the prediction thread beside it.
 
 mod common;
 
@@ -26,6 +28,7 @@ use daemon::snapshot::ModelPredictor;
 use daemon::supervisor::Event;
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{IpcConfig, IpcNode, PredictionClient, PredictionService, Predictor};
+use drivers::placement::ThreadPlacement;
 use shm_types::{PredictionRequest, PredictionStatus};
 
 /// Request period of the client.
@@ -33,28 +36,25 @@ const PERIOD: Duration = Duration::from_millis(1);
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let priority = |flag: &str| -> Option<u8> {
-        args.iter().find_map(|a| a.strip_prefix(flag)).map(|p| p.parse().unwrap())
-    };
-    // `prediction.realtime_priority` of the daemon's configuration, and the clients'.
-    let (priority, client_priority) =
-        (priority("--realtime-priority="), priority("--client-realtime-priority="));
+    let flag = |name: &str| args.iter().find_map(|a| a.strip_prefix(name)).map(|v| v.parse::<u8>().unwrap());
+    // The daemon's `[prediction]` configuration, and the clients' placement.
+    let cpus: Vec<usize> = flag("--cpu=").map(usize::from).into_iter().collect();
+    let server = ThreadPlacement { fifo_priority: flag("--realtime-priority="), cpus: cpus.clone() };
+    let client_placement = ThreadPlacement { fifo_priority: flag("--client-realtime-priority="), cpus };
     if let Some(i) = args.iter().position(|a| a == "--client") {
-        set_fifo_priority(client_priority);
+        client_placement.apply().unwrap();
         let config = IpcConfig { root_path: args[i + 1].clone().into(), prefix: args[i + 2].clone() };
         return client(&config, args[i + 3].parse().unwrap());
     }
     if let Some(i) = args.iter().position(|a| a == "--floor") {
-        set_fifo_priority(client_priority);
-        return floor(args[i + 1].parse().unwrap(), priority);
+        client_placement.apply().unwrap();
+        return floor(args[i + 1].parse().unwrap(), &placement_args(&args));
     }
     if args.iter().any(|a| a == "--echo") {
-        set_fifo_priority(priority);
+        server.apply().unwrap();
         return echo();
     }
     let seconds: u64 = args.iter().skip(1).find_map(|a| a.parse().ok()).unwrap_or(20);
-    let priority_args: Vec<String> =
-        args.iter().filter(|a| a.contains("realtime-priority=")).cloned().collect();
     let ipc = drivers::mock::isolated_ipc("predlat");
     let Load { daemon: mut l, end_ns, producer, state_dir: _dir } = Load::start(FLOOR_SECONDS + seconds + 1);
     // The daemon starts from the nominal model (version 1), as `ecoselfd` with `nominal_model`.
@@ -77,10 +77,10 @@ fn main() {
         quantile(&compute_us, 0.5),
         quantile(&compute_us, 0.99)
     );
-    let predictions =
-        PredictionService::spawn(&ipc, "ecoselfd-predictions", predictor(&l), priority).unwrap();
+    let predictions = PredictionService::spawn(&ipc, "ecoselfd-predictions", predictor(&l), server).unwrap();
+    let placement = placement_args(&args);
     let spawn = |args: &[&str]| {
-        Command::new(std::env::current_exe().unwrap()).args(args).args(&priority_args).spawn().unwrap()
+        Command::new(std::env::current_exe().unwrap()).args(args).args(&placement).spawn().unwrap()
     };
     // First the platform's floor under the same load, then the prediction client.
     let mut floor = Some(spawn(&["--floor", &FLOOR_SECONDS.to_string()]));
@@ -136,11 +136,11 @@ const FLOOR_SECONDS: u64 = 5;
 /// iceoryx2 in it: one byte to an echo process over a pipe and back over another, at 1 kHz,
 /// timed like the prediction client. Two wake-ups across processes, as a prediction has;
 /// what a prediction takes beyond this is ecoself's and iceoryx2's.
-fn floor(seconds: u64, echo_priority: Option<u8>) {
+fn floor(seconds: u64, placement_args: &[String]) {
     use std::io::{Read, Write};
     let mut echo = Command::new(std::env::current_exe().unwrap())
         .arg("--echo")
-        .args(echo_priority.map(|p| format!("--realtime-priority={p}")))
+        .args(placement_args)
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
         .spawn()
@@ -182,11 +182,9 @@ fn echo() {
     }
 }
 
-/// Puts this process's main thread under SCHED_FIFO at `priority`, if given.
-fn set_fifo_priority(priority: Option<u8>) {
-    if let Some(p) = priority {
-        drivers::ipc::set_fifo_priority(p).unwrap();
-    }
+/// The placement flags of this program's arguments, for the processes it starts.
+fn placement_args(args: &[String]) -> Vec<String> {
+    args.iter().filter(|a| a.starts_with("--") && a.contains('=')).cloned().collect()
 }
 
 /// Prints `label: p50 …, p99 …, p99.9 …, max …` of round trips in µs.

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use drivers::can::CanConfig;
 use drivers::ipc::IpcConfig;
+use drivers::placement::ThreadPlacement;
 use serde::Deserialize;
 
 /// Everything `ecoselfd` is configured with.
@@ -198,7 +199,7 @@ impl Default for PromotionConfig {
 }
 
 /// How the thread that answers prediction requests is scheduled.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PredictionConfig {
     /// SCHED_FIFO priority (1–99) of the prediction thread alone, 0 for the normal
@@ -207,12 +208,19 @@ pub struct PredictionConfig {
     /// estimator and the loop stay at normal priority, so a long fit cannot starve the
     /// machine. Under systemd it takes a drop-in (docs/daemon.md, "Real-time predictions").
     pub realtime_priority: u8,
+    /// The CPUs the prediction thread alone runs on (empty: wherever the process may). A
+    /// controller pinned to an isolated core gets its replies fastest from a thread on
+    /// that core: the reply then wakes it without waking another CPU.
+    pub cpus: Vec<usize>,
 }
 
 impl PredictionConfig {
-    /// The SCHED_FIFO priority, `None` for the normal scheduler.
-    pub fn fifo_priority(&self) -> Option<u8> {
-        (self.realtime_priority > 0).then_some(self.realtime_priority)
+    /// The prediction thread's scheduling.
+    pub fn placement(&self) -> ThreadPlacement {
+        ThreadPlacement {
+            fifo_priority: (self.realtime_priority > 0).then_some(self.realtime_priority),
+            cpus: self.cpus.clone(),
+        }
     }
 }
 
@@ -488,6 +496,8 @@ node_id = 2
             ("[promotion]\nmax_holdout_ratio = 0.5", "promotion.max_holdout_ratio"),
             ("[prediction]\nrealtime_priority = 100", "prediction.realtime_priority"),
             ("[prediction]\nrealtime_priority = -1", "prediction.realtime_priority"),
+            ("[prediction]\ncpus = [-1]", "prediction.cpus"),
+            ("[prediction]\ncpus = 1", "prediction.cpus"),
             ("[ipc]\nprefix = \"\"", "ipc.prefix"),
             ("[ipc]\nprefix = \"a/b\"", "ipc.prefix"),
             (

@@ -14,9 +14,10 @@ use calib::model::{resolve_pins, Model};
 use drivers::can::CanEncoderDriver;
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{
-    check_fifo_priority, CommandServer, DetectionSubscriber, DetectionValidator, ImageSize, IpcNode,
-    LatestPublisher, ModelPublisher, PredictionService, Predictor,
+    CommandServer, DetectionSubscriber, DetectionValidator, ImageSize, IpcNode, LatestPublisher,
+    ModelPublisher, PredictionService, PredictionServiceError, Predictor,
 };
+use drivers::placement::PlacementError;
 use nalgebra::Vector3;
 use sd_notify::NotifyState;
 use shm_types::{
@@ -55,8 +56,29 @@ pub enum ServiceError {
     PrefixInUse { prefix: String, root: PathBuf, source: drivers::ipc::IpcError },
     #[error("can: {0}")]
     Can(#[from] drivers::can::ConfigError),
-    #[error("prediction.realtime_priority = {priority}: {}: {}; under systemd the unit needs a drop-in (docs/daemon.md, \"Real-time predictions\")", .source.what, .source.detail)]
-    Realtime { priority: u8, source: drivers::ipc::IpcError },
+    #[error("prediction.realtime_priority = {priority}: run the prediction thread under SCHED_FIFO at priority {priority}: {detail}; under systemd the unit needs a drop-in (docs/daemon.md, \"Real-time predictions\")")]
+    Realtime { priority: u8, detail: String },
+    #[error("prediction.cpus = {cpus:?}: pin the prediction thread to them: {detail}")]
+    Cpus { cpus: Vec<usize>, detail: String },
+}
+
+impl From<PlacementError> for ServiceError {
+    /// The prediction thread's is the only placement the daemon applies.
+    fn from(e: PlacementError) -> Self {
+        match e {
+            PlacementError::Priority { priority, detail } => ServiceError::Realtime { priority, detail },
+            PlacementError::Cpus { cpus, detail } => ServiceError::Cpus { cpus, detail },
+        }
+    }
+}
+
+impl From<PredictionServiceError> for ServiceError {
+    fn from(e: PredictionServiceError) -> Self {
+        match e {
+            PredictionServiceError::Placement(e) => e.into(),
+            PredictionServiceError::Ipc(e) => e.into(),
+        }
+    }
 }
 
 fn read_file(p: &Path) -> Result<String, ServiceError> {
@@ -75,10 +97,8 @@ impl Startup {
     pub fn load(path: &Path) -> Result<Startup, ServiceError> {
         let startup = Self::check(Config::load(path)?, path, read_file)?;
         // Tried here, before the state directory is touched, so `--check-config` refuses a
-        // priority the process may not use as the start would (a replay needs none).
-        if let Some(priority) = startup.config.prediction.fifo_priority() {
-            check_fifo_priority(priority).map_err(|source| ServiceError::Realtime { priority, source })?;
-        }
+        // priority or CPUs the process may not use as the start would (a replay needs none).
+        startup.config.prediction.placement().check()?;
         Ok(startup)
     }
 
@@ -268,15 +288,12 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     let needs_pub = LatestPublisher::<CalibrationNeeds>::new(&node, service_names::NEEDS)?;
     // Predictions are answered on a thread of their own as each request arrives; the loop
     // only hands it a new predictor when the active model changes.
-    let priority = config.prediction.fifo_priority();
-    let predictions =
-        PredictionService::spawn(&config.ipc, "ecoselfd-predictions", predictor(&supervisor), priority)
-            .map_err(|source| match priority {
-                Some(priority) if source.what.contains("SCHED_FIFO") => {
-                    ServiceError::Realtime { priority, source }
-                }
-                _ => source.into(),
-            })?;
+    let predictions = PredictionService::spawn(
+        &config.ipc,
+        "ecoselfd-predictions",
+        predictor(&supervisor),
+        config.prediction.placement(),
+    )?;
     let commands = CommandServer::new(&node)?;
     let mut l =
         DaemonLoop::new(supervisor, config.alignment, joints, sizes.len(), encoders, detections, model_pub);

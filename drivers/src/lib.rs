@@ -6,6 +6,7 @@
 pub mod can;
 pub mod clock;
 pub mod ipc;
+pub mod placement;
 pub mod scripted;
 pub mod source;
 

@@ -218,8 +218,13 @@ impl Predictor for SumPredictor {
 #[test]
 fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
     isolated("predict", |config| {
-        let service =
-            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 0 }), None).unwrap();
+        let service = PredictionService::spawn(
+            config,
+            "daemon",
+            Box::new(SumPredictor { version: 0 }),
+            Default::default(),
+        )
+        .unwrap();
         let node = IpcNode::new(config, "controller").unwrap();
         let client = PredictionClient::new(&node).unwrap();
         let ask = |req: PredictionRequest| {
@@ -259,8 +264,13 @@ fn prediction_queries_are_answered_and_bad_ones_refused_with_a_status() {
 fn a_plain_iceoryx2_client_that_signals_nothing_is_answered_too() {
     use iceoryx2::prelude::*;
     isolated("predict-plain", |config| {
-        let service =
-            PredictionService::spawn(config, "daemon", Box::new(SumPredictor { version: 7 }), None).unwrap();
+        let service = PredictionService::spawn(
+            config,
+            "daemon",
+            Box::new(SumPredictor { version: 7 }),
+            Default::default(),
+        )
+        .unwrap();
         // What a C or Python client does with iceoryx2 alone: no "requested" event.
         let node = NodeBuilder::new()
             .config(&config.iceoryx2().unwrap())

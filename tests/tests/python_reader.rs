@@ -147,7 +147,8 @@ fn a_python_controller_gets_predictions_with_the_documented_events() {
     let python = python();
     let config = isolated_ipc("py-predict");
     {
-        let _service = PredictionService::spawn(&config, "daemon", Box::new(Plane), None).unwrap();
+        let _service =
+            PredictionService::spawn(&config, "daemon", Box::new(Plane), Default::default()).unwrap();
         let out = Command::new(&python)
             .arg(workspace().join("shm-types/python/predict.py"))
             .args(["--root", config.root_path.to_str().unwrap(), "--prefix", &config.prefix])

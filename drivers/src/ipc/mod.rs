@@ -22,4 +22,4 @@ pub use detections::{
     DetectionValidator, ImageSize,
 };
 pub use latest::{LatestPublisher, LatestSubscriber, ModelPublisher, ModelWatcher};
-pub use predict::{check_fifo_priority, set_fifo_priority, PredictionClient, PredictionService, Predictor};
+pub use predict::{PredictionClient, PredictionService, PredictionServiceError, Predictor};

@@ -13,6 +13,7 @@ use shm_types::{
 use super::config::{IpcConfig, IpcError, IpcNode};
 use super::request::{Requester, Responder};
 use super::services;
+use crate::placement::{PlacementError, ThreadPlacement};
 
 /// How long the server thread sleeps without a "requested" signal before it looks anyway:
 /// a client that does not signal (a plain iceoryx2 one) is answered within this, as it was
@@ -88,6 +89,15 @@ impl PredictionServer {
     }
 }
 
+/// Why the prediction thread did not open its service.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PredictionServiceError {
+    #[error("the prediction thread: {0}")]
+    Placement(#[from] PlacementError),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
 /// A [`PredictionServer`] on a thread of its own that sleeps until a request arrives and
 /// answers it at once, so a reply never waits for the daemon's loop. Stops when dropped.
 pub struct PredictionService {
@@ -98,16 +108,16 @@ pub struct PredictionService {
 
 impl PredictionService {
     /// Opens the prediction service on a node of its own (named `node_name`, on `config`'s
-    /// placement) in a new thread, with `predictor` answering; returns once it is open.
-    /// With `realtime_priority`, the thread runs under SCHED_FIFO at that priority (1–99),
-    /// or the service is not opened at all: a controller that was promised a real-time
-    /// reply must not get a normal one without a word.
+    /// placement) in a new thread scheduled as `placement` says, with `predictor`
+    /// answering; returns once it is open. A placement the process may not apply opens
+    /// nothing: a controller that was promised a real-time reply must not get a normal one
+    /// without a word.
     pub fn spawn(
         config: &IpcConfig,
         node_name: &str,
         predictor: Box<dyn Predictor>,
-        realtime_priority: Option<u8>,
-    ) -> Result<Self, IpcError> {
+        placement: ThreadPlacement,
+    ) -> Result<Self, PredictionServiceError> {
         let (config, node_name) = (config.clone(), node_name.to_owned());
         let stop = Arc::new(AtomicBool::new(false));
         let (opened_tx, opened_rx) = mpsc::channel();
@@ -115,10 +125,10 @@ impl PredictionService {
         let thread = std::thread::Builder::new()
             .name("predictions".into())
             .spawn(move || {
-                let opened = realtime_priority
-                    .map_or(Ok(()), set_fifo_priority)
-                    .and_then(|()| IpcNode::new(&config, &node_name))
-                    .and_then(|node| PredictionServer::new(&node, predictor).map(|s| (node, s)));
+                let opened = placement.apply().map_err(PredictionServiceError::from).and_then(|()| {
+                    let node = IpcNode::new(&config, &node_name)?;
+                    Ok(PredictionServer::new(&node, predictor).map(|s| (node, s))?)
+                });
                 let (_node, mut server) = match opened {
                     Ok(o) => o,
                     Err(e) => {
@@ -147,7 +157,8 @@ impl PredictionService {
                 return Err(IpcError {
                     what: "start the prediction thread".into(),
                     detail: "it ended before opening the service".into(),
-                });
+                }
+                .into());
             }
         };
         Ok(Self { handoff, stop, thread: Some(thread) })
@@ -166,41 +177,6 @@ impl Drop for PredictionService {
             let _ = t.join();
         }
     }
-}
-
-/// Whether this process may run a thread under SCHED_FIFO at `priority`: tried on a thread
-/// that ends at once, so a configuration check can refuse what [`PredictionService::spawn`]
-/// would.
-pub fn check_fifo_priority(priority: u8) -> Result<(), IpcError> {
-    std::thread::Builder::new()
-        .name("rt-probe".into())
-        .spawn(move || set_fifo_priority(priority))
-        .map_err(|e| IpcError { what: "start a thread".into(), detail: e.to_string() })?
-        .join()
-        .unwrap_or_else(|_| {
-            Err(IpcError { what: "probe real-time priority".into(), detail: "panicked".into() })
-        })
-}
-
-/// Puts the calling thread (only it: Linux schedules threads, and 0 is the caller) under
-/// SCHED_FIFO at `priority`.
-pub fn set_fifo_priority(priority: u8) -> Result<(), IpcError> {
-    let param = libc::sched_param { sched_priority: i32::from(priority) };
-    // SAFETY: `param` is a valid sched_param that outlives the call.
-    if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
-        return Ok(());
-    }
-    let e = std::io::Error::last_os_error();
-    let hint = if e.raw_os_error() == Some(libc::EPERM) {
-        " (the process may not use real-time scheduling: it needs RLIMIT_RTPRIO of at least the \
-         priority or CAP_SYS_NICE, and no seccomp filter against it)"
-    } else {
-        ""
-    };
-    Err(IpcError {
-        what: format!("run the prediction thread under SCHED_FIFO at priority {priority}"),
-        detail: format!("{e}{hint}"),
-    })
 }
 
 /// Checks the request, then asks the predictor.
