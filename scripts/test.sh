@@ -13,7 +13,7 @@ export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-always}"
 
 # --- dependencies ------------------------------------------------------------------------
 apt_packages=(qemu-system-x86 cpio busybox-static can-utils binutils xz-utils zstd gcc g++ jq
-  python3 python3-venv liburdfdom-tools systemd chromium lintian dpkg-dev man-db)
+  python3 python3-venv python3-seccomp liburdfdom-tools systemd chromium lintian dpkg-dev man-db)
 as_root() { if [[ $(id -u) -eq 0 ]]; then "$@"; else sudo "$@"; fi; }
 missing=()
 for p in "${apt_packages[@]}"; do

@@ -138,11 +138,22 @@ fn serves_model_status_and_predictions_then_drains_on_sigterm() {
 
 /// Starts `ecoselfd` on `config` and waits for its first status on `ipc`.
 fn start_and_wait(config: &Path, ipc: &drivers::ipc::IpcConfig) -> std::process::Child {
-    let child = ecoselfd().arg("--config").arg(config).stderr(Stdio::piped()).spawn().unwrap();
+    wait_ready(ecoselfd().arg("--config").arg(config).stderr(Stdio::piped()).spawn().unwrap(), ipc)
+}
+
+/// Returns `child`, a daemon on `ipc`, once it has published its status.
+fn wait_ready(mut child: std::process::Child, ipc: &drivers::ipc::IpcConfig) -> std::process::Child {
     let node = IpcNode::new(ipc, "ecoselfd-test").unwrap();
     let status = LatestSubscriber::<DaemonStatus>::new(&node, service_names::STATUS).unwrap();
     let deadline = Instant::now() + Duration::from_secs(20);
     while status.latest().unwrap().is_none() {
+        if let Some(code) = child.try_wait().unwrap() {
+            let mut log = String::new();
+            if let Some(stderr) = child.stderr.as_mut() {
+                std::io::Read::read_to_string(stderr, &mut log).unwrap();
+            }
+            panic!("the daemon ended before publishing its status ({code}): {log}");
+        }
         assert!(Instant::now() < deadline, "no status within 20 s");
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -510,6 +521,160 @@ fn a_realtime_prediction_thread_runs_under_sched_fifo_or_the_daemon_refuses_nami
     let (thread, (policy, priority)) = fifo[0];
     assert!(thread.starts_with("predictions "), "{policies:?}");
     assert_eq!((policy.as_str(), priority.as_str()), ("SCHED_FIFO", "23"), "{policies:?}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// The CPUs util-linux's `taskset` reads for one thread, e.g. `0,1` or `0-1`.
+fn taskset(tid: &str) -> String {
+    let out = Command::new("taskset").args(["-pc", tid]).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(out.status.success(), "taskset -pc {tid}: {}", String::from_utf8_lossy(&out.stderr));
+    text.rsplit(": ").next().unwrap_or_else(|| panic!("taskset -pc {tid}: {text}")).trim().to_string()
+}
+
+/// `prediction.cpus`: the prediction thread alone runs on the configured CPUs (as `taskset`
+/// reads it; every other thread keeps the process's set), and a CPU the process may not use
+/// (outside a `taskset`, as under a unit's `CPUAffinity=`) is refused by `--check-config` and
+/// the start, naming the key and the CPU, before the state directory exists.
+#[test]
+fn a_pinned_prediction_thread_runs_on_its_cpus_or_the_daemon_refuses_naming_the_cpu() {
+    let cpus = std::thread::available_parallelism().unwrap().get();
+    assert!(cpus >= 2, "this test pins a thread to CPU 1: it needs two CPUs, this machine has {cpus}");
+    let d = dir("cpus");
+    let ipc = isolated_ipc("cpus");
+    let config = write_config(&d, &ipc, "");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, format!("{text}\n[prediction]\ncpus = [1]\n")).unwrap();
+
+    for args in [&["--check-config"][..], &[][..]] {
+        let out = Command::new("taskset")
+            .args(["-c", "0", env!("CARGO_BIN_EXE_ecoselfd"), "--config"])
+            .arg(&config)
+            .args(args)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("prediction.cpus = [1]: pin the prediction thread to them: CPU 1 is not one this process may run on (allowed: 0)"),
+            "{args:?}: {stderr}"
+        );
+        assert!(!d.join("state").exists(), "{args:?}: refused before the state directory was made");
+    }
+
+    let child = start_and_wait(&config, &ipc);
+    let mut affinities = std::collections::BTreeMap::new();
+    for t in std::fs::read_dir(format!("/proc/{}/task", child.id())).unwrap() {
+        let tid = t.unwrap().file_name().into_string().unwrap();
+        let name = std::fs::read_to_string(format!("/proc/{}/task/{tid}/comm", child.id())).unwrap();
+        affinities.insert(format!("{} {tid}", name.trim()), taskset(&tid));
+    }
+    let process = taskset(&child.id().to_string());
+    let (status, log) = stop_with(child, libc::SIGTERM);
+    assert!(status.success(), "{log}");
+    assert_ne!(process, "1", "the process itself keeps its set");
+    for (thread, cpus) in &affinities {
+        let expected = if thread.starts_with("predictions ") { "1" } else { process.as_str() };
+        assert_eq!(cpus, expected, "{thread}: {affinities:?}");
+    }
+    assert!(affinities.keys().any(|t| t.starts_with("predictions ")), "{affinities:?}");
+    assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// The system calls of a systemd group, as `systemd-analyze syscall-filter` lists them.
+fn syscall_group(group: &str) -> Vec<String> {
+    let out = Command::new("systemd-analyze").args(["syscall-filter", group]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "systemd-analyze syscall-filter {group}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let calls: Vec<String> = text
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#') && !l.starts_with('@'))
+        .map(str::to_owned)
+        .collect();
+    assert!(calls.iter().any(|c| c == "sched_setscheduler"), "{group}: {text}");
+    calls
+}
+
+/// The shipped unit forbids `@resources` with `SystemCallErrorNumber=EPERM`, and docs/daemon.md's
+/// drop-in ("Real-time predictions") allows some of it back. Under a libseccomp filter that
+/// does the same (systemd's group as `systemd-analyze` resolves it, the drop-in's calls read
+/// from the doc), the daemon without the drop-in refuses `prediction.realtime_priority` and
+/// `prediction.cpus` by name instead of dying of SIGSYS, and with it starts with its
+/// prediction thread real-time and pinned.
+#[test]
+fn the_units_system_call_filter_refuses_real_time_by_name_and_the_documented_drop_in_allows_it() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let unit = std::fs::read_to_string(root.join("systemd/ecoselfd.service")).unwrap();
+    for line in ["SystemCallFilter=~@privileged @resources", "SystemCallErrorNumber=EPERM"] {
+        assert!(unit.lines().any(|l| l == line), "the unit has no `{line}`");
+    }
+    let doc = std::fs::read_to_string(root.join("docs/daemon.md")).unwrap();
+    let section = doc.split("### Real-time predictions").nth(1).unwrap();
+    let drop_in = section.split("```ini").nth(1).unwrap().split("```").next().unwrap();
+    let allowed: Vec<&str> = drop_in
+        .lines()
+        .filter_map(|l| l.strip_prefix("SystemCallFilter="))
+        .flat_map(str::split_whitespace)
+        .collect();
+    assert!(!allowed.is_empty(), "the drop-in allows no system call back: {drop_in}");
+    let resources = syscall_group("@resources");
+    let under = |denied: &[String], config: &Path, args: &[&str]| {
+        let mut c = Command::new("/usr/bin/python3");
+        c.arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/seccomp_exec.py"))
+            .arg(denied.join(","))
+            .args(["--", env!("CARGO_BIN_EXE_ecoselfd"), "--config"])
+            .arg(config)
+            .args(args);
+        c
+    };
+
+    let d = dir("seccomp");
+    let ipc = isolated_ipc("seccomp");
+    let base = write_config(&d, &ipc, "");
+    let with = |table: &str| {
+        let path = d.join(format!("{}.toml", table.len()));
+        std::fs::write(
+            &path,
+            format!("{}\n[prediction]\n{table}\n", std::fs::read_to_string(&base).unwrap()),
+        )
+        .unwrap();
+        path
+    };
+    // Without the drop-in: each key refused by name, the process alive to say so.
+    for (table, refusal) in [
+        ("realtime_priority = 23", "prediction.realtime_priority = 23: run the prediction thread under SCHED_FIFO at priority 23: Operation not permitted"),
+        ("cpus = [0]", "prediction.cpus = [0]: pin the prediction thread to them: Operation not permitted"),
+    ] {
+        let out = under(&resources, &with(table), &["--check-config"]).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{table}: {stderr}");
+        assert!(stderr.contains(refusal), "{table}: {stderr}");
+        assert!(!d.join("state").exists(), "{table}: refused before the state directory was made");
+    }
+    // With the drop-in: the daemon starts, its prediction thread real-time and pinned.
+    let rest: Vec<String> = resources.iter().filter(|c| !allowed.contains(&c.as_str())).cloned().collect();
+    let config = with("realtime_priority = 23\ncpus = [0]");
+    let child = under(&rest, &config, &[]).stderr(Stdio::piped()).spawn().unwrap();
+    let child = wait_ready(child, &ipc);
+    let tid = std::fs::read_dir(format!("/proc/{}/task", child.id()))
+        .unwrap()
+        .map(|t| t.unwrap().file_name().into_string().unwrap())
+        .find(|tid| {
+            std::fs::read_to_string(format!("/proc/{}/task/{tid}/comm", child.id())).unwrap().trim()
+                == "predictions"
+        })
+        .expect("a predictions thread");
+    let (sched, cpus) = (chrt(&tid), taskset(&tid));
+    let (status, log) = stop_with(child, libc::SIGTERM);
+    assert!(status.success(), "{log}");
+    assert_eq!((sched.0.as_str(), sched.1.as_str(), cpus.as_str()), ("SCHED_FIFO", "23", "0"), "{log}");
     assert_eq!(discard_isolated(&ipc), Vec::<String>::new());
     std::fs::remove_dir_all(&d).unwrap();
 }
