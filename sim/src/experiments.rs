@@ -341,29 +341,31 @@ pub struct MessyRow {
     pub refused: Vec<(u64, String)>,
 }
 
-/// The arms of [`messy_arm`]: the perfect one first, all effects last.
-pub fn messy_arms() -> Vec<(&'static str, Imperfections)> {
-    let (real, none) = (Imperfections::realistic(), Imperfections::none());
+/// The arms of [`messy_arm`] made of `real` (every effect at its realistic size): the
+/// perfect one first, each effect alone, all of them last.
+pub fn messy_arms(real: &Imperfections) -> Vec<(&'static str, Imperfections)> {
+    let none = Imperfections::none();
     vec![
         ("perfect", none.clone()),
         ("backlash", Imperfections { backlash: real.backlash.clone(), ..none.clone() }),
         ("compliance", Imperfections { compliance: real.compliance.clone(), ..none.clone() }),
         ("marker offset", Imperfections { marker_offset: real.marker_offset, ..none.clone() }),
         ("disc bias", Imperfections { disc: real.disc, ..none.clone() }),
-        ("all four", Imperfections { stamps: None, ..real }),
+        ("all four", Imperfections { stamps: None, ..real.clone() }),
     ]
 }
 
-/// Issue 14's messy simulator, effect by effect: the Nico arm of the stereo experiment
-/// (15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise)
-/// perfect, with each effect of [`Imperfections::realistic`] alone (the stamps aside: the
-/// batch rig has no time), and with all of them. Each arm is calibrated as `ecoself
-/// calibrate` does by default (the full model under the chessboard-grade camera prior), and
-/// its geometric oracle is the same refinement started at the true arm.
-pub fn messy_arm(scale: Scale) -> Vec<MessyRow> {
-    let rig = rig(nico_arm(), Visibility::AllCameras);
+/// Issue 14's messy simulator, effect by effect: `robot` in the stereo experiment (15 CPA
+/// poses per joint + 100 random, chessboard-calibrated cameras, realistic noise) perfect,
+/// with each effect of `real` alone (the stamps aside: the batch rig has no time), and with
+/// all of them. Each arm is calibrated as `ecoself calibrate` does by default (the full
+/// model under the chessboard-grade camera prior), and its geometric oracle is the same
+/// refinement started at the true arm.
+pub fn messy_arm(robot: &Robot, real: &Imperfections, scale: Scale) -> Vec<MessyRow> {
+    let rig = rig(robot.clone(), Visibility::AllCameras);
+    let n = robot.chain.joint_count();
     let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
-    messy_arms()
+    messy_arms(real)
         .into_iter()
         .map(|(arm, imperfections)| {
             let mut row =
@@ -371,7 +373,7 @@ pub fn messy_arm(scale: Scale) -> Vec<MessyRow> {
             for seed in 0..scale.seeds {
                 let (train, test, calibration) = stereo_data_with(&rig, &imperfections, seed);
                 let cams = &calibration.cameras;
-                match pipeline::calibrate(&train.samples, 4, Some(cams), &opts) {
+                match pipeline::calibrate(&train.samples, n, Some(cams), &opts) {
                     Ok(ours) => {
                         let before = row.run.ours.marker_mm.len();
                         row.run.ours.add(&ours.model, &test);

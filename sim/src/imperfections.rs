@@ -10,9 +10,22 @@
 //! model: the estimators model none of these, and the point is to see how gracefully they
 //! degrade. Values and sources of [`Imperfections::realistic`]: `docs/simulator.md`.
 
-use crate::robots::readings;
+use crate::robots::{readings, Robot};
 use calib::kinematics::Chain;
 use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// The most gravity may bend a joint of [`Imperfections::realistic_for`]'s arms (rad): the
+/// sag of Nico's shoulder under its realistic compliance, about 0.5°.
+pub const SAG_DESIGN_RAD: f64 = 0.5 * std::f64::consts::PI / 180.0;
+
+/// Stiffness of Nico's servos under [`Imperfections::realistic`] (N·m/rad), the least a
+/// joint of [`Imperfections::realistic_for`]'s arms gets.
+const SERVO_STIFFNESS: f64 = 50.0;
+
+/// Poses over which [`Imperfections::realistic_for`] finds each joint's largest torque.
+const SIZING_POSES: usize = 500;
 
 /// Standard gravity (m/s²).
 pub const STANDARD_GRAVITY: f64 = 9.806_65;
@@ -96,12 +109,51 @@ impl Imperfections {
             compliance: Some(Compliance {
                 link_masses: vec![0.05, 0.20, 0.05, 0.15],
                 tool_mass: 0.0,
-                stiffness: vec![50.0; 4],
+                stiffness: vec![SERVO_STIFFNESS; 4],
                 gravity: Gravity::World(Vector3::y()),
             }),
             marker_offset: Some(Vector3::new(3.0, 1.0, -1.5)),
             disc: Some(DiscMarker { radius: 10.0, normal: Vector3::x() }),
             stamps: Some(StampErrors { jitter_ns: 1.0e6, drop_rate: 0.02 }),
+        }
+    }
+
+    /// Every effect of [`Imperfections::realistic`] for another servo-class arm seen as the
+    /// Nico rig sees its arm (world = camera 1, y pointing down), its compliance sized for
+    /// the arm: each link weighs a servo (0.05 kg) plus 1 kg/m of its length at the middle
+    /// of the limits (Nico's hand-set masses follow that rule within 0.03 kg), and each
+    /// joint is as stiff as Nico's servos (50 N·m/rad) or stiffer, as far as it takes for
+    /// gravity to bend it by at most [`SAG_DESIGN_RAD`] over the poses within the limits: a
+    /// designer sizes the servos for the load, so a longer arm's shoulder is no floppier.
+    pub fn realistic_for(robot: &Robot) -> Imperfections {
+        let chain = &robot.chain;
+        let n = chain.joint_count();
+        let home = chain.frames(&robot.readings(&robot.home_angles()));
+        let end = |i: usize| if i + 1 < n { home.frames[i + 1].translation } else { home.end_effector };
+        let link_masses: Vec<f64> =
+            (0..n).map(|i| 0.05 + 1e-3 * (end(i) - home.frames[i].translation).norm()).collect();
+        let unit = Compliance {
+            link_masses,
+            tool_mass: 0.0,
+            stiffness: vec![1.0; n],
+            gravity: Gravity::World(Vector3::y()),
+        };
+        // The largest torque about each joint over poses spread through the limits (a fixed
+        // sequence, so the arm is the same in every run).
+        let mut rng = ChaCha8Rng::seed_from_u64(0x5a6);
+        let mut max_torque = vec![0.0f64; n];
+        for _ in 0..SIZING_POSES {
+            let angles: Vec<f64> = robot.limits.iter().map(|&(lo, hi)| rng.gen_range(lo..hi)).collect();
+            for (m, t) in max_torque.iter_mut().zip(unit.torques(chain, &robot.readings(&angles))) {
+                *m = m.max(t.abs());
+            }
+        }
+        let stiffness = max_torque.iter().map(|t| (t / SAG_DESIGN_RAD).max(SERVO_STIFFNESS)).collect();
+        let real = Imperfections::realistic();
+        Imperfections {
+            backlash: Some(Backlash { deadband: vec![real.backlash.unwrap().deadband[0]; n] }),
+            compliance: Some(Compliance { stiffness, ..unit }),
+            ..real
         }
     }
 

@@ -131,7 +131,7 @@ fn compliance_and_the_disc_bias_are_small_systematic_errors_on_the_nico_arm() {
 fn the_pipeline_still_calibrates_a_messy_nico_arm() {
     use calib::pipeline::CameraPrior;
     let rig = Rig::nico_stereo(Noise::realistic());
-    let arms = sim::experiments::messy_arms();
+    let arms = sim::experiments::messy_arms(&Imperfections::realistic());
     println!("| seed | arm | kinematic px | mm | full model px | mm | own prior px | mm |");
     println!("|---|---|---|---|---|---|---|---|");
     for seed in [1u64, 2] {
@@ -182,4 +182,64 @@ fn a_datasets_marker_is_the_truth_moved_by_the_markers_imperfections() {
     let sagged = data(&Imperfections { compliance: real.compliance.clone(), ..Imperfections::none() });
     let sag: Vec<f64> = sagged.marker.iter().zip(&sagged.truth).map(|(m, x)| (m - x).norm()).collect();
     assert!(sag.iter().all(|&d| d > 0.0) && sag.iter().all(|&d| d < 20.0), "{sag:?}");
+}
+
+/// `realistic_for` sizes another arm's compliance by Nico's: on Nico its mass rule gives
+/// the hand-set masses within 0.03 kg, and on every arm of the comparison no joint sags
+/// more than the design sag (checked on poses other than the ones it was sized on) nor is
+/// softer than Nico's servos; every other effect is `realistic()`'s.
+#[test]
+fn realistic_for_sizes_each_arms_compliance_to_nicos_sag() {
+    use rand::Rng;
+    let nico = Imperfections::realistic();
+    let hand_set = nico.compliance.as_ref().unwrap();
+    for robot in sim::camera_quality::robots() {
+        let m = Imperfections::realistic_for(&robot);
+        let c = m.compliance.as_ref().unwrap();
+        let n = robot.chain.joint_count();
+        assert_eq!((c.link_masses.len(), c.stiffness.len()), (n, n));
+        if robot.name == "nico-arm" {
+            for (a, b) in c.link_masses.iter().zip(&hand_set.link_masses) {
+                assert!((a - b).abs() <= 0.03, "{:?} against {:?}", c.link_masses, hand_set.link_masses);
+            }
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        let mut worst = vec![0.0f64; n];
+        for _ in 0..2000 {
+            let angles: Vec<f64> = robot.limits.iter().map(|&(lo, hi)| rng.gen_range(lo..hi)).collect();
+            for (w, d) in worst.iter_mut().zip(c.deflection(&robot.chain, &robot.readings(&angles))) {
+                *w = w.max(d.abs());
+            }
+        }
+        let design = sim::imperfections::SAG_DESIGN_RAD;
+        assert!(
+            worst.iter().all(|w| *w <= 1.05 * design),
+            "{}: sag {worst:?} rad, stiffness {:?}",
+            robot.name,
+            c.stiffness
+        );
+        assert!(c.stiffness.iter().all(|k| *k >= 50.0), "{}: {:?}", robot.name, c.stiffness);
+        assert!(
+            worst.iter().any(|w| *w > 0.5 * design),
+            "{}: some joint carries the arm: {worst:?}",
+            robot.name
+        );
+        println!(
+            "{}: masses {:.3?} kg, stiffness {:.0?} N·m/rad, worst sag {:.2?}°",
+            robot.name,
+            c.link_masses,
+            c.stiffness,
+            worst.iter().map(|w| w.to_degrees()).collect::<Vec<_>>()
+        );
+        assert_eq!(
+            Imperfections { compliance: None, backlash: None, ..m.clone() },
+            Imperfections { compliance: None, backlash: None, ..nico.clone() }
+        );
+        assert!(m
+            .backlash
+            .unwrap()
+            .deadband
+            .iter()
+            .all(|b| *b == nico.backlash.as_ref().unwrap().deadband[0]));
+    }
 }

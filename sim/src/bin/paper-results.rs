@@ -227,30 +227,55 @@ fn camera_quality(w: &mut String, seeds: u64) {
 
 /// Issue 14's messy simulator: what the geometric model loses, effect by effect.
 fn messy_arm(w: &mut String, scale: Scale) {
-    let rows = experiments::messy_arm(scale);
     writeln!(w, "## The messy simulator: what the geometric model loses, effect by effect\n").unwrap();
-    writeln!(w, "The stereo experiment's Nico arm and data ({} seeds; 15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise), on an arm that is a perfect DH chain, then with each effect of `sim::imperfections` alone at its realistic size (docs/simulator.md: backlash 0.33° per joint, gravity compliance of about 50 N·m/rad, the marker 3.5 mm off the tool point, a disc marker of 10 mm radius whose detected centre shifts with the viewing angle), then with all four. *Ours* is `ecoself calibrate` with no flags (the full model under the chessboard-grade camera prior); the *oracle* is the same refinement started at the true geometric arm: both fit the geometric model, which has no term for any of these effects, so the oracle shows what the best geometric model gets from the data and the ratios to the perfect arm what the effect costs. Pixels are against the (messy) detections of 100 held-out poses; 3D against the true geometric end-effector (the DH chain at the commanded readings, so a sagging arm or a marker off the tool point counts as error), and against where the marker really was (what the cameras see and a controller's tool point does: the arm as it is). The extended model that learns backlash and compliance (issue 14, item 5) is not built yet.\n", scale.seeds).unwrap();
-    writeln!(w, "| arm | ours 2D (px) | oracle 2D (px) | ours 3D (mm) | oracle 3D (mm) | ours 3D vs the marker (mm) | worst seed vs the marker | 2D / perfect | 3D vs the marker / perfect | refused seeds |").unwrap();
-    writeln!(w, "|---|---|---|---|---|---|---|---|---|---|").unwrap();
-    let perfect = &rows[0].run.ours;
-    let (ppx, pmm) = (perfect.px().mean, perfect.marker_mm().mean);
-    for r in &rows {
-        let (px, mm, marker) = (r.run.ours.px().mean, r.run.ours.mm().mean, r.run.ours.marker_mm().mean);
-        let worst = r.seed_marker_mm.iter().copied().fold(f64::NAN, f64::max);
-        let refused: Vec<String> = r.refused.iter().map(|(s, _)| s.to_string()).collect();
-        writeln!(
-            w,
-            "| {} | {px:.3} | {:.3} | {mm:.3} | {:.3} | {marker:.3} | {worst:.2} | {:.2} | {:.2} | {} |",
-            r.arm,
-            r.run.oracle.px().mean,
-            r.run.oracle.mm().mean,
-            px / ppx,
-            marker / pmm,
-            if refused.is_empty() { "—".into() } else { refused.join(", ") }
-        )
-        .unwrap();
+    writeln!(w, "The arms of the stereo experiment ({} seeds; 15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise): the paper's Nico arm and the two random arms of the camera comparison (5 joints, and 6 with three parallel axes, `camera_quality::robots`), each a perfect DH chain, then with each effect of `sim::imperfections` alone at its realistic size, then with all four. The Nico arm has `Imperfections::realistic()` (docs/simulator.md: backlash 0.33° per joint, gravity compliance of about 50 N·m/rad, the marker 3.5 mm off the tool point, a disc marker of 10 mm radius whose detected centre shifts with the viewing angle); the random arms `Imperfections::realistic_for`, the same effects with the compliance sized for the arm (links of a 0.05 kg servo plus 1 kg/m, each joint at least 50 N·m/rad and stiff enough to sag at most 0.5° within the limits, as Nico's shoulder). *Ours* is `ecoself calibrate` with no flags (the full model under the chessboard-grade camera prior); the *oracle* is the same refinement started at the true geometric arm: both fit the geometric model, which has no term for any of these effects, so the oracle shows what the best geometric model gets from the data and the ratios to the same robot's perfect arm what the effect costs. Pixels are against the (messy) detections of 100 held-out poses; 3D against the true geometric end-effector (the DH chain at the commanded readings, so a sagging arm or a marker off the tool point counts as error), and against where the marker really was (what the cameras see and a controller's tool point does: the arm as it is). The extended model that learns backlash and compliance (issue 14, item 5) is not built yet.\n", scale.seeds).unwrap();
+    writeln!(w, "| robot | arm | ours 2D (px) | oracle 2D (px) | ours 3D (mm) | oracle 3D (mm) | ours 3D vs the marker (mm) | worst seed vs the marker | 2D / perfect | 3D vs the marker / perfect | refused seeds |").unwrap();
+    writeln!(w, "|---|---|---|---|---|---|---|---|---|---|---|").unwrap();
+    let mut reasons: std::collections::BTreeMap<(String, String), Vec<String>> = Default::default();
+    for robot in sim::camera_quality::robots() {
+        let real = if robot.name == sim::robots::nico_arm().name {
+            sim::imperfections::Imperfections::realistic()
+        } else {
+            sim::imperfections::Imperfections::realistic_for(&robot)
+        };
+        let rows = experiments::messy_arm(&robot, &real, scale);
+        let perfect = &rows[0].run.ours;
+        let (ppx, pmm) = (perfect.px().mean, perfect.marker_mm().mean);
+        for r in &rows {
+            let (px, mm, marker) = (r.run.ours.px().mean, r.run.ours.mm().mean, r.run.ours.marker_mm().mean);
+            let worst = r.seed_marker_mm.iter().copied().fold(f64::NAN, f64::max);
+            let refused: Vec<String> = r.refused.iter().map(|(s, _)| s.to_string()).collect();
+            writeln!(
+                w,
+                "| {} ({} joints) | {} | {px:.3} | {:.3} | {mm:.3} | {:.3} | {marker:.3} | {worst:.2} | {:.2} | {:.2} | {} |",
+                robot.name,
+                robot.chain.joint_count(),
+                r.arm,
+                r.run.oracle.px().mean,
+                r.run.oracle.mm().mean,
+                px / ppx,
+                marker / pmm,
+                if refused.is_empty() { "—".into() } else { refused.join(", ") }
+            )
+            .unwrap();
+        }
+        for r in &rows {
+            for (seed, why) in &r.refused {
+                reasons
+                    .entry((robot.name.clone(), why.clone()))
+                    .or_default()
+                    .push(format!("{} {seed}", r.arm));
+            }
+        }
     }
     writeln!(w).unwrap();
+    if !reasons.is_empty() {
+        writeln!(w, "Why seeds were refused (arm and seed):\n").unwrap();
+        for ((robot, why), seeds) in reasons {
+            writeln!(w, "- {robot}, {}: {why}", seeds.join(", ")).unwrap();
+        }
+        writeln!(w).unwrap();
+    }
 }
 
 /// Issue 14, item 2: proposed next poses against random ones, error against pose count.
