@@ -466,6 +466,27 @@ fn chrt(tid: &str) -> (String, String) {
     (field("policy"), field("priority"))
 }
 
+/// The threads of process `pid`, as `name tid` (the name first, so they sort by it).
+fn threads(pid: u32) -> Vec<(String, String)> {
+    std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .map(|t| {
+            let tid = t.unwrap().file_name().into_string().unwrap();
+            let name = std::fs::read_to_string(format!("/proc/{pid}/task/{tid}/comm")).unwrap();
+            (name.trim().to_string(), tid)
+        })
+        .collect()
+}
+
+/// `out`, what `ecoselfd` printed for `what`, is a refusal saying `refusal`, made before the
+/// state directory under `d` was.
+fn assert_refused(out: &std::process::Output, what: &str, refusal: &str, d: &Path) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{what}: {stderr}");
+    assert!(stderr.contains(refusal), "{what}: {stderr}");
+    assert!(!d.join("state").exists(), "{what}: refused before the state directory was made");
+}
+
 /// `prediction.realtime_priority`: the prediction thread alone runs under SCHED_FIFO at that
 /// priority (as util-linux's `chrt` reads it; the loop and the estimator stay under the normal
 /// scheduler), and where the process may not use real-time scheduling (no CAP_SYS_NICE and
@@ -496,24 +517,17 @@ fn a_realtime_prediction_thread_runs_under_sched_fifo_or_the_daemon_refuses_nami
             .unwrap()
     };
     for args in [&["--check-config"][..], &[][..]] {
-        let out = unprivileged(args);
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "{args:?}: {stderr}");
-        assert!(
-            stderr.contains("prediction.realtime_priority = 23: run the prediction thread under SCHED_FIFO at priority 23: Operation not permitted"),
-            "{args:?}: {stderr}"
+        assert_refused(
+            &unprivileged(args),
+            &format!("{args:?}"),
+            "prediction.realtime_priority = 23: run the prediction thread under SCHED_FIFO at priority 23: Operation not permitted",
+            &d,
         );
-        assert!(!d.join("state").exists(), "{args:?}: refused before the state directory was made");
     }
 
     let child = start_and_wait(&config, &ipc);
-    let tasks = std::fs::read_dir(format!("/proc/{}/task", child.id())).unwrap();
-    let mut policies = std::collections::BTreeMap::new();
-    for t in tasks {
-        let tid = t.unwrap().file_name().into_string().unwrap();
-        let name = std::fs::read_to_string(format!("/proc/{}/task/{tid}/comm", child.id())).unwrap();
-        policies.insert(format!("{} {tid}", name.trim()), chrt(&tid));
-    }
+    let policies: std::collections::BTreeMap<String, (String, String)> =
+        threads(child.id()).into_iter().map(|(name, tid)| (format!("{name} {tid}"), chrt(&tid))).collect();
     let (status, log) = stop_with(child, libc::SIGTERM);
     assert!(status.success(), "{log}");
     let fifo: Vec<_> = policies.iter().filter(|(_, (p, _))| p != "SCHED_OTHER").collect();
@@ -554,22 +568,17 @@ fn a_pinned_prediction_thread_runs_on_its_cpus_or_the_daemon_refuses_naming_the_
             .args(args)
             .output()
             .unwrap();
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "{args:?}: {stderr}");
-        assert!(
-            stderr.contains("prediction.cpus = [1]: pin the prediction thread to them: CPU 1 is not one this process may run on (allowed: 0)"),
-            "{args:?}: {stderr}"
+        assert_refused(
+            &out,
+            &format!("{args:?}"),
+            "prediction.cpus = [1]: pin the prediction thread to them: CPU 1 is not one this process may run on (allowed: 0)",
+            &d,
         );
-        assert!(!d.join("state").exists(), "{args:?}: refused before the state directory was made");
     }
 
     let child = start_and_wait(&config, &ipc);
-    let mut affinities = std::collections::BTreeMap::new();
-    for t in std::fs::read_dir(format!("/proc/{}/task", child.id())).unwrap() {
-        let tid = t.unwrap().file_name().into_string().unwrap();
-        let name = std::fs::read_to_string(format!("/proc/{}/task/{tid}/comm", child.id())).unwrap();
-        affinities.insert(format!("{} {tid}", name.trim()), taskset(&tid));
-    }
+    let affinities: std::collections::BTreeMap<String, String> =
+        threads(child.id()).into_iter().map(|(name, tid)| (format!("{name} {tid}"), taskset(&tid))).collect();
     let process = taskset(&child.id().to_string());
     let (status, log) = stop_with(child, libc::SIGTERM);
     assert!(status.success(), "{log}");
@@ -652,24 +661,16 @@ fn the_units_system_call_filter_refuses_real_time_by_name_and_the_documented_dro
         ("realtime_priority = 23", "prediction.realtime_priority = 23: run the prediction thread under SCHED_FIFO at priority 23: Operation not permitted"),
         ("cpus = [0]", "prediction.cpus = [0]: pin the prediction thread to them: Operation not permitted"),
     ] {
-        let out = under(&resources, &with(table), &["--check-config"]).output().unwrap();
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(2), "{table}: {stderr}");
-        assert!(stderr.contains(refusal), "{table}: {stderr}");
-        assert!(!d.join("state").exists(), "{table}: refused before the state directory was made");
+        assert_refused(&under(&resources, &with(table), &["--check-config"]).output().unwrap(), table, refusal, &d);
     }
     // With the drop-in: the daemon starts, its prediction thread real-time and pinned.
     let rest: Vec<String> = resources.iter().filter(|c| !allowed.contains(&c.as_str())).cloned().collect();
     let config = with("realtime_priority = 23\ncpus = [0]");
     let child = under(&rest, &config, &[]).stderr(Stdio::piped()).spawn().unwrap();
     let child = wait_ready(child, &ipc);
-    let tid = std::fs::read_dir(format!("/proc/{}/task", child.id()))
-        .unwrap()
-        .map(|t| t.unwrap().file_name().into_string().unwrap())
-        .find(|tid| {
-            std::fs::read_to_string(format!("/proc/{}/task/{tid}/comm", child.id())).unwrap().trim()
-                == "predictions"
-        })
+    let (_, tid) = threads(child.id())
+        .into_iter()
+        .find(|(name, _)| name == "predictions")
         .expect("a predictions thread");
     let (sched, cpus) = (chrt(&tid), taskset(&tid));
     let (status, log) = stop_with(child, libc::SIGTERM);
