@@ -160,6 +160,13 @@ impl Aligner {
     }
 
     /// The camera-to-encoder latency subtracted from capture times (ns).
+    /// Every detection before this time (on the encoders' clock, as [`Aligned::time_ns`]) has
+    /// been formed into a frame or refused: the oldest one still waiting (for its encoder
+    /// readings, its other cameras, or a settled latency), else the newest detection.
+    pub fn decided_until_ns(&self) -> u64 {
+        self.pending.front().map_or(self.newest_detection_ns, |g| g.time_ns)
+    }
+
     pub fn latency_ns(&self) -> i64 {
         self.config.camera_latency_ns
     }
@@ -378,6 +385,42 @@ mod tests {
             .flat_map(|k| (0..2).map(move |c| det(c, k * 16_666_667 + u64::from(c) * MS / 2, k as f64)))
             .collect();
         (readings, detections)
+    }
+
+    /// While the latency is unsettled the aligner lets held frames go 10 s late, a few per
+    /// tick; `crate::poses` must still make one sample of a rest (one a second, its longest
+    /// span), which it can only if it closes a pose by the detections decided, not seen
+    /// (by those seen, each of these 239 frames was a sample of its own).
+    #[test]
+    fn a_rest_held_for_an_unsettled_latency_is_still_one_pose_a_second() {
+        let config = AlignmentConfig { estimate_latency: true, ..AlignmentConfig::default() };
+        let mut a = Aligner::new(config, 2, 2);
+        let mut poses = crate::poses::PoseGrouper::new(1e-3);
+        let (mut frames, mut samples) = (Vec::new(), Vec::new());
+        let (end, tick) = (14_000 * MS, 5 * MS);
+        let mut k = 1u64;
+        for now in (tick..end).step_by(tick as usize) {
+            readings(&mut a, now - tick, now, 0.1, 0.0);
+            while k * 16_666_667 < now {
+                for c in 0..2 {
+                    a.add_detection(&det(c, k * 16_666_667, 10.0));
+                }
+                k += 1;
+            }
+            a.drain(&mut frames);
+            for f in frames.drain(..) {
+                poses.add(f, &mut samples);
+            }
+            poses.close_stale(a.decided_until_ns(), &mut samples);
+        }
+        // Frames of the first 4 s (held 10 s each) went: four seconds of rest.
+        assert!(poses.frames_total() >= 200, "{} frames", poses.frames_total());
+        assert!(
+            (3..=4).contains(&samples.len()),
+            "{} samples of {} frames",
+            samples.len(),
+            poses.frames_total()
+        );
     }
 
     /// Feeds the stream as a loop ticking every `tick` would read it: the readings and

@@ -14,6 +14,7 @@ pub mod fault;
 pub mod latency;
 pub mod logging;
 pub mod persist;
+pub mod poses;
 pub mod proposal;
 pub mod replay;
 pub mod run;

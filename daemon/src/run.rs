@@ -18,6 +18,7 @@ use crate::arcs::Pose;
 use crate::config::AlignmentConfig;
 use crate::latency::LatencyTracker;
 use crate::persist::PersistError;
+use crate::poses::PoseGrouper;
 use crate::snapshot::snapshot;
 use crate::supervisor::{CommandError, Event, Supervisor};
 
@@ -33,6 +34,9 @@ pub struct DaemonLoop<E, D, M> {
     readings: Vec<JointReading>,
     frames: Vec<CameraDetections>,
     aligned: Vec<Aligned>,
+    /// The aligned frames of one resting pose become one sample.
+    poses: PoseGrouper,
+    posed: Vec<Aligned>,
     last_tick: Option<Instant>,
     /// Events of operator commands, returned with the next tick's.
     carried: Vec<Event>,
@@ -61,6 +65,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             });
         // Without a tracker nobody takes the aligner's moving frames: it must not keep them.
         let alignment = AlignmentConfig { estimate_latency: latency.is_some(), ..alignment };
+        let poses = PoseGrouper::new(supervisor.config().calibration.still_tolerance_rad);
         Self {
             supervisor,
             aligner: Aligner::new(alignment, joints, cameras),
@@ -71,6 +76,8 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             readings: Vec::new(),
             frames: Vec::new(),
             aligned: Vec::new(),
+            poses,
+            posed: Vec::new(),
             last_tick: None,
             carried: Vec::new(),
             io_errors: 0,
@@ -175,9 +182,10 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         }
         self.aligner.drain(&mut self.aligned);
         for a in self.aligned.drain(..) {
-            collect(&mut self.supervisor, false);
-            self.supervisor.on_sample(a);
+            self.poses.add(a, &mut self.posed);
         }
+        self.poses.close_stale(self.aligner.decided_until_ns(), &mut self.posed);
+        self.take_poses(&mut collect);
         collect(&mut self.supervisor, true);
         if let Some(l) = &mut self.latency {
             l.update(&mut self.aligner, self.supervisor.active());
@@ -185,6 +193,21 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         let mut events = std::mem::take(&mut self.carried);
         events.extend(self.publish_events());
         events
+    }
+
+    /// Hands the poses formed to the supervisor, `collect` before each.
+    fn take_poses(&mut self, collect: &mut impl FnMut(&mut Supervisor, bool)) {
+        for a in self.posed.drain(..) {
+            collect(&mut self.supervisor, false);
+            self.supervisor.on_sample(a);
+        }
+    }
+
+    /// Ends the pose being seen and hands it to the supervisor (at shutdown, or at the end
+    /// of a replayed recording, so the last rest is not lost).
+    pub fn close_pose(&mut self) {
+        self.poses.close(&mut self.posed);
+        self.take_poses(&mut |_, _| {});
     }
 
     /// The supervisor's new events, the active model published if one of them activated it.
@@ -323,8 +346,10 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         outcome
     }
 
-    /// Shutdown: waits up to `grace` for an estimation in flight, then persists the buffer.
+    /// Shutdown: ends the pose being seen, waits up to `grace` for an estimation in flight,
+    /// then persists the buffer.
     pub fn drain(&mut self, grace: Duration) -> Result<(), PersistError> {
+        self.close_pose();
         if self.supervisor.estimating() {
             self.supervisor.wait_estimator(grace);
             self.publish_events();

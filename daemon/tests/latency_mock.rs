@@ -86,6 +86,12 @@ fn run(tag: &str, estimate_latency: bool) -> Run {
         println!("{tag}: kept {frames} frames with {readings} readings ({} kB)", readings * 16 / 1000);
         assert!(frames <= config.alignment.latency_observations);
     }
+    // A rest is one sample (`daemon::poses`), also while the aligner holds the frames for
+    // an unsettled latency and lets them go a few at a time: at most a few rests split where
+    // the first frame formed as the arm settles is beyond the tolerance from the others.
+    let poses = scenario.poses_seen(formed.iter().map(|(_, s)| s.time_ns)).len();
+    println!("{tag}: {} samples of {poses} poses", formed.len());
+    assert!(formed.len() as f64 <= 1.05 * poses as f64 + 2.0, "{} samples of {poses} poses", formed.len());
     let alarms = p.events.iter().filter(|(_, e)| matches!(e, Event::Alarm { .. })).count();
     let r = Run {
         latency_ns: l.camera_latency_ns(),

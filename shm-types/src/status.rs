@@ -98,7 +98,8 @@ pub struct DaemonStatus {
     pub time_ns: u64,
     /// Version of the model currently published (0 when none).
     pub active_model_version: u64,
-    /// Samples (joint readings aligned with detections) formed since start.
+    /// Samples formed since start: one per resting pose (the joint readings and pixels of
+    /// its camera frames averaged).
     pub samples_total: u64,
     /// Samples currently held in the buffer.
     pub samples_buffered: u64,

@@ -1,0 +1,206 @@
+//! Turns the aligner's camera instants into poses. At 60 Hz a resting arm gives several
+//! frames of one pose; as samples they would make "100 samples" mean perhaps 30 poses, weigh
+//! a long rest several times over, and let a budget of 6 held-out samples be one pose seen
+//! six times. So consecutive frames whose readings stay within `still_tolerance_rad` of the
+//! pose's first are one sample: the mean readings and, per camera, the mean pixel of the
+//! frames that saw it. A pose ends when a frame of another pose is formed, when the aligner
+//! has decided [`CLOSE_AFTER_NS`] of later detections without forming one of it (the arm
+//! moved on: its frames are refused for motion), or after [`MAX_SPAN_NS`], so an arm
+//! resting for an hour is still tested against the model once a second. Decided, not merely
+//! seen: while the latency is unsettled the aligner holds frames for seconds, and a pose
+//! must not be cut at each of the frames it lets go.
+
+use nalgebra::{Point2, Vector2};
+
+use crate::aligner::Aligned;
+
+/// A pose without a frame over this long (ns) of decided detections is over.
+pub const CLOSE_AFTER_NS: u64 = 100_000_000;
+/// A pose is at most this long (ns): a longer rest gives one sample per this.
+pub const MAX_SPAN_NS: u64 = 1_000_000_000;
+
+/// The pose being seen, summed.
+#[derive(Debug)]
+struct Open {
+    first_q: Vec<f64>,
+    first_ns: u64,
+    last_ns: u64,
+    frames: u32,
+    time_sum: u128,
+    q_sum: Vec<f64>,
+    /// Per camera: the sum of its pixels and how many frames saw it.
+    pixel_sum: Vec<(Vector2<f64>, u32)>,
+}
+
+impl Open {
+    fn new(a: &Aligned) -> Self {
+        let mut open = Open {
+            first_q: a.q.clone(),
+            first_ns: a.time_ns,
+            last_ns: a.time_ns,
+            frames: 0,
+            time_sum: 0,
+            q_sum: vec![0.0; a.q.len()],
+            pixel_sum: vec![(Vector2::zeros(), 0); a.pixels.len()],
+        };
+        open.add(a);
+        open
+    }
+
+    fn add(&mut self, a: &Aligned) {
+        self.last_ns = a.time_ns;
+        self.frames += 1;
+        self.time_sum += u128::from(a.time_ns);
+        for (s, q) in self.q_sum.iter_mut().zip(&a.q) {
+            *s += q;
+        }
+        for ((sum, n), p) in self.pixel_sum.iter_mut().zip(&a.pixels) {
+            if let Some(p) = p {
+                *sum += p.coords;
+                *n += 1;
+            }
+        }
+    }
+
+    /// Whether `a` is another frame of this pose.
+    fn takes(&self, a: &Aligned, tolerance: f64) -> bool {
+        a.time_ns < self.first_ns + MAX_SPAN_NS
+            && a.q.len() == self.first_q.len()
+            && a.q.iter().zip(&self.first_q).all(|(q, f)| (q - f).abs() <= tolerance)
+    }
+
+    fn sample(self) -> Aligned {
+        let n = f64::from(self.frames);
+        Aligned {
+            // The middle of the rest: the frames' mean capture time.
+            time_ns: (self.time_sum / u128::from(self.frames)) as u64,
+            q: self.q_sum.iter().map(|s| s / n).collect(),
+            pixels: self
+                .pixel_sum
+                .iter()
+                .map(|&(sum, seen)| (seen > 0).then(|| Point2::from(sum / f64::from(seen))))
+                .collect(),
+        }
+    }
+}
+
+/// Groups aligned frames into poses (see the module's documentation).
+#[derive(Debug)]
+pub struct PoseGrouper {
+    tolerance_rad: f64,
+    open: Option<Open>,
+    frames_total: u64,
+}
+
+impl PoseGrouper {
+    /// Frames whose readings are all within `tolerance_rad` of a pose's first are that pose.
+    pub fn new(tolerance_rad: f64) -> Self {
+        Self { tolerance_rad, open: None, frames_total: 0 }
+    }
+
+    /// Takes one aligned frame; appends to `out` the pose it ends, if any.
+    pub fn add(&mut self, a: Aligned, out: &mut Vec<Aligned>) {
+        self.frames_total += 1;
+        match &mut self.open {
+            Some(open) if open.takes(&a, self.tolerance_rad) => open.add(&a),
+            _ => {
+                out.extend(self.open.replace(Open::new(&a)).map(Open::sample));
+            }
+        }
+    }
+
+    /// Ends the open pose if the aligner has decided every detection up to
+    /// [`CLOSE_AFTER_NS`] past its last frame (`decided_until_ns`:
+    /// `Aligner::decided_until_ns`) and formed none of them into it.
+    pub fn close_stale(&mut self, decided_until_ns: u64, out: &mut Vec<Aligned>) {
+        if self.open.as_ref().is_some_and(|o| decided_until_ns > o.last_ns + CLOSE_AFTER_NS) {
+            out.extend(self.open.take().map(Open::sample));
+        }
+    }
+
+    /// Ends the open pose whatever its age: at shutdown, so a pose seen is never lost.
+    pub fn close(&mut self, out: &mut Vec<Aligned>) {
+        out.extend(self.open.take().map(Open::sample));
+    }
+
+    /// Frames taken so far.
+    pub fn frames_total(&self) -> u64 {
+        self.frames_total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn frame(t_ms: u64, q: &[f64], pixels: &[Option<(f64, f64)>]) -> Aligned {
+        Aligned {
+            time_ns: t_ms * MS,
+            q: q.to_vec(),
+            pixels: pixels.iter().map(|p| p.map(|(x, y)| Point2::new(x, y))).collect(),
+        }
+    }
+
+    #[test]
+    fn the_frames_of_one_rest_are_one_sample_with_mean_readings_and_pixels() {
+        let mut g = PoseGrouper::new(1e-3);
+        let mut out = Vec::new();
+        g.add(frame(0, &[0.1, 0.2], &[Some((10.0, 20.0)), Some((30.0, 40.0))]), &mut out);
+        g.add(frame(17, &[0.1004, 0.2], &[Some((12.0, 22.0)), None]), &mut out);
+        g.add(frame(34, &[0.1008, 0.2006], &[Some((14.0, 18.0)), Some((32.0, 44.0))]), &mut out);
+        assert!(out.is_empty(), "the pose is still being seen");
+        // The next pose ends it.
+        g.add(frame(200, &[0.3, 0.2], &[Some((50.0, 50.0)), Some((60.0, 60.0))]), &mut out);
+        assert_eq!(out.len(), 1);
+        let p = &out[0];
+        assert_eq!(p.time_ns, 17 * MS);
+        assert!((p.q[0] - 0.1004).abs() < 1e-12 && (p.q[1] - 0.2002).abs() < 1e-12, "{:?}", p.q);
+        assert_eq!(p.pixels, vec![Some(Point2::new(12.0, 20.0)), Some(Point2::new(31.0, 42.0))]);
+        assert_eq!(g.frames_total(), 4);
+    }
+
+    #[test]
+    fn a_pose_is_measured_from_its_first_frame_so_a_slow_creep_ends_it() {
+        let mut g = PoseGrouper::new(1e-3);
+        let mut out = Vec::new();
+        // 0.4 mrad per frame: each step within the tolerance, the fourth frame beyond it.
+        for k in 0..4 {
+            g.add(frame(17 * k, &[0.4e-3 * k as f64], &[Some((0.0, 0.0))]), &mut out);
+        }
+        assert_eq!(out.len(), 1, "frames 0-2 are one pose, frame 3 starts the next");
+        assert!((out[0].q[0] - 0.4e-3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_pose_ends_when_the_cameras_go_on_without_it_or_after_its_longest_span() {
+        let mut g = PoseGrouper::new(1e-3);
+        let mut out = Vec::new();
+        g.add(frame(0, &[0.0], &[Some((1.0, 1.0))]), &mut out);
+        g.close_stale(CLOSE_AFTER_NS / MS * MS, &mut out);
+        assert!(out.is_empty(), "not yet stale");
+        g.close_stale(CLOSE_AFTER_NS + MS, &mut out);
+        assert_eq!(out.len(), 1, "the arm moved on");
+        // A rest of 2.5 s at 60 Hz: one sample per second, the last at close.
+        out.clear();
+        for k in 0..150u64 {
+            g.add(frame(10_000 + k * 1000 / 60, &[0.5], &[Some((1.0, 1.0))]), &mut out);
+        }
+        assert_eq!(out.len(), 2, "two whole seconds");
+        g.close(&mut out);
+        assert_eq!(out.len(), 3, "and the rest at shutdown");
+        g.close(&mut out);
+        assert_eq!(out.len(), 3, "nothing twice");
+    }
+
+    #[test]
+    fn a_camera_that_saw_no_frame_of_the_pose_saw_nothing() {
+        let mut g = PoseGrouper::new(1e-3);
+        let mut out = Vec::new();
+        g.add(frame(0, &[0.0], &[Some((1.0, 1.0)), None]), &mut out);
+        g.add(frame(17, &[0.0], &[Some((3.0, 1.0)), None]), &mut out);
+        g.close(&mut out);
+        assert_eq!(out[0].pixels, vec![Some(Point2::new(2.0, 1.0)), None]);
+    }
+}
