@@ -118,8 +118,9 @@ fn the_first_calibration_replays_within_the_oracle_counts_the_bad_input_and_twic
     assert_eq!(c.det_malformed + c.det_non_finite + c.det_unknown_camera, 500, "{c:?}");
     assert_eq!(c.can_malformed, 200, "{c:?}");
     let scenario = grip.scenario().0;
-    let (killed, later) = (r.samples_by(scenario.arrival_ns(50)), r.samples_by(scenario.arrival_ns(60)));
-    assert!(later > killed + 10, "sampling went on after the camera restart: {killed} → {later}");
+    // The camera process was killed at pose 70 for a second (about 7 poses).
+    let (killed, later) = (r.samples_by(scenario.arrival_ns(70)), r.samples_by(scenario.arrival_ns(90)));
+    assert!(later > killed + 5, "sampling went on after the camera restart: {killed} → {later}");
     assert!(!r.events.iter().any(|e| matches!(e.event, Event::Alarm { .. })), "no alarm from the faults");
     assert!(r.aligned.too_fast > 0, "frames while the arm moved are refused: {:?}", r.aligned);
     assert_eq!(r.published.first().map(|m| m.model_version), Some(1));

@@ -679,27 +679,27 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
 }
 
 #[test]
-fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
+fn no_false_alarm_in_six_hundred_poses_of_an_unchanged_robot() {
     let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
     let rig = NicoGrip::rig();
     let mut rng = ChaCha8Rng::seed_from_u64(8);
-    // The true arm and cameras as the daemon's model, then long rests at random poses and
-    // 200 Hz cameras. Under the VM's emulated CPU about 40 samples a second are formed (the
-    // publishers reach ~115 Hz, and frames near moves or CAN stalls are refused), so 10,000
-    // take about four minutes; in one starved CI run only 19 a second were (84 % of the
-    // frames lost), so the scenario lasts 11 minutes and the test ends at 10,000. The true
-    // model, because what this test is about is the drivers and the alignment under
-    // emulation: against it every sample's residual is its detection noise alone, and a
-    // reading paired with the wrong frame stands out. The 16 samples of a 400 ms rest are
-    // one pose's evidence for the monitor (`calib::drift`): before, from a model calibrated
-    // offline, whose error at a pose they share, this test raised a false alarm in one
-    // clean-clone run of three (`cargo bench -p daemon --bench false_alarms` measures it).
+    // The true arm and cameras as the daemon's model, then 400 ms rests at random poses and
+    // 200 Hz cameras: some 80 frames a pose, which the aligner pairs with the readings and
+    // `daemon::poses` makes one sample. The true model, because what this test is about is
+    // the drivers, the alignment and the pose stage under emulation: against it every
+    // sample's residual is its detection noise alone, and a reading paired with the wrong
+    // frame, or frames of two poses taken for one, stands out. The test ends at 600 poses
+    // (about 4.4 minutes); the scenario has 100 more for a starved run that loses a pose's
+    // every frame. Before a rest counted as one pose, from a model calibrated offline, whose
+    // error at a pose its frames share, this test raised a false alarm in one clean-clone
+    // run of three (`cargo bench -p daemon --bench false_alarms` measures it).
+    const POSES: u64 = 600;
     let calibration = sim::experiments::stereo_data(&rig, 8).2;
     let model = Model { chain: rig.robot.chain.clone(), cameras: rig.cameras.clone() };
     let pinned = vec![false; model.dim()];
     let truth = pipeline::Calibration { model, stages: Vec::new(), covariance: None, pinned };
     let nominal = ModelFile { version: 1, parent_version: 0, calibration: truth, stages: Vec::new() };
-    let poses = rig.random(&mut rng, 1500).samples.into_iter().map(|s| s.q).collect();
+    let poses = rig.random(&mut rng, POSES as usize + 100).samples.into_iter().map(|s| s.q).collect();
     let timing = Timing { rest_ns: 400_000_000, move_ns: 40_000_000 };
     let bench = Bench::start("vcand1", &calibration.cameras, Some(nominal), "");
     let mut obs = Observer::new(&bench.ipc);
@@ -722,7 +722,7 @@ fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
     });
     let start = obs.status();
     let budget = Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns()));
-    let done = obs.status_until(budget, |s| s.samples_total >= start.samples_total + 10_000 || s.alarms > 0);
+    let done = obs.status_until(budget, |s| s.samples_total >= start.samples_total + POSES || s.alarms > 0);
     playing.store(false, Ordering::Relaxed);
     let end = obs.status();
     println!(
@@ -735,9 +735,16 @@ fn no_false_alarm_in_ten_thousand_samples_of_an_unchanged_robot() {
         end.inputs.can_rx_overflow,
         end.inputs.det_seq_lost
     );
-    assert!(done.is_some(), "10,000 samples within the scenario: {end:?}");
+    assert!(done.is_some(), "{POSES} poses within the scenario: {end:?}");
     assert_eq!(end.alarms, 0, "a false alarm: {end:?}");
     assert_eq!(end.active_model_version, 1);
+    // A 400 ms rest is one sample (it is shorter than `poses::MAX_SPAN_NS`): at most a few
+    // split in two, where the first frame formed as the arm settles is more than the
+    // tolerance from the rest of them.
+    let elapsed = monotonic_ns().saturating_sub(t0) / per_pose_ns;
+    let samples = end.samples_total - start.samples_total;
+    println!("{samples} samples over {elapsed} poses of the scenario");
+    assert!(samples as f64 <= 1.05 * elapsed as f64 + 2.0, "{samples} samples of {elapsed} poses: {end:?}");
     assert!(det.join().unwrap() > 0);
     drop(obs);
     bench.stop(can);
@@ -983,10 +990,12 @@ fn the_recorder_keeps_every_frame_of_six_joints_at_1_khz_and_two_cameras_at_60_h
 /// start set when it runs) and whether faults come mid-way (malformed input, a camera
 /// process restarted).
 fn fixtures() -> [(&'static str, NicoGrip, bool); 3] {
+    // Poses beyond `from_scratch`'s budgets (10 an arc, 40 random): a pose near a move, or
+    // while the camera process restarts, can lose every frame, and a sample is a pose.
     let calibration = NicoGrip {
         seed: 21,
-        per_joint: 10,
-        random: 50,
+        per_joint: 14,
+        random: 60,
         tool_poses: 0,
         tool_mm: 0.0,
         knock_deg: 0.0,
@@ -996,7 +1005,7 @@ fn fixtures() -> [(&'static str, NicoGrip, bool); 3] {
     };
     // The change comes 70 random poses (about 10 s) after model 1 could be fitted: the
     // emulated CPU takes seconds to fit it, and the arm is watched unchanged meanwhile.
-    let changed = NicoGrip { random: 120, tool_poses: 40, ..calibration };
+    let changed = NicoGrip { random: 120, tool_poses: 50, ..calibration };
     [
         ("first-calibration", calibration, true),
         ("tool-grip", NicoGrip { seed: 22, tool_mm: 100.0, ..changed }, false),
@@ -1034,7 +1043,8 @@ fn records_the_fixtures() {
         if faults {
             // Mid-way through the calibration: 500 malformed detections, 200 malformed CAN
             // frames (an ODrive encoder estimate of 2 bytes, from can-utils' cangen), and the
-            // camera process killed and restarted a second later.
+            // camera process killed among the random poses (poses lost on an arc would leave
+            // it short) and restarted a second later.
             let sleep_until =
                 |ns: u64| std::thread::sleep(Duration::from_nanos(ns.saturating_sub(monotonic_ns())));
             sleep_until(scenario.arrival_ns(30));
@@ -1044,7 +1054,7 @@ fn records_the_fixtures() {
                 .status()
                 .expect("cangen in the VM");
             assert!(cangen.success());
-            sleep_until(scenario.arrival_ns(50));
+            sleep_until(scenario.arrival_ns(70));
             let _ = camera.kill();
             let _ = camera.wait();
             std::thread::sleep(Duration::from_secs(1));
