@@ -37,6 +37,8 @@ pub struct Aligned {
 /// Why detections did not become a sample.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct AlignCounters {
+    /// Frames formed: the detections of one instant paired with the joint readings then
+    /// (`crate::poses` makes one sample of the frames of a rest).
     pub samples: u64,
     /// A joint moved faster than `max_joint_speed_rad_s`.
     pub too_fast: u64,
@@ -414,13 +416,9 @@ mod tests {
             poses.close_stale(a.decided_until_ns(), &mut samples);
         }
         // Frames of the first 4 s (held 10 s each) went: four seconds of rest.
-        assert!(poses.frames_total() >= 200, "{} frames", poses.frames_total());
-        assert!(
-            (3..=4).contains(&samples.len()),
-            "{} samples of {} frames",
-            samples.len(),
-            poses.frames_total()
-        );
+        let formed = a.counters().samples;
+        assert!(formed >= 200, "{formed} frames");
+        assert!((3..=4).contains(&samples.len()), "{} samples of {formed} frames", samples.len());
     }
 
     /// Feeds the stream as a loop ticking every `tick` would read it: the readings and

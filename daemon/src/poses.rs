@@ -65,14 +65,13 @@ impl Open {
     /// Whether `a` is another frame of this pose.
     fn takes(&self, a: &Aligned, tolerance: f64) -> bool {
         a.time_ns < self.first_ns + MAX_SPAN_NS
-            && a.q.len() == self.first_q.len()
             && a.q.iter().zip(&self.first_q).all(|(q, f)| (q - f).abs() <= tolerance)
     }
 
     fn sample(self) -> Aligned {
         let n = f64::from(self.frames);
         Aligned {
-            // The middle of the rest: the frames' mean capture time.
+            // The middle of the rest: the frames' mean time (on the encoders' clock).
             time_ns: (self.time_sum / u128::from(self.frames)) as u64,
             q: self.q_sum.iter().map(|s| s / n).collect(),
             pixels: self
@@ -89,18 +88,16 @@ impl Open {
 pub struct PoseGrouper {
     tolerance_rad: f64,
     open: Option<Open>,
-    frames_total: u64,
 }
 
 impl PoseGrouper {
     /// Frames whose readings are all within `tolerance_rad` of a pose's first are that pose.
     pub fn new(tolerance_rad: f64) -> Self {
-        Self { tolerance_rad, open: None, frames_total: 0 }
+        Self { tolerance_rad, open: None }
     }
 
     /// Takes one aligned frame; appends to `out` the pose it ends, if any.
     pub fn add(&mut self, a: Aligned, out: &mut Vec<Aligned>) {
-        self.frames_total += 1;
         match &mut self.open {
             Some(open) if open.takes(&a, self.tolerance_rad) => open.add(&a),
             _ => {
@@ -121,11 +118,6 @@ impl PoseGrouper {
     /// Ends the open pose whatever its age: at shutdown, so a pose seen is never lost.
     pub fn close(&mut self, out: &mut Vec<Aligned>) {
         out.extend(self.open.take().map(Open::sample));
-    }
-
-    /// Frames taken so far.
-    pub fn frames_total(&self) -> u64 {
-        self.frames_total
     }
 }
 
@@ -158,7 +150,6 @@ mod tests {
         assert_eq!(p.time_ns, 17 * MS);
         assert!((p.q[0] - 0.1004).abs() < 1e-12 && (p.q[1] - 0.2002).abs() < 1e-12, "{:?}", p.q);
         assert_eq!(p.pixels, vec![Some(Point2::new(12.0, 20.0)), Some(Point2::new(31.0, 42.0))]);
-        assert_eq!(g.frames_total(), 4);
     }
 
     #[test]
