@@ -10,6 +10,8 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 root="$(pwd)"
 step() { printf '\n==> %s\n' "$*"; }
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-always}"
+# One full build: incremental caches (4.5 GiB of a clean run) only pay back on a rebuild.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
 
 # --- dependencies ------------------------------------------------------------------------
 apt_packages=(qemu-system-x86 cpio busybox-static can-utils binutils xz-utils zstd gcc g++ jq
