@@ -20,11 +20,20 @@ pub struct CpaOptions {
     pub parallel_tolerance: f64,
     /// A joint whose reading differs from home by less than this (motor rad) did not move.
     pub still_tolerance: f64,
+    /// Also take Hayati's form for a link whose axes are closer to parallel than to
+    /// perpendicular and whose plain-DH common normal lies far off ([`far_normal`]). Off in
+    /// a first attempt; `pipeline::calibrate` tries it when the plain form cannot be
+    /// identified.
+    pub hayati_far_normals: bool,
 }
 
 impl Default for CpaOptions {
     fn default() -> Self {
-        CpaOptions { parallel_tolerance: 10f64.to_radians(), still_tolerance: 1e-3 }
+        CpaOptions {
+            parallel_tolerance: 10f64.to_radians(),
+            still_tolerance: 1e-3,
+            hayati_far_normals: false,
+        }
     }
 }
 
@@ -216,6 +225,27 @@ fn closest_points(
     (p + u * s, q + v * t)
 }
 
+/// Whether plain DH would put link `i`'s frame far off for axes that are closer to parallel
+/// than to perpendicular: the common normal's foot on axis `i` farther from that frame's
+/// origin `o` than the end-effector at home is. That is the far normal of nearly parallel
+/// axes, whose `D` the next joint's trades with: CPA through a short arc estimated a truly
+/// parallel elbow of a random 6-joint arm 11–16° off (3 seeds of 20), beyond
+/// [`CpaOptions::parallel_tolerance`], and plain DH then put `D` ≈ 370 mm, which the
+/// refinement could not separate from the next joint's. Hayati's form is well conditioned
+/// there, up to 45° (it fails as the axes turn perpendicular, as plain DH does as they turn
+/// parallel); axes that meet near the arm keep plain DH, whose normal is where they meet.
+/// Not the first choice: on the Nico arm's parallel upper arm through a 60 mm baseline, 10
+/// poses per arc, Hayati's form there left the elbow's `D` and the upper arm's `r`
+/// inseparable in 2 seeds of 20 that plain DH calibrated.
+fn far_normal(axis: &AxisLine, next: &AxisLine, o: &Vector3<f64>, p_home: &Vector3<f64>) -> bool {
+    let cos = axis.direction.dot(&next.direction).abs();
+    if cos < std::f64::consts::FRAC_1_SQRT_2 {
+        return false;
+    }
+    let (a, _) = closest_points(&axis.point, &axis.direction, &next.point, &next.direction);
+    (a - o).dot(&axis.direction).abs() > (p_home - o).norm()
+}
+
 /// Signed angle from `a` to `b` about unit axis `n`.
 fn angle_about(a: &Vector3<f64>, b: &Vector3<f64>, n: &Vector3<f64>) -> f64 {
     n.dot(&a.cross(b)).atan2(a.dot(b))
@@ -287,7 +317,8 @@ pub fn dh_from_axes(
         }
         let zn = z(i + 1);
         let cross = zi.cross(&zn);
-        if cross.norm() < sin_tol {
+        let far = opts.hayati_far_normals && i > 0 && far_normal(&axes[i], &axes[i + 1], &origins[i], p_home);
+        if cross.norm() < sin_tol || far {
             let o = start(&origins, axes[0].point);
             let c = axes[i + 1].point;
             let b = c + zn * ((o - c).dot(&zi) / zn.dot(&zi));
@@ -333,4 +364,50 @@ pub fn dh_from_axes(
     let zn = z(n - 1);
     let tool = Vector3::new(w.dot(&xs[n]), 0.0, w.dot(&zn));
     Ok(AxisGeometry { base, links, home_angles, tool })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Axes 1 and 2 meet at (0, 0, 50) (frame 2's origin); axis 3 is 15° off parallel to
+    /// axis 2, beyond the parallel tolerance, with its closest approach to axis 2 at
+    /// `closest_x` along it.
+    fn link_2(closest_x: f64) -> [f64; 4] {
+        let (s, c) = 15f64.to_radians().sin_cos();
+        let line = |point: [f64; 3], direction: [f64; 3]| AxisLine {
+            point: Vector3::from(point),
+            direction: Vector3::from(direction).normalize(),
+        };
+        let axes = [
+            line([0.0; 3], [0.0, 0.0, 1.0]),
+            line([0.0, 0.0, 50.0], [1.0, 0.0, 0.0]),
+            line([closest_x, 90.0, 50.0], [c, 0.0, s]),
+        ];
+        let p_home = Vector3::new(0.0, 150.0, 50.0 - closest_x * s / c);
+        dh_from_axes(&axes, &p_home, &CpaOptions { hayati_far_normals: true, ..CpaOptions::default() })
+            .expect("a valid geometry")
+            .links[1]
+    }
+
+    #[test]
+    fn nearly_parallel_axes_whose_normal_is_far_off_take_hayatis_form() {
+        let [d, r, alpha, beta] = link_2(400.0);
+        assert_eq!(d, 0.0, "Hayati's form has no D");
+        // Axis 3 crosses the plane normal to axis 2 through frame 2's origin at
+        // (0, 90, 50 − 400·tan 15°).
+        let crossing = Vector3::new(0.0, 90.0, -400.0 * 15f64.to_radians().tan());
+        assert!((r - crossing.norm()).abs() < 1e-9, "r {r}, expected {}", crossing.norm());
+        let angle = (alpha.cos() * beta.cos()).acos().to_degrees();
+        assert!((angle - 15.0).abs() < 1e-9, "the axes' angle {angle}°");
+    }
+
+    #[test]
+    fn nearly_parallel_axes_whose_normal_is_near_keep_plain_dh() {
+        let [d, r, alpha, beta] = link_2(20.0);
+        assert!((d - 20.0).abs() < 1e-9, "D {d}: the normal's foot along axis 2");
+        assert!((r.abs() - 90.0).abs() < 1e-9, "r {r}: the normal's length");
+        assert_eq!(beta, 0.0);
+        assert!((alpha.abs().to_degrees() - 15.0).abs() < 1e-9, "α {}°", alpha.to_degrees());
+    }
 }

@@ -224,8 +224,26 @@ pub struct Calibration {
     pub pinned: Vec<bool>,
 }
 
-/// Calibrates from no prior model.
+/// Calibrates from no prior model (CPA, then the refinements).
 pub fn calibrate(
+    samples: &[Sample],
+    joints: usize,
+    cameras: Option<&[Camera]>,
+    opts: &Options,
+) -> Result<Calibration, CalibError> {
+    match calibrate_once(samples, joints, cameras, opts) {
+        // The link forms are CPA's choice, not the arm's: where plain DH cannot be
+        // identified, the same geometry in Hayati's form for nearly parallel axes with a far
+        // normal (`cpa::far_normal`) may be. The first refusal stands if that is no better.
+        Err(refused @ CalibError::Unidentifiable { .. }) if !opts.cpa.hayati_far_normals => {
+            let cpa = cpa::CpaOptions { hayati_far_normals: true, ..opts.cpa };
+            calibrate_once(samples, joints, cameras, &Options { cpa, ..opts.clone() }).map_err(|_| refused)
+        }
+        result => result,
+    }
+}
+
+fn calibrate_once(
     samples: &[Sample],
     joints: usize,
     cameras: Option<&[Camera]>,

@@ -76,3 +76,24 @@ fn random_robots_with_tracker_match_the_oracle() {
         }
     }
 }
+
+/// The random 6-joint arm with three parallel axes (`camera_quality::robots`): in these
+/// seeds CPA, through its elbow's short arc, estimated the truly parallel pair 11–16° off,
+/// beyond the parallel tolerance, and plain DH put the common normal ~370 mm away, which the
+/// full model refused as "joint3.d, joint4.d: the data moves them only together".
+/// `calibrate` then tries Hayati's form for such a far normal, and each seed matches the
+/// oracle.
+#[test]
+fn a_parallel_elbow_cpa_sees_off_parallel_still_calibrates() {
+    let robot = sim::camera_quality::robots().remove(2);
+    let rig = Rig::stereo(robot.clone(), Noise::realistic());
+    let opts = Options { camera_prior: Some(calib::pipeline::CameraPrior::Chessboard), ..Options::default() };
+    for seed in [2, 6, 14] {
+        let (train, test, cameras) =
+            experiments::stereo_data_with(&rig, &sim::imperfections::Imperfections::none(), seed);
+        let cal = calibrate(&train.samples, 6, Some(&cameras.cameras), &opts)
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let oracle = experiments::oracle_full_prior(&robot, &cameras.cameras, &train.samples, &opts);
+        agree(&format!("random-6 seed {seed}"), &Errors::of(&cal.model, &test), &Errors::of(&oracle, &test));
+    }
+}
