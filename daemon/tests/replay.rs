@@ -243,6 +243,7 @@ fn an_estimation_in_flight_when_the_recording_ends_is_left_unfinished_not_publis
     // The live daemon goes on to publish model 1, after the recording.
     l.drain(Duration::from_secs(120)).unwrap();
     assert_eq!(l.sink().published.len(), 1);
+    let live_samples = l.supervisor().samples_total();
 
     let r = replay(
         &config_in(&temp_state("replay-in-flight-r"), EXTRA),
@@ -263,4 +264,5 @@ fn an_estimation_in_flight_when_the_recording_ends_is_left_unfinished_not_publis
         "{report}"
     );
     assert!(r.reproduced());
+    assert_eq!(r.samples, live_samples, "the last rest is a sample, as when the live daemon stopped");
 }

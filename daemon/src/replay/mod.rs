@@ -265,6 +265,8 @@ impl Replay {
         self.tick(t);
         if self.result_place_unknown() {
             self.out.unfinished = self.l.supervisor().estimation_in_flight().map(str::to_string);
+            // The last rest is a sample all the same, as at the live daemon's shutdown.
+            self.l.close_pose();
             self.l.supervisor_mut().persist_buffer()?;
         } else {
             while self.l.supervisor().estimating() {
