@@ -176,11 +176,12 @@ impl Default for DriftConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PromotionConfig {
-    /// Samples after the change point the adaptation trains on. 20, not fewer: a camera at
-    /// 60 Hz takes 3–4 samples at each pose an arm rests at, so 12 samples are only 3–4
-    /// poses, and the adapted model then predicted up to 2.6× worse than the same adaptation
-    /// started from the truth (8 seeds; 20 samples: at most 1.10×). With 6 held out and the
-    /// alarm within 10, promotion still comes within 30 samples of the change.
+    /// Samples (poses, `daemon::poses`) after the change point the adaptation trains on.
+    /// 20 was chosen when a sample was a camera frame: 12 of them were only 3–4 poses, and
+    /// the adapted model then predicted up to 2.6× worse than the same adaptation started
+    /// from the truth (8 seeds; 20 frames: at most 1.10×). 20 poses carry more than that;
+    /// how few poses suffice is not yet measured. With 6 held out and the alarm within 10,
+    /// promotion comes within 30 poses of the change.
     pub train_samples: usize,
     /// Most recent samples after those, held out to judge the candidate.
     pub holdout_samples: usize,
