@@ -2,8 +2,12 @@
 //! frames of one pose; as samples they would make "100 samples" mean perhaps 30 poses, weigh
 //! a long rest several times over, and let a budget of 6 held-out samples be one pose seen
 //! six times. So consecutive frames whose readings stay within `still_tolerance_rad` of the
-//! pose's first are one sample: the mean readings and, per camera, the mean pixel of the
-//! frames that saw it. A pose ends when a frame of another pose is formed, when the aligner
+//! pose's anchor are one sample: the mean readings and, per camera, the mean pixel of the
+//! frames that saw it. The anchor follows the newest frame for the pose's first
+//! [`SETTLE_NS`], then stays, so a slow creep ends the pose: an arm coming to rest still
+//! moves under the aligner's speed limit (0.05 rad/s is 0.8 mrad a frame at 60 Hz), so its
+//! first frames may be beyond the tolerance from the rest, and measured from the first
+//! they would make poses of their own. A pose ends when a frame of another pose is formed, when the aligner
 //! has decided [`CLOSE_AFTER_NS`] of later detections without forming one of it (the arm
 //! moved on: its frames are refused for motion), or after [`MAX_SPAN_NS`], so an arm
 //! resting for an hour is still tested against the model once a second. Decided, not merely
@@ -18,11 +22,17 @@ use crate::aligner::Aligned;
 pub const CLOSE_AFTER_NS: u64 = 100_000_000;
 /// A pose is at most this long (ns): a longer rest gives one sample per this.
 pub const MAX_SPAN_NS: u64 = 1_000_000_000;
+/// The first this long (ns) of a pose is the arm settling: its anchor follows its newest
+/// frame. Under the aligner's default speed limit (0.05 rad/s) the arm moves at most 5 mrad
+/// meanwhile, and the mean of such frames is the mean pose's to first order.
+pub const SETTLE_NS: u64 = 100_000_000;
 
 /// The pose being seen, summed.
 #[derive(Debug)]
 struct Open {
-    first_q: Vec<f64>,
+    /// The readings the pose's frames must stay near: its newest frame's during the first
+    /// [`SETTLE_NS`], then fixed.
+    anchor_q: Vec<f64>,
     first_ns: u64,
     last_ns: u64,
     frames: u32,
@@ -35,7 +45,7 @@ struct Open {
 impl Open {
     fn new(a: &Aligned) -> Self {
         let mut open = Open {
-            first_q: a.q.clone(),
+            anchor_q: a.q.clone(),
             first_ns: a.time_ns,
             last_ns: a.time_ns,
             frames: 0,
@@ -48,6 +58,9 @@ impl Open {
     }
 
     fn add(&mut self, a: &Aligned) {
+        if a.time_ns < self.first_ns + SETTLE_NS {
+            self.anchor_q.clone_from(&a.q);
+        }
         self.last_ns = a.time_ns;
         self.frames += 1;
         self.time_sum += u128::from(a.time_ns);
@@ -65,7 +78,7 @@ impl Open {
     /// Whether `a` is another frame of this pose.
     fn takes(&self, a: &Aligned, tolerance: f64) -> bool {
         a.time_ns < self.first_ns + MAX_SPAN_NS
-            && a.q.iter().zip(&self.first_q).all(|(q, f)| (q - f).abs() <= tolerance)
+            && a.q.iter().zip(&self.anchor_q).all(|(q, f)| (q - f).abs() <= tolerance)
     }
 
     fn sample(self) -> Aligned {
@@ -91,7 +104,7 @@ pub struct PoseGrouper {
 }
 
 impl PoseGrouper {
-    /// Frames whose readings are all within `tolerance_rad` of a pose's first are that pose.
+    /// Frames whose readings are all within `tolerance_rad` of a pose's anchor are that pose.
     pub fn new(tolerance_rad: f64) -> Self {
         Self { tolerance_rad, open: None }
     }
@@ -153,15 +166,29 @@ mod tests {
     }
 
     #[test]
-    fn a_pose_is_measured_from_its_first_frame_so_a_slow_creep_ends_it() {
+    fn an_arm_settling_into_a_rest_is_one_pose() {
         let mut g = PoseGrouper::new(1e-3);
         let mut out = Vec::new();
-        // 0.4 mrad per frame: each step within the tolerance, the fourth frame beyond it.
-        for k in 0..4 {
+        // Settling at 0.8 mrad a frame (under the aligner's 0.05 rad/s at 60 Hz), then still:
+        // the rest is 2.4 mrad from the first frame, beyond the tolerance.
+        for (k, q) in [0.0, 0.8e-3, 1.6e-3, 2.4e-3, 2.4e-3, 2.45e-3, 2.4e-3].iter().enumerate() {
+            g.add(frame(17 * k as u64, &[*q], &[Some((0.0, 0.0))]), &mut out);
+        }
+        g.close(&mut out);
+        assert_eq!(out.len(), 1, "one rest, one sample: {out:?}");
+    }
+
+    #[test]
+    fn after_settling_a_pose_is_measured_from_its_anchor_so_a_slow_creep_ends_it() {
+        let mut g = PoseGrouper::new(1e-3);
+        let mut out = Vec::new();
+        // 0.4 mrad per frame: the anchor follows for the first 100 ms (frames 0-5, the last at
+        // 85 ms and 2.0 mrad), and frame 8 (3.2 mrad) is the first beyond the tolerance of it.
+        for k in 0..9 {
             g.add(frame(17 * k, &[0.4e-3 * k as f64], &[Some((0.0, 0.0))]), &mut out);
         }
-        assert_eq!(out.len(), 1, "frames 0-2 are one pose, frame 3 starts the next");
-        assert!((out[0].q[0] - 0.4e-3).abs() < 1e-12);
+        assert_eq!(out.len(), 1, "frames 0-7 are one pose, frame 8 starts the next");
+        assert!((out[0].q[0] - 0.4e-3 * 3.5).abs() < 1e-12, "{:?}", out[0].q);
     }
 
     #[test]
