@@ -132,6 +132,24 @@ pub fn workspace_sigma(model: &Model, covariance: &DMatrix<f64>, poses: &[Vec<f6
     (n > 0).then(|| (sum / n as f64).sqrt())
 }
 
+/// How far two models' predicted pixels lie apart over `poses`: the RMS per image axis (px)
+/// over every pose and camera both see, so it compares with [`workspace_sigma`]. Between
+/// two fits a few poses apart, a change larger than the older one's σ says that σ was too
+/// sure of itself. `None` when no pose is in view of both.
+pub fn workspace_change(a: &Model, b: &Model, poses: &[Vec<f64>]) -> Option<f64> {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for q in poses {
+        let (pa, pb) = (predict(a, None, q), predict(b, None, q));
+        for (x, y) in pa.pixels.iter().zip(&pb.pixels) {
+            if let (Some(x), Some(y)) = (x, y) {
+                sum += (x.pixel - y.pixel).norm_squared() / 2.0;
+                n += 1;
+            }
+        }
+    }
+    (n > 0).then(|| (sum / n as f64).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,6 +249,27 @@ mod tests {
         // The measured pose's own gain collapses: its pixels are now known to about σ.
         let (g0, g1) = (gain(&m, Some(&c), &q, 0.5).unwrap(), gain(&m, Some(&updated), &q, 0.5).unwrap());
         assert!(g1 < 0.5 * g0, "{g0} → {g1}");
+    }
+
+    #[test]
+    fn the_change_between_models_is_the_rms_pixel_shift_per_axis() {
+        let (m, _) = uncertain();
+        let poses = halton(&[(-0.3, 0.9), (-0.8, 0.4), (-0.2, 1.2)], 50, 0);
+        assert_eq!(workspace_change(&m, &m, &poses), Some(0.0));
+        // Every principal point 3 px right and 4 px down: every pixel moves 5 px, √(25/2) per
+        // axis, whichever model is the earlier.
+        let mut shifted = m.clone();
+        for c in &mut shifted.cameras {
+            c.intrinsics.cx += 3.0;
+            c.intrinsics.cy += 4.0;
+        }
+        for change in [workspace_change(&m, &shifted, &poses), workspace_change(&shifted, &m, &poses)] {
+            let change = change.expect("poses in view");
+            assert!((change - 12.5f64.sqrt()).abs() < 1e-9, "{change}");
+        }
+        let mut away = m.clone();
+        away.chain.base.translation.z = -10_000.0;
+        assert_eq!(workspace_change(&m, &away, &poses), None, "no pose in view of both");
     }
 
     #[test]

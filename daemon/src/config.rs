@@ -127,7 +127,8 @@ pub struct CalibrationConfig {
     /// calibration waits for.
     pub random_samples: usize,
     /// With a value > 0: once the arcs are in, provisional fits every few samples; the first
-    /// whose own predicted pixel σ over the workspace is at most this (px) becomes model 1,
+    /// whose own predicted pixel σ over the workspace is at most this (px), and whose
+    /// predictions moved from the last fit's by no more than this, becomes model 1,
     /// and until then `ecoself/needs` proposes the pose it is least sure of
     /// (`daemon::proposal`). 0: off, model 1 after `random_samples`.
     pub target_sigma_px: f64,

@@ -4,13 +4,17 @@
 //! With `calibration.target_sigma_px` set, once the CPA arcs are in the supervisor fits the
 //! buffer every [`REFIT_SAMPLES`] samples without publishing the result. A fit whose own
 //! predicted pixel σ over the workspace (Halton poses within the arc ranges) is at most the
-//! target becomes model 1 at once, so the first model comes when the data determines it,
+//! target, and whose predictions there moved from the last fit's by no more than the target
+//! too ([`Provisional::change_since`]), becomes model 1 at once. The second condition is
+//! the check a young covariance needs: on the Nico arm at a 0.3 px target, σ alone stopped
+//! one seed of three at 38 and 46 poses with held-out pixels 1.12× the oracle's on 200
+//! poses; with it, 48 and 51 poses at 1.03×. So the first model comes when the data determines it,
 //! not after a fixed count (`calibration.random_samples` stays the most that is waited
 //! for). Until then the fit's covariance proposes the next pose: the candidate it is least
 //! sure of, learning of each new sample as the next fit will (`calib::design::add_pose`),
 //! so a run of proposals spreads over the workspace.
 
-use calib::design::{add_pose, halton, next_pose, workspace_sigma};
+use calib::design::{add_pose, halton, next_pose, workspace_change, workspace_sigma};
 use calib::pipeline::Calibration;
 
 /// Samples between provisional fits.
@@ -44,6 +48,13 @@ impl Provisional {
         let c = &self.calibration;
         let poses = halton(ranges, WORKSPACE_POSES, 0);
         c.covariance.as_ref().and_then(|cov| workspace_sigma(&c.model, cov, &poses)).unwrap_or(f64::INFINITY)
+    }
+
+    /// How far this fit's predicted pixels over the workspace within `ranges` moved from
+    /// `earlier`'s (px RMS per axis; infinite with no pose in view of both).
+    pub fn change_since(&self, earlier: &Provisional, ranges: &[(f64, f64)]) -> f64 {
+        let poses = halton(ranges, WORKSPACE_POSES, 0);
+        workspace_change(&earlier.calibration.model, &self.calibration.model, &poses).unwrap_or(f64::INFINITY)
     }
 
     /// A sample at readings `q` came in: the covariance learns of it, the proposal moves on.

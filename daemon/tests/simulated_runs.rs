@@ -679,8 +679,9 @@ fn proposed_poses_give_a_first_model_from_fewer_poses() {
     assert!(!r.events.iter().any(|(_, e)| matches!(e, Event::EstimationFailed { .. })));
     assert!(n < 1 + 4 * 10 + 100, "fewer poses than the fixed count: {n}");
     assert!(why.is_some_and(|w| w.contains("predicted pixel σ")), "model 1 by the target, not the count");
-    // In pixels as good as the oracle on 200 random poses of the same workspace. Not yet in
-    // 3D (1.35× here): the given cameras' focal error, which pixels barely observe.
+    // In pixels as good as the oracle on 200 random poses of the same workspace. 3D is not
+    // asserted: 0.80× here, but up to 2.9× on other seeds at a looser target (the given
+    // cameras' focal error, which pixels barely observe; docs/daemon.md).
     assert!(ours.px().mean <= 1.1 * oracle.px().mean, "{}", ours.versus(&oracle));
     std::fs::remove_dir_all(&config.state_dir).unwrap();
 }

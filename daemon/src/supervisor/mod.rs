@@ -852,10 +852,11 @@ impl Context {
         let ranges = self.ranges();
         let p = Provisional::new(cal, &ranges, cc.pixel_sigma_px);
         let sigma = p.workspace_sigma(&ranges);
+        let change = c.provisional.as_ref().map_or(f64::INFINITY, |earlier| p.change_since(earlier, &ranges));
         let samples = fitted.count;
-        if sigma <= cc.target_sigma_px {
+        if sigma <= cc.target_sigma_px && change <= cc.target_sigma_px {
             let detail = format!(
-                "{samples} samples, predicted pixel σ {sigma:.3} px ≤ {} px, {seconds:.2} s",
+                "{samples} samples, predicted pixel σ {sigma:.3} px ≤ {} px, {change:.3} px from the last fit, {seconds:.2} s",
                 cc.target_sigma_px
             );
             return self.activate_first(c, p.into_calibration(), fitted, detail);
@@ -863,6 +864,7 @@ impl Context {
         tracing::info!(
             samples,
             sigma_px = sigma,
+            change_px = change,
             target_px = cc.target_sigma_px,
             "provisional calibration: not yet good enough"
         );

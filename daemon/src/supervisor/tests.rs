@@ -365,10 +365,19 @@ fn a_provisional_fit_becomes_model_1_only_when_its_predicted_sigma_meets_the_tar
     b.poses(&a, REFIT_SAMPLES as usize - 1);
     assert!(!b.sup.estimating(), "the next provisional fit is {REFIT_SAMPLES} samples later");
     b.poses(&a, 1);
-    let mut sure = fit(a.clone());
-    sure.covariance = Some(DMatrix::identity(a.dim(), a.dim()) * 1e-14);
-    b.answer(Ok(Outcome { result: Ok(sure), seconds: 0.01 }));
-    assert_eq!(b.sup.state(), State::Calibrated, "predicted σ far below the target");
+    let sure = |m: &Model| {
+        let mut c = fit(m.clone());
+        c.covariance = Some(DMatrix::identity(m.dim(), m.dim()) * 1e-14);
+        Ok(Outcome { result: Ok(c), seconds: 0.01 })
+    };
+    // Sure of itself, but its predictions moved from the last fit's by more than the target
+    // (the tool point 5 mm off): that σ is not to be believed yet.
+    let moved = robot(25.0);
+    b.answer(sure(&moved));
+    assert_eq!(b.sup.state(), State::Collecting, "5 mm from the last fit");
+    b.poses(&a, REFIT_SAMPLES as usize);
+    b.answer(sure(&moved));
+    assert_eq!(b.sup.state(), State::Calibrated, "predicted σ far below the target, and the fit stable");
     assert_eq!(b.versions(), [1, 0, 0]);
 }
 
