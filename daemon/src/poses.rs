@@ -6,11 +6,12 @@
 //! frames that saw it. The anchor follows the newest frame for the pose's first
 //! [`SETTLE_NS`], then stays, so a slow creep ends the pose: an arm coming to rest still
 //! moves under the aligner's speed limit (0.05 rad/s is 0.8 mrad a frame at 60 Hz), so its
-//! first frames may be beyond the tolerance from the rest, and measured from the first
-//! they would make poses of their own. A pose ends when a frame of another pose is formed, when the aligner
-//! has decided [`CLOSE_AFTER_NS`] of later detections without forming one of it (the arm
-//! moved on: its frames are refused for motion), or after [`MAX_SPAN_NS`], so an arm
-//! resting for an hour is still tested against the model once a second. Decided, not merely
+//! first frames may lie beyond the tolerance from the rest, and measured from the first
+//! frame the rest would be cut into several poses. A pose ends when a frame of another pose
+//! is formed, when the aligner has decided [`CLOSE_AFTER_NS`] of later detections without
+//! forming one of it (the arm moved on: its frames are refused for motion), or after
+//! [`MAX_SPAN_NS`], so an arm resting for an hour is still tested against the model once a
+//! second. Decided, not merely
 //! seen: while the latency is unsettled the aligner holds frames for seconds, and a pose
 //! must not be cut at each of the frames it lets go.
 

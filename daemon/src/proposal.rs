@@ -8,9 +8,9 @@
 //! too ([`Provisional::change_since`]), becomes model 1 at once. The second condition is
 //! the check a young covariance needs: on the Nico arm at a 0.3 px target, σ alone stopped
 //! one seed of three at 38 and 46 poses with held-out pixels 1.12× the oracle's on 200
-//! poses; with it, 48 and 51 poses at 1.03×. So the first model comes when the data determines it,
-//! not after a fixed count (`calibration.random_samples` stays the most that is waited
-//! for). Until then the fit's covariance proposes the next pose: the candidate it is least
+//! poses; with it, 48 and 51 poses at 1.03×. So the first model comes when the data
+//! determines it, not after a fixed count (`calibration.random_samples` stays the most
+//! that is waited for). Until then the fit's covariance proposes the next pose: the candidate it is least
 //! sure of, learning of each new sample as the next fit will (`calib::design::add_pose`),
 //! so a run of proposals spreads over the workspace.
 
