@@ -161,7 +161,6 @@ impl Aligner {
         self.counters
     }
 
-    /// The camera-to-encoder latency subtracted from capture times (ns).
     /// Every detection before this time (on the encoders' clock, as [`Aligned::time_ns`]) has
     /// been formed into a frame or refused: the oldest one still waiting (for its encoder
     /// readings, its other cameras, or a settled latency), else the newest detection.
@@ -169,6 +168,7 @@ impl Aligner {
         self.pending.front().map_or(self.newest_detection_ns, |g| g.time_ns)
     }
 
+    /// The camera-to-encoder latency subtracted from capture times (ns).
     pub fn latency_ns(&self) -> i64 {
         self.config.camera_latency_ns
     }

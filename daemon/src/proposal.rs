@@ -27,6 +27,8 @@ const CANDIDATES: usize = 200;
 /// A provisional fit and the pose it proposes.
 pub struct Provisional {
     calibration: Calibration,
+    /// The poses the workspace σ and the change between fits are taken over.
+    workspace: Vec<Vec<f64>>,
     candidates: Vec<Vec<f64>>,
     pixel_sigma: f64,
     proposal: Option<Vec<f64>>,
@@ -36,25 +38,28 @@ impl Provisional {
     /// The fit `calibration` with joint `ranges` (motor readings) and detection noise
     /// `pixel_sigma`.
     pub fn new(calibration: Calibration, ranges: &[(f64, f64)], pixel_sigma: f64) -> Self {
+        let workspace = halton(ranges, WORKSPACE_POSES, 0);
         let candidates = halton(ranges, CANDIDATES, WORKSPACE_POSES);
-        let mut p = Provisional { calibration, candidates, pixel_sigma, proposal: None };
+        let mut p = Provisional { calibration, workspace, candidates, pixel_sigma, proposal: None };
         p.propose();
         p
     }
 
-    /// The model's own predicted pixel σ over the workspace within `ranges` (px; infinite
-    /// without a covariance or a pose in view).
-    pub fn workspace_sigma(&self, ranges: &[(f64, f64)]) -> f64 {
+    /// The model's own predicted pixel σ over the workspace (px; infinite without a
+    /// covariance or a pose in view).
+    pub fn workspace_sigma(&self) -> f64 {
         let c = &self.calibration;
-        let poses = halton(ranges, WORKSPACE_POSES, 0);
-        c.covariance.as_ref().and_then(|cov| workspace_sigma(&c.model, cov, &poses)).unwrap_or(f64::INFINITY)
+        c.covariance
+            .as_ref()
+            .and_then(|cov| workspace_sigma(&c.model, cov, &self.workspace))
+            .unwrap_or(f64::INFINITY)
     }
 
-    /// How far this fit's predicted pixels over the workspace within `ranges` moved from
-    /// `earlier`'s (px RMS per axis; infinite with no pose in view of both).
-    pub fn change_since(&self, earlier: &Provisional, ranges: &[(f64, f64)]) -> f64 {
-        let poses = halton(ranges, WORKSPACE_POSES, 0);
-        workspace_change(&earlier.calibration.model, &self.calibration.model, &poses).unwrap_or(f64::INFINITY)
+    /// How far this fit's predicted pixels over the workspace moved from `earlier`'s (px
+    /// RMS per axis; infinite with no pose in view of both).
+    pub fn change_since(&self, earlier: &Provisional) -> f64 {
+        workspace_change(&earlier.calibration.model, &self.calibration.model, &self.workspace)
+            .unwrap_or(f64::INFINITY)
     }
 
     /// A sample at readings `q` came in: the covariance learns of it, the proposal moves on.

@@ -851,8 +851,8 @@ impl Context {
         let cc = &self.config.calibration;
         let ranges = self.ranges();
         let p = Provisional::new(cal, &ranges, cc.pixel_sigma_px);
-        let sigma = p.workspace_sigma(&ranges);
-        let change = c.provisional.as_ref().map_or(f64::INFINITY, |earlier| p.change_since(earlier, &ranges));
+        let sigma = p.workspace_sigma();
+        let change = c.provisional.as_ref().map_or(f64::INFINITY, |earlier| p.change_since(earlier));
         let samples = fitted.count;
         if sigma <= cc.target_sigma_px && change <= cc.target_sigma_px {
             let detail = format!(
