@@ -87,8 +87,8 @@ fn run(tag: &str, estimate_latency: bool) -> Run {
         assert!(frames <= config.alignment.latency_observations);
     }
     // A rest is one sample (`daemon::poses`), also while the aligner holds the frames for
-    // an unsettled latency and lets them go a few at a time: at most a few rests split where
-    // the first frame formed as the arm settles is beyond the tolerance from the others.
+    // an unsettled latency and lets them go a few at a time: at most a few rests split (an
+    // arm still settling after `poses::SETTLE_NS`).
     let poses = scenario.poses_seen(formed.iter().map(|(_, s)| s.time_ns)).len();
     println!("{tag}: {} samples of {poses} poses", formed.len());
     assert!(formed.len() as f64 <= 1.05 * poses as f64 + 2.0, "{} samples of {poses} poses", formed.len());

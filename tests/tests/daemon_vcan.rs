@@ -739,8 +739,7 @@ fn no_false_alarm_in_six_hundred_poses_of_an_unchanged_robot() {
     assert_eq!(end.alarms, 0, "a false alarm: {end:?}");
     assert_eq!(end.active_model_version, 1);
     // A 400 ms rest is one sample (it is shorter than `poses::MAX_SPAN_NS`): at most a few
-    // split in two, where the first frame formed as the arm settles is more than the
-    // tolerance from the rest of them.
+    // split in two (an arm still settling after `poses::SETTLE_NS`).
     let elapsed = monotonic_ns().saturating_sub(t0) / per_pose_ns;
     let samples = end.samples_total - start.samples_total;
     println!("{samples} samples over {elapsed} poses of the scenario");
