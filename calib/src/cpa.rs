@@ -166,7 +166,12 @@ pub fn analyse(
         let [d, r, alpha, beta] = links[j];
         chain_joints.push(Joint { d, r, alpha, beta, offset, gear });
     }
-    Ok(Cpa { chain: Chain { base, joints: chain_joints, tool }, circles, home, angle_estimates })
+    Ok(Cpa {
+        chain: Chain { base, joints: chain_joints, tool, backlash: Vec::new() },
+        circles,
+        home,
+        angle_estimates,
+    })
 }
 
 /// A joint's circle with gross outliers removed: fit, drop points farther from the circle

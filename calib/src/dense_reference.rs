@@ -10,7 +10,7 @@ use crate::lm::{self, Loss, Options, Problem, Report, Termination};
 use crate::model::Model;
 use crate::pipeline::CameraPrior;
 use crate::refine::tests::fixture;
-use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, WithPrior};
+use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, Reading, WithPrior};
 use crate::stereo::bundle::{Bundle, Observation};
 use nalgebra::{DMatrix, DVector, Point2, Vector2, Vector3};
 use std::ops::Range;
@@ -280,7 +280,7 @@ fn data(seed: u64) -> Data {
         .iter()
         .map(|q| {
             let noise = Vector3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 0.4;
-            PointObservation { q: q.clone(), point: truth.predict_point(q) + noise }
+            PointObservation { q: q.clone(), approach: Vec::new(), point: truth.predict_point(q) + noise }
         })
         .collect();
     points[7].point.x += 40.0;
@@ -322,7 +322,8 @@ fn refinements_equal_the_dense_solver() {
         let cdim = d.start.chain.dim();
         let points = PointProblem { chain: d.start.chain.clone(), data: &d.points };
         assert_same_solution("3D refinement", &points, &d.pinned[..cdim], Loss::Huber(3.0));
-        let image = ImageProblem { model: d.start.clone(), readings: &d.readings, data: &d.pixels };
+        let readings: Vec<Reading> = d.readings.iter().cloned().map(Reading::unapproached).collect();
+        let image = ImageProblem { model: d.start.clone(), readings: &readings, data: &d.pixels };
         assert_same_solution("full model", &image, &d.pinned, Loss::Huber(2.0));
         assert_same_solution("full model, plain least squares", &image, &d.pinned, Loss::Squared);
         let prior = CameraPrior::Chessboard.rows(&d.start);

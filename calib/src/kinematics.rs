@@ -9,8 +9,17 @@
 //! `β_i` is pinned to 0 and the model is the paper's DH. The base pose `M_0` maps frame 1 into the measurement (world) frame and the
 //! end-effector is the point `tool` in frame *n+1*: `E = M_0·T_1⋯T_n·tool` (eq. 1).
 //!
+//! Backlash (optional, `Chain::backlash`): the encoder sits on the motor side, and between
+//! motor and link is a deadband of width `b_i` (link radians). Driven into a pose, the link
+//! lags its reading by half the deadband on the side it came from:
+//! `θ_i = (q_i − θ̂_i)/G_i − s_i·sign(G_i)·b_i/2`, where `s_i` ([`Approach`]) is the sign of
+//! the reading's last motion before the pose (+1 rising, −1 falling, 0 unknown: the
+//! deadband's middle, the geometric model's angle). A chain without backlash is the
+//! paper's model exactly.
+//!
 //! Tangent-space parameter layout used by every estimator (`Chain::dim`):
-//! `[ω_base (3, local), v_base (3, local)] ++ per joint [D, r, α, β, θ̂, G] ++ tool [x, y, z]`.
+//! `[ω_base (3, local), v_base (3, local)] ++ per joint [D, r, α, β, θ̂, G] ++ tool [x, y, z]`,
+//! then, only when the chain models backlash, one deadband `b` per joint.
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -125,6 +134,11 @@ fn sin_cos(theta: f64) -> (f64, f64) {
     libm::sincos(theta)
 }
 
+/// Joint `i`'s side in `approach` (0 where it is not given).
+fn side(approach: &Approach, i: usize) -> i8 {
+    approach.get(i).copied().unwrap_or(0)
+}
+
 /// `exp` of a rotation vector.
 pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
     Rotation3::new(*w).into_inner()
@@ -142,12 +156,22 @@ pub const BETA: usize = 3;
 pub const OFFSET: usize = 4;
 pub const GEAR: usize = 5;
 
+/// On which side of its backlash each joint was driven into a pose: per joint the sign of
+/// its reading's last motion before the pose, +1 rising, −1 falling, 0 not known. An empty
+/// slice is "not known" for every joint.
+pub type Approach = [i8];
+
 /// Kinematic chain: base pose, joints, end-effector point.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Chain {
     pub base: Pose,
     pub joints: Vec<Joint>,
     pub tool: Vector3<f64>,
+    /// Per joint its backlash deadband `b` (link radians, see the module doc); empty when the
+    /// chain does not model backlash (the paper's model, and the default), so the parameter
+    /// vector has these entries only where they are estimated.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub backlash: Vec<f64>,
 }
 
 /// World-frame geometry of every joint at one configuration, for Jacobians and for callers
@@ -169,7 +193,28 @@ impl Chain {
 
     /// Tangent dimension of the chain's parameter vector.
     pub fn dim(&self) -> usize {
-        BASE_DIM + JOINT_DIM * self.joints.len() + 3
+        BASE_DIM + JOINT_DIM * self.joints.len() + 3 + self.backlash.len()
+    }
+
+    /// Index of joint `i`'s (0-based) backlash deadband; only for a chain that models it.
+    pub fn backlash_index(&self, i: usize) -> usize {
+        debug_assert!(i < self.backlash.len(), "joint {i} has no backlash parameter");
+        BASE_DIM + JOINT_DIM * self.joints.len() + 3 + i
+    }
+
+    /// Joint `i`'s angle at reading `q` approached from side `s` (see the module doc).
+    fn angle(&self, i: usize, q: f64, s: i8) -> f64 {
+        let joint = &self.joints[i];
+        joint.angle(q) - self.backlash_lag(i, s)
+    }
+
+    /// How far joint `i`'s link lags the angle its reading says, approached from side `s`:
+    /// `s·sign(G)·b/2` (0 without backlash or side).
+    fn backlash_lag(&self, i: usize, s: i8) -> f64 {
+        match self.backlash.get(i) {
+            Some(b) if s != 0 => f64::from(s) * self.joints[i].gear.signum() * b / 2.0,
+            _ => 0.0,
+        }
     }
 
     /// Index of joint `i`'s (0-based) parameter `k` (one of `D, R, ALPHA, BETA, OFFSET, GEAR`).
@@ -193,13 +238,16 @@ impl Chain {
         if j < JOINT_DIM * self.joints.len() {
             return format!("joint{}.{}", j / JOINT_DIM + 1, JOINT[j % JOINT_DIM]);
         }
-        format!("tool.{}", ["x", "y", "z"][j - JOINT_DIM * self.joints.len()])
+        match j - JOINT_DIM * self.joints.len() {
+            t @ 0..3 => format!("tool.{}", ["x", "y", "z"][t]),
+            t => format!("joint{}.backlash", t - 3 + 1),
+        }
     }
 
     /// Frames of the chain at motor readings `q`.
     pub fn frames(&self, q: &[f64]) -> ChainFrames {
         let mut k = self.kinematics();
-        let end_effector = k.forward(q);
+        let end_effector = k.forward(q, &[]);
         ChainFrames {
             frames: k.frames,
             angles: k.angles.iter().map(|(theta, _)| *theta).collect(),
@@ -210,19 +258,21 @@ impl Chain {
     /// End-effector position in the world frame (eq. 1), for one evaluation; a pass over
     /// many readings goes through [`Chain::kinematics`].
     pub fn end_effector(&self, q: &[f64]) -> Vector3<f64> {
-        self.end_effector_through(self.joints.iter().map(Link::new), q)
+        self.end_effector_through(self.joints.iter().map(Link::new), q, &[])
     }
 
     /// `M_0·T_1⋯T_n·tool` with the given links (one per joint), composed without keeping the
     /// intermediate frames.
-    fn end_effector_through(&self, links: impl Iterator<Item = Link>, q: &[f64]) -> Vector3<f64> {
+    fn end_effector_through(
+        &self,
+        links: impl Iterator<Item = Link>,
+        q: &[f64],
+        approach: &Approach,
+    ) -> Vector3<f64> {
         assert_eq!(q.len(), self.joints.len(), "one motor reading per joint");
-        let a = self
-            .joints
-            .iter()
-            .zip(links)
-            .zip(q)
-            .fold(self.base, |a, ((joint, link), &qi)| link.after(&a, sin_cos(joint.angle(qi))));
+        let a = links.zip(q).enumerate().fold(self.base, |a, (i, (link, &qi))| {
+            link.after(&a, sin_cos(self.angle(i, qi, side(approach, i))))
+        });
         a.transform(&self.tool)
     }
 
@@ -255,6 +305,9 @@ impl Chain {
         }
         let t = BASE_DIM + JOINT_DIM * self.joints.len();
         self.tool += Vector3::new(delta[t], delta[t + 1], delta[t + 2]);
+        for (b, d) in self.backlash.iter_mut().zip(&delta[t + 3..]) {
+            *b += d;
+        }
     }
 
     /// Whether joint `i` and the next have (nearly) parallel axes, so that the link uses
@@ -301,19 +354,25 @@ pub struct Kinematics<'a> {
 impl Kinematics<'_> {
     /// End-effector position in the world frame (eq. 1).
     pub fn end_effector(&self, q: &[f64]) -> Vector3<f64> {
-        self.chain.end_effector_through(self.links.iter().copied(), q)
+        self.end_effector_approached(q, &[])
     }
 
-    /// Fills `frames` and `angles` at readings `q`; returns the end-effector.
-    fn forward(&mut self, q: &[f64]) -> Vector3<f64> {
+    /// End-effector position at readings `q` reached from `approach` (for backlash).
+    pub fn end_effector_approached(&self, q: &[f64], approach: &Approach) -> Vector3<f64> {
+        self.chain.end_effector_through(self.links.iter().copied(), q, approach)
+    }
+
+    /// Fills `frames` and `angles` at readings `q` reached from `approach`; returns the
+    /// end-effector.
+    fn forward(&mut self, q: &[f64], approach: &Approach) -> Vector3<f64> {
         let chain = self.chain;
         assert_eq!(q.len(), chain.joints.len(), "one motor reading per joint");
         self.frames.clear();
         self.angles.clear();
         let mut a = chain.base;
-        for ((joint, link), &qi) in chain.joints.iter().zip(&self.links).zip(q) {
+        for (i, (link, &qi)) in self.links.iter().zip(q).enumerate() {
             self.frames.push(a);
-            let theta = joint.angle(qi);
+            let theta = chain.angle(i, qi, side(approach, i));
             let trig = sin_cos(theta);
             self.angles.push((theta, trig));
             a = link.after(&a, trig);
@@ -330,9 +389,19 @@ impl Kinematics<'_> {
     /// a length is a translation along a world axis. So the Jacobian costs one pass over
     /// the frames.
     pub fn end_effector_jacobian(&mut self, q: &[f64], jac: &mut [f64]) -> Vector3<f64> {
+        self.end_effector_jacobian_approached(q, &[], jac)
+    }
+
+    /// [`Kinematics::end_effector_jacobian`] at readings reached from `approach`.
+    pub fn end_effector_jacobian_approached(
+        &mut self,
+        q: &[f64],
+        approach: &Approach,
+        jac: &mut [f64],
+    ) -> Vector3<f64> {
         let chain = self.chain;
         assert_eq!(jac.len(), 3 * chain.dim(), "a 3 × dim Jacobian");
-        let e = self.forward(q);
+        let e = self.forward(q, approach);
         let mut set = |col: usize, v: Vector3<f64>| jac[3 * col..3 * col + 3].copy_from_slice(v.as_slice());
         let r0 = chain.base.rotation;
         for k in 0..3 {
@@ -356,7 +425,13 @@ impl Kinematics<'_> {
             let y_next = self.frames[i + 1].rotation.column(1).into_owned();
             set(base + BETA, y_next.cross(&(e - o_next)));
             set(base + OFFSET, d_theta * (-1.0 / joint.gear));
-            set(base + GEAR, d_theta * (-theta / joint.gear));
+            // θ + lag = (q − θ̂)/G: the lag's sign(G) does not move with a small step of G.
+            let lag = chain.backlash_lag(i, side(approach, i));
+            set(base + GEAR, d_theta * (-(theta + lag) / joint.gear));
+            if i < chain.backlash.len() {
+                let s = f64::from(side(approach, i));
+                set(chain.backlash_index(i), d_theta * (-s * joint.gear.signum() / 2.0));
+            }
         }
         let rt = self.frames[chain.joints.len()].rotation;
         for k in 0..3 {
@@ -380,6 +455,7 @@ pub(crate) mod tests {
                 Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: 0.0, gear: 1.0 },
             ],
             tool: Vector3::new(50.0, 0.0, 0.0),
+            backlash: Vec::new(),
         }
     }
 
@@ -429,6 +505,7 @@ pub(crate) mod tests {
                 Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: 0.0, gear: 1.0 },
             ],
             tool: Vector3::new(0.0, 0.0, 30.0),
+            backlash: Vec::new(),
         };
         // Tool 30 along z_3 = z_2 = −y, from origin (1+20, 2, 3+10).
         let e = c.end_effector(&[0.0, 0.7]);
@@ -457,21 +534,40 @@ pub(crate) mod tests {
                 gear: 1.0 + next().abs() * 50.0,
             })
             .collect();
-        Chain { base, joints, tool: Vector3::new(40.0 * next(), 10.0 * next(), 30.0 * next()) }
+        Chain {
+            base,
+            joints,
+            tool: Vector3::new(40.0 * next(), 10.0 * next(), 30.0 * next()),
+            backlash: Vec::new(),
+        }
+    }
+
+    /// [`random_chain`] modelling backlash, with odd joints' gears reversed, and a side for
+    /// each joint (unknown for every third).
+    fn with_backlash(mut c: Chain, seed: u64) -> (Chain, Vec<i8>) {
+        let n = c.joint_count();
+        c.backlash = (0..n).map(|i| 0.002 + 0.003 * i as f64).collect();
+        c.joints.iter_mut().skip(1).step_by(2).for_each(|j| j.gear = -j.gear);
+        let sides = (0..n).map(|i| [1, -1, 0][(i + seed as usize) % 3]).collect();
+        (c, sides)
     }
 
     #[test]
     fn analytic_jacobian_matches_finite_differences() {
-        for seed in 0..20 {
-            let c = random_chain(seed, 5);
+        for seed in 0..40 {
+            let (c, approach) = match seed {
+                0..20 => (random_chain(seed, 5), Vec::new()),
+                _ => with_backlash(random_chain(seed, 5), seed),
+            };
             let q: Vec<f64> = (0..5).map(|i| 0.3 * i as f64 - 0.5 + seed as f64 * 0.1).collect();
             let mut jac = DMatrix::zeros(3, c.dim());
             let mut kinematics = c.kinematics();
-            let e = kinematics.end_effector_jacobian(&q, jac.as_mut_slice());
-            // The three ways to the end-effector agree.
-            assert!(
-                (e - c.end_effector(&q)).norm() < 1e-12 && (e - kinematics.end_effector(&q)).norm() < 1e-12
-            );
+            let e = kinematics.end_effector_jacobian_approached(&q, &approach, jac.as_mut_slice());
+            // The ways to the end-effector agree.
+            assert!((e - kinematics.end_effector_approached(&q, &approach)).norm() < 1e-12);
+            if approach.is_empty() {
+                assert!((e - c.end_effector(&q)).norm() < 1e-12);
+            }
             let h = 1e-6;
             for p in 0..c.dim() {
                 let mut delta = vec![0.0; c.dim()];
@@ -481,7 +577,8 @@ pub(crate) mod tests {
                 delta[p] = -h;
                 let mut minus = c.clone();
                 minus.retract(&delta);
-                let fd = (plus.end_effector(&q) - minus.end_effector(&q)) / (2.0 * h);
+                let at = |c: &Chain| c.kinematics().end_effector_approached(&q, &approach);
+                let fd = (at(&plus) - at(&minus)) / (2.0 * h);
                 let an = jac.column(p);
                 assert!(
                     (fd - an).norm() < 1e-5 * (1.0 + fd.norm()),
@@ -490,6 +587,24 @@ pub(crate) mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn backlash_lags_the_link_by_half_its_deadband_against_the_approach() {
+        // Joint 1 of the planar arm, gear −2: a reading that rose drove the link towards
+        // smaller angles, so it lags at θ + b/2 (the module doc's s·sign(G)·b/2 with s = +1).
+        let mut c = planar_two_link();
+        c.joints[0].gear = -2.0;
+        c.backlash = vec![0.02, 0.0];
+        let q = [c.joints[0].reading(0.3), 0.0];
+        let at = |theta: f64| Vector3::new(150.0 * theta.cos(), 150.0 * theta.sin(), 0.0);
+        let k = c.kinematics();
+        for (side, theta) in [(1, 0.31), (-1, 0.29), (0, 0.3)] {
+            let e = k.end_effector_approached(&q, &[side, 1]);
+            assert!((e - at(theta)).norm() < 1e-9, "side {side}: {e} against {}", at(theta));
+        }
+        assert_eq!(c.dim(), BASE_DIM + 2 * JOINT_DIM + 3 + 2);
+        assert_eq!(c.parameter_name(c.backlash_index(1)), "joint2.backlash");
     }
 
     #[test]

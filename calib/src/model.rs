@@ -12,7 +12,7 @@
 
 use crate::camera::{Camera, Intrinsics, DISTORTION_START, INTRINSIC_NAMES, N_INTRINSICS};
 use crate::circle::orthonormal_basis;
-use crate::kinematics::{so3_exp, Chain, BASE_DIM, JOINT_DIM};
+use crate::kinematics::{so3_exp, Approach, Chain, BASE_DIM, JOINT_DIM};
 use nalgebra::{Matrix3, Point2, Rotation3, Vector3};
 
 /// Parameters per camera.
@@ -152,8 +152,11 @@ impl Model {
             );
             (0..JOINT_DIM).for_each(|p| d[o + p] = pb[p] - pa[p]);
         }
-        let t = self.chain.dim() - 3;
+        let t = a.tool_index(0);
         d[t..t + 3].copy_from_slice((b.tool - a.tool).as_slice());
+        for (i, (ba, bb)) in a.backlash.iter().zip(&b.backlash).enumerate() {
+            d[a.backlash_index(i)] = bb - ba;
+        }
         let origin = self.cameras.first().map(|c| c.centre());
         for (k, (ca, cb)) in self.cameras.iter().zip(&other.cameras).enumerate() {
             let o = self.camera_offset(k);
@@ -200,9 +203,20 @@ impl Model {
         self.chain.end_effector(q)
     }
 
+    /// [`Model::predict_point`] at readings reached from `approach`, for a chain that models
+    /// backlash (the same point otherwise).
+    pub fn predict_point_approached(&self, q: &[f64], approach: &Approach) -> Vector3<f64> {
+        self.chain.kinematics().end_effector_approached(q, approach)
+    }
+
     /// Predicted pixels in every camera (`None` behind a camera or outside its image).
     pub fn predict_pixels(&self, q: &[f64]) -> Vec<Option<Point2<f64>>> {
-        let x = self.predict_point(q);
+        self.predict_pixels_approached(q, &[])
+    }
+
+    /// [`Model::predict_pixels`] at readings reached from `approach`.
+    pub fn predict_pixels_approached(&self, q: &[f64], approach: &Approach) -> Vec<Option<Point2<f64>>> {
+        let x = self.predict_point_approached(q, approach);
         self.cameras.iter().map(|c| c.project(&x).filter(|p| c.in_image(p))).collect()
     }
 }

@@ -9,8 +9,8 @@ use crate::kinematics::{Chain, BASE_DIM, OFFSET};
 use crate::lm::{self, Loss, Problem, Report, Termination};
 use crate::model::{resolve_pins, Model, CAMERA_DIM, CAMERA_POSITION, CAMERA_ROTATION};
 use crate::progress::Progress;
-use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, WithPrior};
-use crate::samples::Sample;
+use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, Reading, WithPrior};
+use crate::samples::{approach_from_order, Sample};
 use crate::triangulate::triangulate;
 use nalgebra::{DMatrix, Point2, Vector3};
 
@@ -35,6 +35,11 @@ pub struct Options {
     /// Whether the camera prior is taken at its stated scale or scaled until the data
     /// agree with it (`PriorScale`).
     pub prior_scale: PriorScale,
+    /// Also estimate each joint's backlash deadband (`kinematics::Chain::backlash`) from the
+    /// side the joint approached each pose from (`Sample::approach`, else the samples'
+    /// order). Off by default: a joint's backlash is seen only where it reverses, and the
+    /// paper's model has none.
+    pub backlash: bool,
     /// Told as each stage begins (silent by default).
     pub progress: Progress,
 }
@@ -167,6 +172,7 @@ impl Default for Options {
             full_model: true,
             camera_prior: None,
             prior_scale: PriorScale::Estimated,
+            backlash: false,
             progress: Progress::default(),
         }
     }
@@ -257,17 +263,27 @@ fn calibrate_once(
     opts.progress.stage(CPA_STAGE);
     let cpa = cpa::analyse(samples, &points, joints, &opts.cpa)?;
     let mut model = Model { chain: cpa.chain, cameras: cameras.map(<[Camera]>::to_vec).unwrap_or_default() };
+    let (readings, pixel_data) = pixel_observations(samples);
+    if opts.backlash {
+        model.chain.backlash = vec![0.0; joints];
+    }
     let gauge = model.gauge_pins(opts.cpa.parallel_tolerance);
     let user = resolve_pins(&model.parameter_names(), &opts.pins).map_err(CalibError::UnknownPin)?;
-    let pinned: Vec<bool> = gauge.iter().zip(&user).map(|(g, u)| *g || *u).collect();
+    let never_reversed = unreversed_backlash(&model.chain, &readings);
+    let mut pinned: Vec<bool> = gauge.iter().zip(&user).map(|(g, u)| *g || *u).collect();
+    let held: Vec<String> =
+        never_reversed.iter().filter(|&&i| !pinned[i]).map(|&i| model.parameter_name(i)).collect();
+    never_reversed.iter().for_each(|&i| pinned[i] = true);
 
     let point_data: Vec<PointObservation> = samples
         .iter()
         .zip(&points)
-        .filter_map(|(s, p)| p.map(|point| PointObservation { q: s.q.clone(), point }))
+        .zip(&readings)
+        .filter_map(|((s, p), r)| {
+            p.map(|point| PointObservation { q: s.q.clone(), approach: r.approach.clone(), point })
+        })
         .collect();
     let cdim = model.chain.dim();
-    let (readings, pixel_data) = pixel_observations(samples);
     let full_model = opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty();
     opts.progress.stage("3D refinement");
     // With pixels to follow, the 3D fit only starts the full model: converged loosely, on
@@ -301,7 +317,22 @@ fn calibrate_once(
         stages.push(stage);
         covariance = report.full_covariance(model.dim());
     }
+    stages.iter_mut().for_each(|s| s.held.extend(held.iter().cloned()));
     Ok(Calibration { model, stages, covariance, pinned })
+}
+
+/// The backlash parameters of `chain` no data can determine: a joint seen approached from
+/// one side only (or from neither) shifts every one of its angles by the same `b/2`, which
+/// its encoder offset already does. They are held at their start and named in the stages'
+/// `held`, so that a joint that never reversed is reported instead of refused.
+fn unreversed_backlash(chain: &Chain, readings: &[Reading]) -> Vec<usize> {
+    (0..chain.backlash.len())
+        .filter(|&j| {
+            let side = |s: i8| readings.iter().any(|r| r.approach.get(j) == Some(&s));
+            !(side(1) && side(-1))
+        })
+        .map(|j| chain.backlash_index(j))
+        .collect()
 }
 
 /// The most points the 3D refinement fits when the full model follows it. That fit is only
@@ -342,11 +373,14 @@ pub fn adapt(
     let only_tool: Vec<bool> = (0..model.dim()).map(|i| pinned[i] || !tool_params.contains(&i)).collect();
     let prior = covariance.and_then(|c| prior_information(c, &pinned, &tool_params));
 
+    let (readings, pixel_data) = pixel_observations(samples);
     let tracked: Vec<PointObservation> = samples
         .iter()
-        .filter_map(|s| s.point.map(|point| PointObservation { q: s.q.clone(), point }))
+        .zip(&readings)
+        .filter_map(|(s, r)| {
+            s.point.map(|point| PointObservation { q: s.q.clone(), approach: r.approach.clone(), point })
+        })
         .collect();
-    let (readings, pixel_data) = pixel_observations(samples);
     let names = model.parameter_names();
     let mut stages = Vec::new();
     let (cov, final_pins);
@@ -528,7 +562,7 @@ fn refine_points_with_prior(
 /// information over the model's parameters).
 pub fn refine_pixels(
     model: &Model,
-    readings: &[Vec<f64>],
+    readings: &[Reading],
     data: &[PixelObservation],
     pinned: &[bool],
     loss: Loss,
@@ -566,7 +600,7 @@ pub fn refine_pixels(
 #[allow(clippy::too_many_arguments)]
 pub fn refine_pixels_with_camera_prior(
     model: &Model,
-    readings: &[Vec<f64>],
+    readings: &[Reading],
     data: &[PixelObservation],
     pinned: &[bool],
     loss: Loss,
@@ -876,8 +910,12 @@ fn why_no_points(samples: &[Sample], cameras: Option<&[Camera]>) -> String {
 }
 
 /// Every sample's readings and every (sample, camera) pixel.
-pub fn pixel_observations(samples: &[Sample]) -> (Vec<Vec<f64>>, Vec<PixelObservation>) {
-    let readings = samples.iter().map(|s| s.q.clone()).collect();
+pub fn pixel_observations(samples: &[Sample]) -> (Vec<Reading>, Vec<PixelObservation>) {
+    let readings = samples
+        .iter()
+        .zip(approach_from_order(samples))
+        .map(|(s, approach)| Reading { q: s.q.clone(), approach })
+        .collect();
     let data = samples
         .iter()
         .enumerate()

@@ -12,7 +12,25 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Point2, SMatrix, Vector2, V
 #[derive(Clone, Debug, PartialEq)]
 pub struct PointObservation {
     pub q: Vec<f64>,
+    /// The side each joint approached `q` from (`kinematics::Approach`; empty: unknown), for
+    /// a chain that models backlash.
+    pub approach: Vec<i8>,
     pub point: Vector3<f64>,
+}
+
+/// One sample's motor readings and the side each joint approached them from
+/// (`kinematics::Approach`; empty: unknown), which a chain that models backlash needs.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Reading {
+    pub q: Vec<f64>,
+    pub approach: Vec<i8>,
+}
+
+impl Reading {
+    /// Readings whose approach is not known.
+    pub fn unapproached(q: Vec<f64>) -> Reading {
+        Reading { q, approach: Vec::new() }
+    }
 }
 
 /// End-effector positions against measured 3D points.
@@ -36,10 +54,11 @@ impl Problem for PointProblem<'_> {
         let mut kinematics = self.chain.kinematics();
         for obs in self.data {
             let (e, columns, jacobian) = if jacobian {
-                let e = kinematics.end_effector_jacobian(&obs.q, &mut j) - obs.point;
+                let e =
+                    kinematics.end_effector_jacobian_approached(&obs.q, &obs.approach, &mut j) - obs.point;
                 (e, &columns[..], &j[..])
             } else {
-                (kinematics.end_effector(&obs.q) - obs.point, &[][..], &[][..])
+                (kinematics.end_effector_approached(&obs.q, &obs.approach) - obs.point, &[][..], &[][..])
             };
             visitor(Block { residuals: e.as_slice(), columns, jacobian, robust: true });
         }
@@ -91,7 +110,7 @@ pub(crate) fn pixel_jacobian(
 #[derive(Clone)]
 pub struct ImageProblem<'a> {
     pub model: Model,
-    pub readings: &'a [Vec<f64>],
+    pub readings: &'a [Reading],
     pub data: &'a [PixelObservation],
 }
 
@@ -125,11 +144,11 @@ impl Problem for ImageProblem<'_> {
             let point = match current {
                 Some((s, x)) if s == obs.sample => x,
                 _ => {
-                    let q = &self.readings[obs.sample];
+                    let r = &self.readings[obs.sample];
                     let x = if jacobian {
-                        kinematics.end_effector_jacobian(q, &mut chain_j)
+                        kinematics.end_effector_jacobian_approached(&r.q, &r.approach, &mut chain_j)
                     } else {
-                        kinematics.end_effector(q)
+                        kinematics.end_effector_approached(&r.q, &r.approach)
                     };
                     current = Some((obs.sample, x));
                     x
@@ -269,6 +288,7 @@ pub(crate) mod tests {
                 Joint { d: 0.0, r: 0.0, alpha: 0.0, beta: 0.0, offset: 0.05, gear: 2.0 },
             ],
             tool: Vector3::new(60.0, 0.0, 20.0),
+            backlash: Vec::new(),
         };
         // Every distortion term non-zero, so the Jacobian check covers p1, p2 and k3 too.
         let k = Intrinsics {
@@ -307,15 +327,28 @@ pub(crate) mod tests {
         crate::lm::assert_jacobian_matches_finite_differences(p, 1e-6, 1e-4, names);
     }
 
-    fn readings() -> Vec<Vec<f64>> {
-        (0..6).map(|k| vec![0.1 * k as f64, -0.3 + 0.05 * k as f64, 0.2 * (k as f64).sin()]).collect()
+    fn readings() -> Vec<Reading> {
+        (0..6)
+            .map(|k| {
+                Reading::unapproached(vec![0.1 * k as f64, -0.3 + 0.05 * k as f64, 0.2 * (k as f64).sin()])
+            })
+            .collect()
     }
 
-    #[test]
-    fn image_jacobian_matches_finite_differences() {
-        let model = fixture();
-        let q = readings();
-        let data: Vec<PixelObservation> = (0..q.len())
+    /// [`fixture`] modelling backlash, one gear reversed, and [`readings`] approached from
+    /// every combination of sides (the third joint's side left unknown in some).
+    fn with_backlash() -> (Model, Vec<Reading>) {
+        let mut model = fixture();
+        model.chain.backlash = vec![0.004, 0.01, 0.002];
+        model.chain.joints[1].gear = -0.8;
+        let sides = [[1, -1, 0], [-1, 1, 1], [1, 1, -1], [-1, -1, 0], [0, 1, 1], [1, 0, -1]];
+        let readings =
+            readings().into_iter().zip(sides).map(|(r, s)| Reading { approach: s.to_vec(), ..r }).collect();
+        (model, readings)
+    }
+
+    fn pixels_of(readings: &[Reading]) -> Vec<PixelObservation> {
+        (0..readings.len())
             .flat_map(|s| {
                 (0..2).map(move |c| PixelObservation {
                     sample: s,
@@ -323,7 +356,32 @@ pub(crate) mod tests {
                     pixel: Point2::new(300.0 + s as f64, 200.0),
                 })
             })
+            .collect()
+    }
+
+    #[test]
+    fn jacobians_with_backlash_match_finite_differences() {
+        let (model, q) = with_backlash();
+        let data = pixels_of(&q);
+        let p = ImageProblem { model: model.clone(), readings: &q, data: &data };
+        check_jacobian(&p, &|i| model.parameter_name(i));
+        let points: Vec<PointObservation> = q
+            .iter()
+            .map(|r| PointObservation {
+                q: r.q.clone(),
+                approach: r.approach.clone(),
+                point: Vector3::zeros(),
+            })
             .collect();
+        let p = PointProblem { chain: model.chain.clone(), data: &points };
+        check_jacobian(&p, &|i| model.chain.parameter_name(i));
+    }
+
+    #[test]
+    fn image_jacobian_matches_finite_differences() {
+        let model = fixture();
+        let q = readings();
+        let data = pixels_of(&q);
         let p = ImageProblem { model: model.clone(), readings: &q, data: &data };
         check_jacobian(&p, &|i| model.parameter_name(i));
     }
@@ -333,7 +391,7 @@ pub(crate) mod tests {
         let model = fixture();
         let data: Vec<PointObservation> = readings()
             .into_iter()
-            .map(|q| PointObservation { q, point: Vector3::new(1.0, 2.0, 400.0) })
+            .map(|r| PointObservation { q: r.q, approach: r.approach, point: Vector3::new(1.0, 2.0, 400.0) })
             .collect();
         let p = PointProblem { chain: model.chain.clone(), data: &data };
         check_jacobian(&p, &|i| model.chain.parameter_name(i));

@@ -21,6 +21,10 @@ pub struct Sample {
     pub point: Option<Vector3<f64>>,
     /// One entry per camera; `None` where the camera did not see the end-effector.
     pub pixels: Vec<Option<Point2<f64>>>,
+    /// The side each joint was driven into the pose from (`kinematics::Approach`), as the
+    /// encoder stream showed it; empty where it is not known (a file without the columns),
+    /// and then [`approach_from_order`] infers it from the samples' order.
+    pub approach: Vec<i8>,
 }
 
 impl Sample {
@@ -28,4 +32,36 @@ impl Sample {
     pub fn views(&self) -> usize {
         self.pixels.iter().filter(|p| p.is_some()).count()
     }
+}
+
+/// Each sample's approach ([`Sample::approach`]) where it is given, else inferred from the
+/// samples in the order the arm visited them: a joint's side is the sign of its reading's
+/// change from the previous sample, kept where the reading did not change, and 0 before the
+/// joint first moved. Exact for an arm that moved straight from pose to pose and was seen
+/// at each; a pose the cameras missed between two samples, or a move that overshot and came
+/// back, is not in the samples, so an encoder stream's `approach` is better where there is one.
+pub fn approach_from_order(samples: &[Sample]) -> Vec<Vec<i8>> {
+    let mut sides: Vec<i8> = Vec::new();
+    let mut previous: Option<&[f64]> = None;
+    samples
+        .iter()
+        .map(|s| {
+            if sides.len() != s.q.len() {
+                sides = vec![0; s.q.len()];
+            }
+            if let Some(p) = previous.filter(|p| p.len() == s.q.len()) {
+                for ((side, q), p) in sides.iter_mut().zip(&s.q).zip(p) {
+                    if q != p {
+                        *side = if q > p { 1 } else { -1 };
+                    }
+                }
+            }
+            previous = Some(&s.q);
+            if s.approach.is_empty() {
+                sides.clone()
+            } else {
+                s.approach.clone()
+            }
+        })
+        .collect()
 }

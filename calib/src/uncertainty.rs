@@ -128,7 +128,7 @@ mod tests {
             }
             None => Matrix3::zeros(),
         };
-        let readings = [q.to_vec()];
+        let readings = [crate::refine::Reading::unapproached(q.to_vec())];
         let pixels = model
             .cameras
             .iter()

@@ -231,6 +231,7 @@ pub(crate) fn published_model_file(m: &ModelSnapshot) -> Result<String> {
             })
             .collect(),
         tool: Vector3::from(m.tool_mm),
+        backlash: Vec::new(),
     };
     let cameras = m.cameras[..nc]
         .iter()

@@ -72,6 +72,10 @@ pub fn stage_line(s: &StageReport) -> String {
         "{:<36} {:>5} obs {:>3} free  rms {:>10.4} -> {:>10.6}  ({} iterations, {:?})",
         s.name, s.observations, s.free_parameters, s.initial_rms, s.final_rms, s.iterations, s.termination
     );
+    if !s.held.is_empty() {
+        write!(line, "\n  held at their start, the data cannot determine them: {}", s.held.join(", "))
+            .unwrap();
+    }
     if let Some(p) = &s.prior {
         write!(line, "\n  camera prior: pixel σ {:.3} px; σ scale, χ²/redundancy per group:", p.pixel_sigma)
             .unwrap();
@@ -90,6 +94,7 @@ pub fn parameter_values(m: &Model) -> Vec<f64> {
         v.extend([j.d, j.r, j.alpha, j.beta, j.offset, j.gear]);
     }
     v.extend(m.chain.tool.iter());
+    v.extend(&m.chain.backlash);
     for c in &m.cameras {
         v.extend(c.intrinsics.to_array());
         v.extend([0.0; 6]);

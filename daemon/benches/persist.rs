@@ -20,6 +20,7 @@ fn sample(i: u64) -> Sample {
         q: (0..6).map(|j| (x * 0.37 + j as f64).sin()).collect(),
         point: None,
         pixels: vec![Some(Point2::new(320.0 + x % 97.0, 240.0 - x % 89.0)); 2],
+        approach: Vec::new(),
     }
 }
 

@@ -547,7 +547,7 @@ fn entry(e: EntryJson, shape: Option<&Shape>, place: &str) -> Result<Entry, Stri
         return Err(format!("{place}: non-finite value"));
     }
     let pixels = e.pixels.iter().map(|p| p.map(|[u, v]| Point2::new(u, v))).collect();
-    let sample = Sample { tag, q: e.q, point: None, pixels };
+    let sample = Sample { tag, q: e.q, point: None, pixels, approach: Vec::new() };
     if let Some(shape) = shape {
         shape.check_sample(place, &sample)?;
     }
@@ -570,7 +570,12 @@ mod tests {
     fn calibration() -> Calibration {
         let joints = vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, beta: 0.01, offset: 0.1, gear: 2.0 }; 2];
         let model = Model {
-            chain: Chain { base: Pose::identity(), joints, tool: Vector3::new(1.0, 2.0, 3.0) },
+            chain: Chain {
+                base: Pose::identity(),
+                joints,
+                tool: Vector3::new(1.0, 2.0, 3.0),
+                backlash: Vec::new(),
+            },
             cameras: vec![],
         };
         let dim = model.dim();
@@ -632,6 +637,7 @@ mod tests {
                     q: vec![0.1 * i as f64, 0.3],
                     point: None,
                     pixels: vec![Some(Point2::new(1.5, 2.25)), None],
+                    approach: Vec::new(),
                 },
             })
             .collect();
@@ -653,6 +659,7 @@ mod tests {
             q: vec![(i % 4) as f64 * 0.1, 0.3],
             point: None,
             pixels: vec![Some(Point2::new(i as f64, 2.0)), None],
+            approach: Vec::new(),
         };
         for i in 0..4 {
             b.push(i, sample(i));

@@ -203,6 +203,7 @@ impl Startup {
                         config.can.joints.len()
                     ],
                     tool: Vector3::zeros(),
+                    backlash: Vec::new(),
                 },
                 cameras: cameras.clone(),
             },

@@ -155,7 +155,12 @@ mod tests {
     fn snapshot_carries_parameters_sigmas_and_history() {
         let joints = vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, beta: 0.02, offset: 0.1, gear: 2.0 }; 3];
         let model = Model {
-            chain: Chain { base: Pose::identity(), joints, tool: Vector3::new(4.0, 5.0, 6.0) },
+            chain: Chain {
+                base: Pose::identity(),
+                joints,
+                tool: Vector3::new(4.0, 5.0, 6.0),
+                backlash: Vec::new(),
+            },
             cameras: vec![],
         };
         let dim = model.dim();
@@ -186,6 +191,7 @@ mod tests {
                 base: Pose::identity(),
                 joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, beta: 0.0, offset: 0.0, gear: 1.0 }; 2],
                 tool: Vector3::zeros(),
+                backlash: Vec::new(),
             },
             cameras: vec![],
         };

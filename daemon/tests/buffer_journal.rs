@@ -54,7 +54,11 @@ fn entry(seq: u64) -> Entry {
         Some(Point2::new(100.0 + seq as f64 / 7.0, 200.0 / 3.0)),
         seq.is_multiple_of(2).then(|| Point2::new(1e-3, 479.9)),
     ];
-    Entry { seq, time_ns: 1_000_000_000 + seq * 16_666_667, sample: Sample { tag, q, point: None, pixels } }
+    Entry {
+        seq,
+        time_ns: 1_000_000_000 + seq * 16_666_667,
+        sample: Sample { tag, q, point: None, pixels, approach: Vec::new() },
+    }
 }
 
 #[test]

@@ -7,6 +7,7 @@ use crate::imperfections::Imperfections;
 use crate::robots::{nico_arm, tool_offset, Robot};
 use crate::sampling::{Dataset, Noise, Rig, Visibility};
 use calib::camera::Camera;
+use calib::kinematics::Chain;
 use calib::model::Model;
 use calib::pipeline::{self, Calibration, Options};
 use calib::refine::PointObservation;
@@ -80,7 +81,7 @@ impl Errors {
         // A dataset assembled by hand may carry no markers; its marker errors stay empty.
         let markers = (test.marker.len() == test.samples.len()).then_some(&test.marker);
         for (k, (s, x)) in test.samples.iter().zip(&test.truth).enumerate() {
-            let predicted = model.predict_point(&s.q);
+            let predicted = model.predict_point_approached(&s.q, &s.approach);
             self.mm.push((predicted - x).norm());
             if let Some(m) = markers {
                 self.marker_mm.push((predicted - m[k]).norm());
@@ -88,7 +89,7 @@ impl Errors {
             if model.cameras.is_empty() {
                 continue;
             }
-            let pred = model.predict_pixels(&s.q);
+            let pred = model.predict_pixels_approached(&s.q, &s.approach);
             for (p, o) in pred.iter().zip(&s.pixels) {
                 if let (Some(p), Some(o)) = (p, o) {
                     self.px.push((p - o).norm());
@@ -130,7 +131,8 @@ fn rig(robot: Robot, visibility: Visibility) -> Rig {
 fn points(data: &[calib::samples::Sample], cams: Option<&[Camera]>) -> Vec<PointObservation> {
     data.iter()
         .zip(pipeline::measured_points(data, cams))
-        .filter_map(|(s, p)| p.map(|point| PointObservation { q: s.q.clone(), point }))
+        .zip(calib::samples::approach_from_order(data))
+        .filter_map(|((s, p), approach)| p.map(|point| PointObservation { q: s.q.clone(), approach, point }))
         .collect()
 }
 
@@ -284,7 +286,18 @@ pub fn oracle_full_prior(
     data: &[calib::samples::Sample],
     opts: &Options,
 ) -> Model {
-    let start = Model { chain: truth.chain.clone(), cameras: calibrated.to_vec() };
+    oracle_full_prior_from(&truth.chain, calibrated, data, opts)
+}
+
+/// [`oracle_full_prior`] started from `truth`, a chain that may model more than the
+/// geometry (its backlash).
+pub fn oracle_full_prior_from(
+    truth: &Chain,
+    calibrated: &[Camera],
+    data: &[calib::samples::Sample],
+    opts: &Options,
+) -> Model {
+    let start = Model { chain: truth.clone(), cameras: calibrated.to_vec() };
     let pinned = start.gauge_pins(opts.cpa.parallel_tolerance);
     let s = opts.camera_prior.as_ref().expect("prior").rows(&start);
     let (readings, obs) = pipeline::pixel_observations(data);
@@ -334,7 +347,12 @@ pub fn stereo_data_with(
 /// One arm of [`messy_arm`].
 pub struct MessyRow {
     pub arm: &'static str,
+    /// The geometric model (`ecoself calibrate`) and its oracle.
     pub run: Comparison,
+    /// The extended model (`ecoself calibrate --backlash`) and its oracle, the extended
+    /// refinement started at the true arm with its true deadbands (the true structure where
+    /// the arm's imperfections are backlash and a marker offset, which the tool point takes).
+    pub extended: Comparison,
     /// Each calibrated seed's mean 3D error against the marker (mm), ours.
     pub seed_marker_mm: Vec<f64>,
     /// Seeds the pipeline refused, with the reason (they count for neither column).
@@ -365,22 +383,42 @@ pub fn messy_arm(robot: &Robot, real: &Imperfections, scale: Scale) -> Vec<Messy
     let rig = rig(robot.clone(), Visibility::AllCameras);
     let n = robot.chain.joint_count();
     let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
+    let extended = Options { backlash: true, ..opts.clone() };
     messy_arms(real)
         .into_iter()
         .map(|(arm, imperfections)| {
-            let mut row =
-                MessyRow { arm, run: Comparison::default(), seed_marker_mm: Vec::new(), refused: Vec::new() };
+            let mut row = MessyRow {
+                arm,
+                run: Comparison::default(),
+                extended: Comparison::default(),
+                seed_marker_mm: Vec::new(),
+                refused: Vec::new(),
+            };
+            let truth = Chain {
+                backlash: match &imperfections.backlash {
+                    Some(b) => b.deadband.clone(),
+                    None => vec![0.0; n],
+                },
+                ..rig.robot.chain.clone()
+            };
             for seed in 0..scale.seeds {
                 let (train, test, calibration) = stereo_data_with(&rig, &imperfections, seed);
                 let cams = &calibration.cameras;
-                match pipeline::calibrate(&train.samples, n, Some(cams), &opts) {
-                    Ok(ours) => {
+                let both = pipeline::calibrate(&train.samples, n, Some(cams), &opts).and_then(|ours| {
+                    Ok((ours, pipeline::calibrate(&train.samples, n, Some(cams), &extended)?))
+                });
+                match both {
+                    Ok((ours, ext)) => {
                         let before = row.run.ours.marker_mm.len();
                         row.run.ours.add(&ours.model, &test);
                         row.seed_marker_mm.push(Stat::of(&row.run.ours.marker_mm[before..]).mean);
                         row.run
                             .oracle
                             .add(&oracle_full_prior(&rig.robot, cams, &train.samples, &opts), &test);
+                        row.extended.ours.add(&ext.model, &test);
+                        row.extended
+                            .oracle
+                            .add(&oracle_full_prior_from(&truth, cams, &train.samples, &extended), &test);
                     }
                     Err(e) => row.refused.push((seed, e.to_string())),
                 }

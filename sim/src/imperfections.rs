@@ -331,6 +331,7 @@ mod tests {
             base: Pose::identity(),
             joints: vec![joint(200.0), joint(0.0)],
             tool: Vector3::new(100.0, 0.0, 0.0),
+            backlash: Vec::new(),
         };
         let c = Compliance {
             link_masses: vec![2.0, 1.0],

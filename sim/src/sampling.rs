@@ -201,7 +201,11 @@ impl Sampler<'_> {
             Visibility::Tracker => Some(seen + gaussian3(rng, rig.noise.tracker_mm)),
             Visibility::AllCameras => None,
         };
-        Some((Sample { tag, q, point, pixels }, x, seen))
+        // The side as the encoder stream shows it: the reading's direction, the angle's
+        // times the gear's sign.
+        let approach =
+            sides.iter().zip(&rig.robot.chain.joints).map(|(s, j)| (s * j.gear.signum()) as i8).collect();
+        Some((Sample { tag, q, point, pixels, approach }, x, seen))
     }
 
     /// [`Rig::cpa`] with this sampler's arm.

@@ -65,7 +65,11 @@ fn random_robots_with_tracker_match_the_oracle() {
             let data: Vec<_> = train
                 .samples
                 .iter()
-                .map(|s| calib::refine::PointObservation { q: s.q.clone(), point: s.point.unwrap() })
+                .map(|s| calib::refine::PointObservation {
+                    q: s.q.clone(),
+                    approach: Vec::new(),
+                    point: s.point.unwrap(),
+                })
                 .collect();
             let (oracle, _, _) =
                 calib::pipeline::refine_points(&robot.chain, &data, &pins, opts.loss_3d, "oracle").unwrap();

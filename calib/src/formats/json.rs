@@ -157,6 +157,10 @@ struct JointJson {
     beta: f64,
     offset: f64,
     gear: f64,
+    /// Backlash deadband (rad of link angle); present on every joint of a model that
+    /// estimates it, on none otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    backlash: Option<f64>,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -324,13 +328,15 @@ fn model_document(
             .chain
             .joints
             .iter()
-            .map(|j| JointJson {
+            .enumerate()
+            .map(|(k, j)| JointJson {
                 d: j.d,
                 r: j.r,
                 alpha: j.alpha,
                 beta: j.beta,
                 offset: j.offset,
                 gear: j.gear,
+                backlash: m.chain.backlash.get(k).copied(),
             })
             .collect(),
         base: PoseJson { r: row_major(&m.chain.base.rotation), t: m.chain.base.translation.into() },
@@ -367,9 +373,18 @@ pub fn parse_model(text: &str) -> Result<ModelFile, JsonError> {
         }
         joints.push(Joint { d: j.d, r: j.r, alpha: j.alpha, beta: j.beta, offset: j.offset, gear: j.gear });
     }
+    let backlash: Vec<f64> = doc.joints.iter().filter_map(|j| j.backlash).collect();
+    if !backlash.is_empty() && backlash.len() != joints.len() {
+        let k = doc.joints.iter().position(|j| j.backlash.is_none()).expect("one joint lacks it");
+        return Err(invalid(format!("joints[{k}]"), "backlash is given for some joints but not this one"));
+    }
+    // A fitted deadband near zero may come out slightly negative: only finiteness is checked.
+    if let Some(k) = backlash.iter().position(|b| !b.is_finite()) {
+        return Err(invalid(format!("joints[{k}].backlash"), "must be finite"));
+    }
     let base = Pose { rotation: rotation_from("base", &doc.base.r)?, translation: Vector3::from(doc.base.t) };
     let model = Model {
-        chain: Chain { base, joints, tool: Vector3::from(doc.tool) },
+        chain: Chain { base, joints, tool: Vector3::from(doc.tool), backlash },
         cameras: cameras_from(&doc.cameras)?,
     };
     let dim = model.dim();
@@ -409,6 +424,7 @@ mod tests {
                 base: Pose { rotation: r, translation: Vector3::new(1.0, 2.0, 3.0) },
                 joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, beta: 0.0, offset: 0.1, gear: 2.0 }; 2],
                 tool: Vector3::new(5.0, 0.0, 7.0),
+                backlash: Vec::new(),
             },
             cameras: vec![Camera {
                 width: 640,

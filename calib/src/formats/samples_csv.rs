@@ -161,7 +161,7 @@ pub fn parse(text: &str) -> Result<SamplesFile, CsvError> {
                 _ => return Err(err(line, Some(header[*u]), "a pixel needs both u and v (or neither)")),
             });
         }
-        samples.push(Sample { tag, q, point, pixels });
+        samples.push(Sample { tag, q, point, pixels, approach: Vec::new() });
         numbers.push(line);
     }
     Ok(SamplesFile { joints, cameras: lay.uv.len(), samples, lines: numbers })
@@ -242,12 +242,14 @@ mod tests {
                 q: vec![0.1, -0.2],
                 point: Some(Vector3::new(1.0, 2.0, 3.5)),
                 pixels: vec![Some(Point2::new(10.25, 20.5)), None],
+                approach: Vec::new(),
             },
             Sample {
                 tag: Tag::Arc(1),
                 q: vec![0.1, 0.7],
                 point: None,
                 pixels: vec![None, Some(Point2::new(1.0 / 3.0, 2.0))],
+                approach: Vec::new(),
             },
         ];
         let back = parse(&write(&samples, 2, 2)).unwrap();

@@ -471,7 +471,7 @@ impl Supervisor {
             Lifecycle::Serving(_) => Tag::Random,
             _ => cx.tagger.tag(&a.q),
         };
-        let sample = Sample { tag, q: a.q, point: None, pixels: a.pixels };
+        let sample = Sample { tag, q: a.q, point: None, pixels: a.pixels, approach: Vec::new() };
         let seq = cx.buffer.push(a.time_ns, sample.clone());
         cx.samples_total += 1;
         match &mut self.life {

@@ -239,7 +239,10 @@ pub fn read(text: &str, base: &str, tip: &str) -> Result<Imported, UrdfError> {
         let [d, r, alpha, beta] = dh[k];
         chain_joints.push(Joint { d, r, alpha, beta, gear, offset: -gear * (offset + home_angles[k]) });
     }
-    Ok(Imported { chain: Chain { base: base_pose, joints: chain_joints, tool }, joint_names: names })
+    Ok(Imported {
+        chain: Chain { base: base_pose, joints: chain_joints, tool, backlash: Vec::new() },
+        joint_names: names,
+    })
 }
 
 /// A geometry the DH form cannot take, with the URDF's joint names.
