@@ -6,9 +6,11 @@ use anyhow::{bail, Context, Result};
 use calib::formats::{json, samples_csv};
 use calib::lm::Loss;
 use calib::pipeline::{self, CalibError, Options, PriorScale};
+use calib::samples::approach_from_order;
 use clap::{Args, ValueEnum};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use sim::imperfections::{Backlash, Imperfections};
 use sim::sampling::{Noise, Rig, Visibility};
 use status_line::StatusLine;
 use std::fmt::Write;
@@ -99,6 +101,11 @@ pub struct CalibrateArgs {
     /// Print the fit report as one JSON object (docs/formats.md, "Machine-readable output").
     #[arg(long)]
     json: bool,
+    /// Also learn each joint's backlash deadband, from the direction each joint moved in
+    /// before each row (the rows are taken in the order the arm visited them). A joint
+    /// that never reverses has its backlash held at 0 and named in the report.
+    #[arg(long)]
+    backlash: bool,
     #[command(flatten)]
     fit: FitArgs,
 }
@@ -118,7 +125,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
             );
         }
     }
-    let mut opts = a.fit.options();
+    let mut opts = Options { backlash: a.backlash, ..a.fit.options() };
     opts.progress = progress(&line);
     if let (Some(path), Some(cams)) = (&a.camera_report, &cameras) {
         let report = calib::stereo::Report::from_json(&files::read(path)?)
@@ -206,10 +213,12 @@ pub fn predict(a: PredictArgs) -> Result<()> {
     let mut out = String::from("x,y,z");
     (1..=model.cameras.len()).for_each(|c| write!(out, ",u{c},v{c}").unwrap());
     out.push('\n');
-    for s in &file.samples {
-        let x = model.predict_point(&s.q);
+    // A model with backlash predicts each row as reached from the rows before it.
+    let approach = approach_from_order(&file.samples);
+    for (s, approach) in file.samples.iter().zip(&approach) {
+        let x = model.predict_point_approached(&s.q, approach);
         write!(out, "{:.9},{:.9},{:.9}", x.x, x.y, x.z).unwrap();
-        for p in model.predict_pixels(&s.q) {
+        for p in model.predict_pixels_approached(&s.q, approach) {
             match p {
                 Some(p) => write!(out, ",{:.6},{:.6}", p.x, p.y).unwrap(),
                 None => out.push_str(",,"),
@@ -250,11 +259,13 @@ pub fn evaluate(a: EvaluateArgs) -> Result<()> {
     let (model, file) = model_and_samples(&a.model, &a.samples)?;
     let mut mm = Vec::new();
     let mut px = vec![Vec::new(); model.cameras.len()];
-    for s in &file.samples {
+    let approach = approach_from_order(&file.samples);
+    for (s, approach) in file.samples.iter().zip(&approach) {
         if let Some(x) = s.point {
-            mm.push((model.predict_point(&s.q) - x).norm());
+            mm.push((model.predict_point_approached(&s.q, approach) - x).norm());
         }
-        for (c, (pred, seen)) in model.predict_pixels(&s.q).iter().zip(&s.pixels).enumerate() {
+        let predicted = model.predict_pixels_approached(&s.q, approach);
+        for (c, (pred, seen)) in predicted.iter().zip(&s.pixels).enumerate() {
             if let (Some(p), Some(o)) = (pred, seen) {
                 px[c].push((p - o).norm());
             }
@@ -376,6 +387,11 @@ pub struct SimulateArgs {
     /// Noise-free data.
     #[arg(long)]
     exact: bool,
+    /// Give every joint this backlash (degrees at the link; docs/simulator.md gives 0.33 as
+    /// a servo's): the training and test poses are then visited in file order by one arm,
+    /// each link lagging its encoder by half the deadband against the way it last moved.
+    #[arg(long, value_name = "DEG")]
+    backlash_deg: Option<f64>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Output directory (created).
@@ -410,11 +426,22 @@ pub fn simulate(a: SimulateArgs) -> Result<()> {
     };
     let noise = if a.exact { Noise::none() } else { Noise::realistic() };
     let rig = Rig { robot: robot.clone(), cameras: truth_cameras.clone(), noise, visibility };
-    let mut train = rig.cpa(&mut rng, a.cpa_per_joint, false);
-    train.extend(rig.random(&mut rng, a.random));
-    let test = rig.random(&mut rng, a.test);
-    std::fs::create_dir_all(&a.out_dir).with_context(|| format!("cannot create {}", a.out_dir.display()))?;
     let n = robot.chain.joint_count();
+    let imperfections = match a.backlash_deg {
+        Some(deg) if !(deg.is_finite() && (0.0..=10.0).contains(&deg)) => {
+            bail!("--backlash-deg must be 0 to 10 degrees, got {deg}")
+        }
+        Some(deg) => Imperfections {
+            backlash: Some(Backlash { deadband: vec![deg.to_radians(); n] }),
+            ..Imperfections::none()
+        },
+        None => Imperfections::none(),
+    };
+    let mut arm = rig.sampler(&imperfections);
+    let mut train = arm.cpa(&mut rng, a.cpa_per_joint, false);
+    train.extend(arm.random(&mut rng, a.random));
+    let test = arm.random(&mut rng, a.test);
+    std::fs::create_dir_all(&a.out_dir).with_context(|| format!("cannot create {}", a.out_dir.display()))?;
     let cams = if visibility == Visibility::AllCameras { 2 } else { 0 };
     let put = |name: &str, text: &str| files::write_atomic(&a.out_dir.join(name), text);
     put("train.csv", &samples_csv::write(&train.samples, n, cams))?;
@@ -434,11 +461,9 @@ pub fn simulate(a: SimulateArgs) -> Result<()> {
     }
     if let Some(len) = a.tool_mm {
         let tooled = Rig { robot: robot.with_tool(sim::robots::tool_offset(len)), ..rig };
-        put(
-            "tool-train.csv",
-            &samples_csv::write(&tooled.random(&mut rng, a.tool_samples).samples, n, cams),
-        )?;
-        put("tool-test.csv", &samples_csv::write(&tooled.random(&mut rng, a.test).samples, n, cams))?;
+        let mut arm = tooled.sampler(&imperfections);
+        put("tool-train.csv", &samples_csv::write(&arm.random(&mut rng, a.tool_samples).samples, n, cams))?;
+        put("tool-test.csv", &samples_csv::write(&arm.random(&mut rng, a.test).samples, n, cams))?;
         written.extend(["tool-train.csv", "tool-test.csv"]);
     }
     eprintln!(

@@ -249,7 +249,18 @@ fn readings_in_degrees_calibrate_with_a_warning_naming_each_joint() {
 fn bad_input_is_refused_with_its_place() {
     let d = tmp("bad");
     ok(ecoself(&["simulate", "--out-dir", s(&d), "--cpa-per-joint", "4", "--random", "10", "--test", "5"]));
-    let train = std::fs::read_to_string(d.join("train.csv")).unwrap();
+    // The file as a tool without approach columns writes it: the places below count on
+    // the pixel columns being last.
+    let full = std::fs::read_to_string(d.join("train.csv")).unwrap();
+    let keep: Vec<bool> =
+        full.lines().next().unwrap().split(',').map(|h| !h.starts_with("approach")).collect();
+    let train: String = full
+        .lines()
+        .map(|l| {
+            l.split(',').zip(&keep).filter(|(_, k)| **k).map(|(c, _)| c).collect::<Vec<_>>().join(",") + "\n"
+        })
+        .collect();
+    std::fs::write(d.join("train.csv"), &train).unwrap();
     let cams = s(&d.join("cameras.json")).to_string();
     let out = d.join("out.json");
     let write = |name: &str, text: &str| {
@@ -596,5 +607,50 @@ fn long_work_shows_its_stage_on_a_terminal_and_nothing_in_a_pipe() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && err.contains("calibrating 3 joints from"), "{err}");
     assert!(!err.contains('\r') && !err.contains('\x1b') && !err.contains("3D refinement"), "{err:?}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// `simulate --backlash-deg` writes each reading's approach as an encoder stream knows it;
+/// `calibrate --backlash` learns the deadbands from them, read back from the model file by
+/// Python as docs/formats.md states them, and `evaluate` predicts the held-out poses as
+/// approached, better than the geometric model can.
+#[test]
+fn backlash_is_learnt_from_a_simulated_arm_and_read_back_by_python() {
+    let d = tmp("backlash");
+    let p = |f: &str| d.join(f).to_str().unwrap().to_string();
+    ok(ecoself(&["simulate", "--backlash-deg", "0.5", "--out-dir", s(&d)]));
+    let (train, cameras) = (p("train.csv"), p("cameras.json"));
+    for (model, flags) in [("geometric.json", &[][..]), ("backlash.json", &["--backlash"][..])] {
+        let model = p(model);
+        let mut args = vec!["calibrate", "--samples", &train, "--cameras", &cameras, "--out", &model];
+        args.extend(flags);
+        ok(ecoself(&args));
+    }
+    let script = r#"
+import json, math, sys
+m = json.load(open(sys.argv[1]))
+names, std = m["parameters"], m["std"]
+n = len(m["joints"])
+at = names.index("tool.z") + 1
+assert names[at:at + n] == [f"joint{k}.backlash" for k in range(1, n + 1)], names
+for k, joint in enumerate(m["joints"]):
+    sigma = math.degrees(std[at + k])
+    got = math.degrees(joint["backlash"])
+    assert abs(got - 0.5) < max(0.1, 4 * sigma), (k + 1, got, sigma)
+assert "backlash" not in json.load(open(sys.argv[2]))["joints"][0]
+header = open(sys.argv[3]).readline().strip().split(",")
+assert header[-n:] == [f"approach{k}" for k in range(1, n + 1)], header
+"#;
+    let py = Command::new("python3")
+        .args(["-c", script, &p("backlash.json"), &p("geometric.json"), &p("test.csv")])
+        .output()
+        .expect("python3 runs");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let px = |model: &str| -> f64 {
+        let out = ok(ecoself(&["evaluate", "--model", &p(model), "--samples", &p("test.csv"), "--json"]));
+        jq(&out, ".pixels_px.mean").parse().unwrap()
+    };
+    let (geometric, backlash) = (px("geometric.json"), px("backlash.json"));
+    assert!(backlash < 0.6 * geometric, "backlash model {backlash} px, geometric {geometric} px");
     std::fs::remove_dir_all(&d).unwrap();
 }

@@ -156,7 +156,7 @@ fn bad_inputs_name_the_file_and_write_nothing() {
     };
     let cases = [
         ("empty.csv", format!("{header}\n"), "no samples"),
-        ("three-joints.csv", keep(&["q4"]), "3 joint columns, the model"),
+        ("three-joints.csv", keep(&["q4", "approach4"]), "3 joint columns, the model"),
         ("one-camera.csv", keep(&["u2", "v2"]), "pixel columns for 1 cameras, the model"),
     ];
     let out = dir.join("bad.html");

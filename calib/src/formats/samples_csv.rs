@@ -1,6 +1,7 @@
 //! The samples CSV (`docs/formats.md`): header row; `tag` (`home`, `arcJ`, `random`),
 //! `q1`..`qN` motor readings (rad), optional `x,y,z` (mm), optional `u1,v1,u2,v2,…` (px;
-//! empty = not seen). Other columns are ignored. Fields are plain (no quoting).
+//! empty = not seen), optional `approach1`..`approachN` (−1, 0, 1: the way each reading last
+//! moved before the sample, for a fit of backlash). Other columns are ignored. Fields are plain (no quoting).
 
 use crate::samples::{Sample, Tag};
 use nalgebra::{Point2, Vector3};
@@ -34,6 +35,7 @@ struct Layout {
     q: Vec<usize>,
     xyz: Option<[usize; 3]>,
     uv: Vec<[usize; 2]>,
+    approach: Vec<usize>,
 }
 
 fn layout(header: &[&str]) -> Result<Layout, CsvError> {
@@ -66,11 +68,28 @@ fn layout(header: &[&str]) -> Result<Layout, CsvError> {
             _ => return Err(err(1, None, format!("camera {c} needs both u{c} and v{c}"))),
         }
     }
+    // One approach per joint or none: a fit that knew the sides of some joints only would
+    // take the others as never reversing.
+    let approach: Vec<usize> = (1..).map_while(|j| find(&format!("approach{j}"))).collect();
+    if let Some(odd) = header.iter().find(|h| {
+        h.strip_prefix("approach")
+            .and_then(|n| n.parse::<usize>().ok())
+            .is_some_and(|n| n == 0 || n > approach.len())
+    }) {
+        return Err(err(1, Some(odd), "approach columns must run approach1..approachN without gaps"));
+    }
+    if !approach.is_empty() && approach.len() != q.len() {
+        return Err(err(
+            1,
+            None,
+            format!("{} approach columns for {} joints: give one per joint or none", approach.len(), q.len()),
+        ));
+    }
     let mut seen = std::collections::HashSet::new();
     if let Some(dup) = header.iter().find(|h| !h.is_empty() && !seen.insert(**h)) {
         return Err(err(1, Some(dup), "duplicate column"));
     }
-    Ok(Layout { tag, q, xyz, uv })
+    Ok(Layout { tag, q, xyz, uv, approach })
 }
 
 /// Largest magnitude of a joint reading (rad, motor units): 1e4 rad is 1600 turns, beyond
@@ -161,7 +180,17 @@ pub fn parse(text: &str) -> Result<SamplesFile, CsvError> {
                 _ => return Err(err(line, Some(header[*u]), "a pixel needs both u and v (or neither)")),
             });
         }
-        samples.push(Sample { tag, q, point, pixels, approach: Vec::new() });
+        let approach = lay
+            .approach
+            .iter()
+            .map(|&c| match cells[c] {
+                "1" | "+1" => Ok(1),
+                "0" => Ok(0),
+                "-1" => Ok(-1),
+                other => Err(err(line, Some(header[c]), format!("`{other}` is not -1, 0 or 1"))),
+            })
+            .collect::<Result<Vec<i8>, _>>()?;
+        samples.push(Sample { tag, q, point, pixels, approach });
         numbers.push(line);
     }
     Ok(SamplesFile { joints, cameras: lay.uv.len(), samples, lines: numbers })
@@ -175,15 +204,20 @@ fn tag_name(tag: Tag) -> String {
     }
 }
 
-/// Writes samples in the same format (x,y,z only if any sample has a point).
+/// Writes samples in the same format (x,y,z only if any sample has a point, the approach
+/// only if any sample has one; a sample without is written as 0, unknown).
 pub fn write(samples: &[Sample], joints: usize, cameras: usize) -> String {
     let with_xyz = samples.iter().any(|s| s.point.is_some());
+    let with_approach = samples.iter().any(|s| !s.approach.is_empty());
     let mut out = String::from("tag");
     (1..=joints).for_each(|j| write!(out, ",q{j}").unwrap());
     if with_xyz {
         out.push_str(",x,y,z");
     }
     (1..=cameras).for_each(|c| write!(out, ",u{c},v{c}").unwrap());
+    if with_approach {
+        (1..=joints).for_each(|j| write!(out, ",approach{j}").unwrap());
+    }
     out.push('\n');
     for s in samples {
         out.push_str(&tag_name(s.tag));
@@ -199,6 +233,9 @@ pub fn write(samples: &[Sample], joints: usize, cameras: usize) -> String {
                 Some(p) => write!(out, ",{:.17e},{:.17e}", p.x, p.y).unwrap(),
                 None => out.push_str(",,"),
             }
+        }
+        if with_approach {
+            (0..joints).for_each(|j| write!(out, ",{}", s.approach.get(j).copied().unwrap_or(0)).unwrap());
         }
         out.push('\n');
     }
@@ -255,6 +292,14 @@ mod tests {
         let back = parse(&write(&samples, 2, 2)).unwrap();
         assert_eq!(back.samples, samples);
         assert_eq!((back.joints, back.cameras, back.lines.clone()), (2, 2, vec![2, 3]));
+        let sided: Vec<Sample> = samples
+            .iter()
+            .zip([vec![1, -1], vec![0, 1]])
+            .map(|(s, a)| Sample { approach: a, ..s.clone() })
+            .collect();
+        let text = write(&sided, 2, 2);
+        assert!(text.starts_with("tag,q1,q2,x,y,z,u1,v1,u2,v2,approach1,approach2\n"), "{text}");
+        assert_eq!(parse(&text).unwrap().samples, sided);
     }
 
     #[test]
@@ -283,6 +328,10 @@ mod tests {
             ("tag,q1,u1,v1\nhome,0,5,inf\n", 2, Some("v1"), "finite"),
             ("tag,q1,x,y,z\nhome,0,1,,3\n", 2, Some("y"), "not a number"),
             ("tag,q1\n\"home\",0\n", 2, None, "quoted"),
+            ("tag,q1,q2,approach1\n", 1, None, "1 approach columns for 2 joints"),
+            ("tag,q1,approach2\n", 1, Some("approach2"), "without gaps"),
+            ("tag,q1,approach1\nhome,0,2\n", 2, Some("approach1"), "not -1, 0 or 1"),
+            ("tag,q1,approach1\nhome,0,\n", 2, Some("approach1"), "not -1, 0 or 1"),
         ];
         for (text, line, column, reason) in cases {
             let e = parse(text).expect_err(text);
