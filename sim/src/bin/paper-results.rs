@@ -228,10 +228,11 @@ fn camera_quality(w: &mut String, seeds: u64) {
 /// Issue 14's messy simulator: what the geometric model loses, effect by effect.
 fn messy_arm(w: &mut String, scale: Scale) {
     writeln!(w, "## The messy simulator: what the geometric model loses, effect by effect\n").unwrap();
-    writeln!(w, "The arms of the stereo experiment ({} seeds; 15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise): the paper's Nico arm and the two random arms of the camera comparison (5 joints, and 6 with three parallel axes, `camera_quality::robots`), each a perfect DH chain, then with each effect of `sim::imperfections` alone at its realistic size, then with all four. The Nico arm has `Imperfections::realistic()` (docs/simulator.md: backlash 0.33° per joint, gravity compliance of about 50 N·m/rad, the marker 3.5 mm off the tool point, a disc marker of 10 mm radius whose detected centre shifts with the viewing angle); the random arms `Imperfections::realistic_for`, the same effects with the compliance sized for the arm (links of a 0.05 kg servo plus 1 kg/m, each joint at least 50 N·m/rad and stiff enough to sag at most 0.5° within the limits, as Nico's shoulder). *Ours* is `ecoself calibrate` with no flags (the full model under the chessboard-grade camera prior); the *oracle* is the same refinement started at the true geometric arm: both fit the geometric model, which has no term for any of these effects, so the oracle shows what the best geometric model gets from the data and the ratios to the same robot's perfect arm what the effect costs. Pixels are against the (messy) detections of 100 held-out poses; 3D against the true geometric end-effector (the DH chain at the commanded readings, so a sagging arm or a marker off the tool point counts as error), and against where the marker really was (what the cameras see and a controller's tool point does: the arm as it is). The extended model that learns backlash and compliance (issue 14, item 5) is not built yet.\n", scale.seeds).unwrap();
+    writeln!(w, "The arms of the stereo experiment ({} seeds; 15 CPA poses per joint + 100 random, chessboard-calibrated cameras, realistic noise): the paper's Nico arm and the two random arms of the camera comparison (5 joints, and 6 with three parallel axes, `camera_quality::robots`), each a perfect DH chain, then with each effect of `sim::imperfections` alone at its realistic size, then with all four. The Nico arm has `Imperfections::realistic()` (docs/simulator.md: backlash 0.33° per joint, gravity compliance of about 50 N·m/rad, the marker 3.5 mm off the tool point, a disc marker of 10 mm radius whose detected centre shifts with the viewing angle); the random arms `Imperfections::realistic_for`, the same effects with the compliance sized for the arm (links of a 0.05 kg servo plus 1 kg/m, each joint at least 50 N·m/rad and stiff enough to sag at most 0.5° within the limits, as Nico's shoulder). *Ours* is `ecoself calibrate` with no flags (the full model under the chessboard-grade camera prior); the *oracle* is the same refinement started at the true geometric arm: both fit the geometric model, which has no term for any of these effects, so the oracle shows what the best geometric model gets from the data and the ratios to the same robot's perfect arm what the effect costs. Pixels are against the (messy) detections of 100 held-out poses; 3D against the true geometric end-effector (the DH chain at the commanded readings, so a sagging arm or a marker off the tool point counts as error), and against where the marker really was (what the cameras see and a controller's tool point does: the arm as it is). The second table sets the extended model beside it (issue 14, item 5): so far it learns each joint's backlash (`ecoself calibrate --backlash`); compliance is not in it yet.\n", scale.seeds).unwrap();
     writeln!(w, "| robot | arm | ours 2D (px) | oracle 2D (px) | ours 3D (mm) | oracle 3D (mm) | ours 3D vs the marker (mm) | worst seed vs the marker | 2D / perfect | 3D vs the marker / perfect | refused seeds |").unwrap();
     writeln!(w, "|---|---|---|---|---|---|---|---|---|---|---|").unwrap();
     let mut reasons: std::collections::BTreeMap<(String, String), Vec<String>> = Default::default();
+    let mut extended = String::new();
     for robot in sim::camera_quality::robots() {
         let real = if robot.name == sim::robots::nico_arm().name {
             sim::imperfections::Imperfections::realistic()
@@ -260,6 +261,24 @@ fn messy_arm(w: &mut String, scale: Scale) {
             .unwrap();
         }
         for r in &rows {
+            let (a, b, c) = (&r.run.ours, &r.extended.ours, &r.extended.oracle);
+            writeln!(
+                extended,
+                "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2}, {:.2} |",
+                robot.name,
+                r.arm,
+                a.px().mean,
+                b.px().mean,
+                c.px().mean,
+                a.marker_mm().mean,
+                b.marker_mm().mean,
+                c.marker_mm().mean,
+                b.px().mean / c.px().mean,
+                b.marker_mm().mean / c.marker_mm().mean,
+            )
+            .unwrap();
+        }
+        for r in &rows {
             for (seed, why) in &r.refused {
                 reasons
                     .entry((robot.name.clone(), why.clone()))
@@ -269,6 +288,10 @@ fn messy_arm(w: &mut String, scale: Scale) {
         }
     }
     writeln!(w).unwrap();
+    writeln!(w, "The same seeds with the extended model: (a) the geometric model (*ours* above), (b) the extended model, `ecoself calibrate --backlash` (the side each joint approached a pose from is the simulated encoder stream's, the samples CSV's approach columns; a file without them has it inferred from the rows' order), (c) its oracle, the extended refinement started at the true arm with its true deadbands: the true structure for the perfect arm, backlash and the marker offset (which the tool point takes), not yet for compliance and the disc bias. 3D against where the marker really was.\n").unwrap();
+    writeln!(w, "| robot | arm | (a) 2D (px) | (b) 2D (px) | (c) 2D (px) | (a) 3D (mm) | (b) 3D (mm) | (c) 3D (mm) | (b) / (c) (px, mm) |").unwrap();
+    writeln!(w, "|---|---|---|---|---|---|---|---|---|").unwrap();
+    writeln!(w, "{extended}").unwrap();
     if !reasons.is_empty() {
         writeln!(w, "Why seeds were refused (arm and seed):\n").unwrap();
         for ((robot, why), seeds) in reasons {
