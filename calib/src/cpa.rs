@@ -167,7 +167,14 @@ pub fn analyse(
         chain_joints.push(Joint { d, r, alpha, beta, offset, gear });
     }
     Ok(Cpa {
-        chain: Chain { base, joints: chain_joints, tool, backlash: Vec::new() },
+        chain: Chain {
+            base,
+            joints: chain_joints,
+            tool,
+            backlash: Vec::new(),
+            compliance: Vec::new(),
+            loads: None,
+        },
         circles,
         home,
         angle_estimates,

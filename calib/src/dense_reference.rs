@@ -280,7 +280,12 @@ fn data(seed: u64) -> Data {
         .iter()
         .map(|q| {
             let noise = Vector3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 0.4;
-            PointObservation { q: q.clone(), approach: Vec::new(), point: truth.predict_point(q) + noise }
+            PointObservation {
+                q: q.clone(),
+                approach: Vec::new(),
+                torque: Vec::new(),
+                point: truth.predict_point(q) + noise,
+            }
         })
         .collect();
     points[7].point.x += 40.0;

@@ -17,9 +17,18 @@
 //! deadband's middle, the geometric model's angle). A chain without backlash is the
 //! paper's model exactly.
 //!
+//! Compliance (optional, `Chain::compliance` with `Chain::loads`): each joint bends by
+//! `c_i·τ_i`, `τ_i` the gravity torque about its axis from point masses at the link centres
+//! and the tool point (elasto-geometric calibration). The torque is taken at the unbent
+//! pose: the bend's own effect on it is smaller by the bend, a few 1e-3. An estimator holds
+//! the torques as data computed from the model it starts from (`JointState::torque`), so
+//! its Jacobian is exact for them; a prediction computes them from the chain it predicts
+//! with ([`Chain::gravity_torques`]).
+//!
 //! Tangent-space parameter layout used by every estimator (`Chain::dim`):
 //! `[ω_base (3, local), v_base (3, local)] ++ per joint [D, r, α, β, θ̂, G] ++ tool [x, y, z]`,
-//! then, only when the chain models backlash, one deadband `b` per joint.
+//! then, only when the chain models backlash, one deadband `b` per joint, and only when it
+//! models compliance, one compliance `c` per joint.
 
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
@@ -161,6 +170,33 @@ pub const GEAR: usize = 5;
 /// slice is "not known" for every joint.
 pub type Approach = [i8];
 
+/// What moves a link besides its reading, per joint: the side it was driven into the pose
+/// from (backlash) and the gravity torque about its axis there (N·m, compliance). An empty
+/// slice is "none" for every joint.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct JointState<'a> {
+    pub approach: &'a Approach,
+    pub torque: &'a [f64],
+}
+
+/// Standard gravity (m/s²), the weight of a kilogram in newtons.
+pub const STANDARD_GRAVITY: f64 = 9.80665;
+
+/// The gravity loads a chain that models compliance bends under: point masses at the link
+/// centres (the midpoint of a link's two frame origins; the last link's runs from its joint
+/// to the tool point) and at the tool point, pulled along `down`. They are the arm's known
+/// masses (a URDF's, a datasheet's), not estimated: the data see only each compliance
+/// times its torque.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Loads {
+    /// Mass of the link each joint moves (kg), one per joint.
+    pub link_masses: Vec<f64>,
+    /// Mass at the tool point (kg): a gripped tool's.
+    pub tool_mass: f64,
+    /// The direction gravity pulls in, in the world (measurement) frame; unit length.
+    pub down: Vector3<f64>,
+}
+
 /// Kinematic chain: base pose, joints, end-effector point.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Chain {
@@ -172,6 +208,13 @@ pub struct Chain {
     /// vector has these entries only where they are estimated.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub backlash: Vec<f64>,
+    /// Per joint its compliance `c` (link rad per N·m, see the module doc); empty when the
+    /// chain does not model compliance. Needs `loads`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub compliance: Vec<f64>,
+    /// The masses the compliance bends under; `None` without compliance.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loads: Option<Loads>,
 }
 
 /// World-frame geometry of every joint at one configuration, for Jacobians and for callers
@@ -193,7 +236,7 @@ impl Chain {
 
     /// Tangent dimension of the chain's parameter vector.
     pub fn dim(&self) -> usize {
-        BASE_DIM + JOINT_DIM * self.joints.len() + 3 + self.backlash.len()
+        BASE_DIM + JOINT_DIM * self.joints.len() + 3 + self.backlash.len() + self.compliance.len()
     }
 
     /// Index of joint `i`'s (0-based) backlash deadband; only for a chain that models it.
@@ -202,10 +245,50 @@ impl Chain {
         BASE_DIM + JOINT_DIM * self.joints.len() + 3 + i
     }
 
-    /// Joint `i`'s angle at reading `q` approached from side `s` (see the module doc).
-    fn angle(&self, i: usize, q: f64, s: i8) -> f64 {
+    /// Index of joint `i`'s (0-based) compliance; only for a chain that models it.
+    pub fn compliance_index(&self, i: usize) -> usize {
+        debug_assert!(i < self.compliance.len(), "joint {i} has no compliance parameter");
+        BASE_DIM + JOINT_DIM * self.joints.len() + 3 + self.backlash.len() + i
+    }
+
+    /// Joint `i`'s angle at reading `q` in `state` (see the module doc).
+    fn angle(&self, i: usize, q: f64, state: JointState<'_>) -> f64 {
         let joint = &self.joints[i];
-        joint.angle(q) - self.backlash_lag(i, s)
+        joint.angle(q) - self.backlash_lag(i, side(state.approach, i)) + self.bend(i, state.torque)
+    }
+
+    /// How far joint `i` bends under `torque`: `c·τ` (0 without compliance or torque).
+    fn bend(&self, i: usize, torque: &[f64]) -> f64 {
+        match (self.compliance.get(i), torque.get(i)) {
+            (Some(c), Some(t)) => c * t,
+            _ => 0.0,
+        }
+    }
+
+    /// Gravity torque about each joint's axis (N·m) under [`Chain::loads`] at readings `q`
+    /// reached from `approach`, the pose taken unbent (module doc). Empty for a chain that
+    /// models no compliance.
+    pub fn gravity_torques(&self, q: &[f64], approach: &Approach) -> Vec<f64> {
+        let Some(loads) = self.loads.as_ref().filter(|_| !self.compliance.is_empty()) else {
+            return Vec::new();
+        };
+        assert_eq!(loads.link_masses.len(), self.joints.len(), "one link mass per joint");
+        let mut k = self.kinematics();
+        let tool = k.forward(q, JointState { approach, torque: &[] });
+        let weight = loads.down * STANDARD_GRAVITY;
+        // From the tip inwards: the mass beyond joint j and its first moment (kg, kg·mm), so
+        // that the moment about joint j's origin o is (Σ m·c − M·o) × g.
+        let (mut mass, mut moment, mut outer) = (loads.tool_mass, tool * loads.tool_mass, tool);
+        let mut torques = vec![0.0; self.joints.len()];
+        for (j, frame) in k.frames[..self.joints.len()].iter().enumerate().rev() {
+            let m = loads.link_masses[j];
+            mass += m;
+            moment += (frame.translation + outer) * (m / 2.0);
+            outer = frame.translation;
+            let lever_m = (moment - frame.translation * mass) * 1e-3;
+            torques[j] = frame.rotation.column(2).dot(&lever_m.cross(&weight));
+        }
+        torques
     }
 
     /// How far joint `i`'s link lags the angle its reading says, approached from side `s`:
@@ -240,14 +323,15 @@ impl Chain {
         }
         match j - JOINT_DIM * self.joints.len() {
             t @ 0..3 => format!("tool.{}", ["x", "y", "z"][t]),
-            t => format!("joint{}.backlash", t - 3 + 1),
+            t if t - 3 < self.backlash.len() => format!("joint{}.backlash", t - 3 + 1),
+            t => format!("joint{}.compliance", t - 3 - self.backlash.len() + 1),
         }
     }
 
     /// Frames of the chain at motor readings `q`.
     pub fn frames(&self, q: &[f64]) -> ChainFrames {
         let mut k = self.kinematics();
-        let end_effector = k.forward(q, &[]);
+        let end_effector = k.forward(q, JointState::default());
         ChainFrames {
             frames: k.frames,
             angles: k.angles.iter().map(|(theta, _)| *theta).collect(),
@@ -258,7 +342,12 @@ impl Chain {
     /// End-effector position in the world frame (eq. 1), for one evaluation; a pass over
     /// many readings goes through [`Chain::kinematics`].
     pub fn end_effector(&self, q: &[f64]) -> Vector3<f64> {
-        self.end_effector_through(self.joints.iter().map(Link::new), q, &[])
+        let torque = self.gravity_torques(q, &[]);
+        self.end_effector_through(
+            self.joints.iter().map(Link::new),
+            q,
+            JointState { approach: &[], torque: &torque },
+        )
     }
 
     /// `M_0·T_1⋯T_n·tool` with the given links (one per joint), composed without keeping the
@@ -267,12 +356,13 @@ impl Chain {
         &self,
         links: impl Iterator<Item = Link>,
         q: &[f64],
-        approach: &Approach,
+        state: JointState<'_>,
     ) -> Vector3<f64> {
         assert_eq!(q.len(), self.joints.len(), "one motor reading per joint");
-        let a = links.zip(q).enumerate().fold(self.base, |a, (i, (link, &qi))| {
-            link.after(&a, sin_cos(self.angle(i, qi, side(approach, i))))
-        });
+        let a = links
+            .zip(q)
+            .enumerate()
+            .fold(self.base, |a, (i, (link, &qi))| link.after(&a, sin_cos(self.angle(i, qi, state))));
         a.transform(&self.tool)
     }
 
@@ -307,6 +397,9 @@ impl Chain {
         self.tool += Vector3::new(delta[t], delta[t + 1], delta[t + 2]);
         for (b, d) in self.backlash.iter_mut().zip(&delta[t + 3..]) {
             *b += d;
+        }
+        for (c, d) in self.compliance.iter_mut().zip(&delta[t + 3 + self.backlash.len()..]) {
+            *c += d;
         }
     }
 
@@ -357,14 +450,20 @@ impl Kinematics<'_> {
         self.end_effector_approached(q, &[])
     }
 
-    /// End-effector position at readings `q` reached from `approach` (for backlash).
+    /// End-effector position at readings `q` reached from `approach` (for backlash), bent
+    /// by the gravity torques there (for compliance).
     pub fn end_effector_approached(&self, q: &[f64], approach: &Approach) -> Vector3<f64> {
-        self.chain.end_effector_through(self.links.iter().copied(), q, approach)
+        let torque = self.chain.gravity_torques(q, approach);
+        self.end_effector_in(q, JointState { approach, torque: &torque })
     }
 
-    /// Fills `frames` and `angles` at readings `q` reached from `approach`; returns the
-    /// end-effector.
-    fn forward(&mut self, q: &[f64], approach: &Approach) -> Vector3<f64> {
+    /// End-effector position at readings `q` in `state`.
+    pub fn end_effector_in(&self, q: &[f64], state: JointState<'_>) -> Vector3<f64> {
+        self.chain.end_effector_through(self.links.iter().copied(), q, state)
+    }
+
+    /// Fills `frames` and `angles` at readings `q` in `state`; returns the end-effector.
+    fn forward(&mut self, q: &[f64], state: JointState<'_>) -> Vector3<f64> {
         let chain = self.chain;
         assert_eq!(q.len(), chain.joints.len(), "one motor reading per joint");
         self.frames.clear();
@@ -372,7 +471,7 @@ impl Kinematics<'_> {
         let mut a = chain.base;
         for (i, (link, &qi)) in self.links.iter().zip(q).enumerate() {
             self.frames.push(a);
-            let theta = chain.angle(i, qi, side(approach, i));
+            let theta = chain.angle(i, qi, state);
             let trig = sin_cos(theta);
             self.angles.push((theta, trig));
             a = link.after(&a, trig);
@@ -389,19 +488,20 @@ impl Kinematics<'_> {
     /// a length is a translation along a world axis. So the Jacobian costs one pass over
     /// the frames.
     pub fn end_effector_jacobian(&mut self, q: &[f64], jac: &mut [f64]) -> Vector3<f64> {
-        self.end_effector_jacobian_approached(q, &[], jac)
+        self.end_effector_jacobian_in(q, JointState::default(), jac)
     }
 
-    /// [`Kinematics::end_effector_jacobian`] at readings reached from `approach`.
-    pub fn end_effector_jacobian_approached(
+    /// [`Kinematics::end_effector_jacobian`] at readings in `state`, its torques held as
+    /// data (the module doc).
+    pub fn end_effector_jacobian_in(
         &mut self,
         q: &[f64],
-        approach: &Approach,
+        state: JointState<'_>,
         jac: &mut [f64],
     ) -> Vector3<f64> {
         let chain = self.chain;
         assert_eq!(jac.len(), 3 * chain.dim(), "a 3 × dim Jacobian");
-        let e = self.forward(q, approach);
+        let e = self.forward(q, state);
         let mut set = |col: usize, v: Vector3<f64>| jac[3 * col..3 * col + 3].copy_from_slice(v.as_slice());
         let r0 = chain.base.rotation;
         for k in 0..3 {
@@ -425,12 +525,15 @@ impl Kinematics<'_> {
             let y_next = self.frames[i + 1].rotation.column(1).into_owned();
             set(base + BETA, y_next.cross(&(e - o_next)));
             set(base + OFFSET, d_theta * (-1.0 / joint.gear));
-            // θ + lag = (q − θ̂)/G: the lag's sign(G) does not move with a small step of G.
-            let lag = chain.backlash_lag(i, side(approach, i));
-            set(base + GEAR, d_theta * (-(theta + lag) / joint.gear));
+            // θ + lag − bend = (q − θ̂)/G: the lag's sign(G) does not move with a small step of G.
+            let lag = chain.backlash_lag(i, side(state.approach, i));
+            set(base + GEAR, d_theta * (-(theta + lag - chain.bend(i, state.torque)) / joint.gear));
             if i < chain.backlash.len() {
-                let s = f64::from(side(approach, i));
+                let s = f64::from(side(state.approach, i));
                 set(chain.backlash_index(i), d_theta * (-s * joint.gear.signum() / 2.0));
+            }
+            if i < chain.compliance.len() {
+                set(chain.compliance_index(i), d_theta * state.torque.get(i).copied().unwrap_or(0.0));
             }
         }
         let rt = self.frames[chain.joints.len()].rotation;
@@ -456,6 +559,8 @@ pub(crate) mod tests {
             ],
             tool: Vector3::new(50.0, 0.0, 0.0),
             backlash: Vec::new(),
+            compliance: Vec::new(),
+            loads: None,
         }
     }
 
@@ -506,6 +611,8 @@ pub(crate) mod tests {
             ],
             tool: Vector3::new(0.0, 0.0, 30.0),
             backlash: Vec::new(),
+            compliance: Vec::new(),
+            loads: None,
         };
         // Tool 30 along z_3 = z_2 = −y, from origin (1+20, 2, 3+10).
         let e = c.end_effector(&[0.0, 0.7]);
@@ -539,6 +646,8 @@ pub(crate) mod tests {
             joints,
             tool: Vector3::new(40.0 * next(), 10.0 * next(), 30.0 * next()),
             backlash: Vec::new(),
+            compliance: Vec::new(),
+            loads: None,
         }
     }
 
@@ -552,17 +661,36 @@ pub(crate) mod tests {
         (c, sides)
     }
 
+    /// [`with_backlash`] also modelling compliance under masses along every link and a tool.
+    fn with_compliance(c: Chain, seed: u64) -> (Chain, Vec<i8>) {
+        let (mut c, sides) = with_backlash(c, seed);
+        let n = c.joint_count();
+        c.compliance = (0..n).map(|i| 0.01 + 0.004 * i as f64).collect();
+        let down = Vector3::new(0.3, -1.0, 0.1 * seed as f64).normalize();
+        c.loads = Some(Loads {
+            link_masses: (0..n).map(|i| 0.5 - 0.05 * i as f64).collect(),
+            tool_mass: 0.8,
+            down,
+        });
+        (c, sides)
+    }
+
     #[test]
     fn analytic_jacobian_matches_finite_differences() {
-        for seed in 0..40 {
+        for seed in 0..60 {
             let (c, approach) = match seed {
                 0..20 => (random_chain(seed, 5), Vec::new()),
-                _ => with_backlash(random_chain(seed, 5), seed),
+                20..40 => with_backlash(random_chain(seed, 5), seed),
+                _ => with_compliance(random_chain(seed, 5), seed),
             };
             let q: Vec<f64> = (0..5).map(|i| 0.3 * i as f64 - 0.5 + seed as f64 * 0.1).collect();
+            // The torques are the refinement's data, held fixed under the steps.
+            let torque = c.gravity_torques(&q, &approach);
+            assert_eq!(torque.len(), if seed < 40 { 0 } else { 5 });
+            let state = JointState { approach: &approach, torque: &torque };
             let mut jac = DMatrix::zeros(3, c.dim());
             let mut kinematics = c.kinematics();
-            let e = kinematics.end_effector_jacobian_approached(&q, &approach, jac.as_mut_slice());
+            let e = kinematics.end_effector_jacobian_in(&q, state, jac.as_mut_slice());
             // The ways to the end-effector agree.
             assert!((e - kinematics.end_effector_approached(&q, &approach)).norm() < 1e-12);
             if approach.is_empty() {
@@ -577,7 +705,7 @@ pub(crate) mod tests {
                 delta[p] = -h;
                 let mut minus = c.clone();
                 minus.retract(&delta);
-                let at = |c: &Chain| c.kinematics().end_effector_approached(&q, &approach);
+                let at = |c: &Chain| c.kinematics().end_effector_in(&q, state);
                 let fd = (at(&plus) - at(&minus)) / (2.0 * h);
                 let an = jac.column(p);
                 assert!(
@@ -605,6 +733,31 @@ pub(crate) mod tests {
         }
         assert_eq!(c.dim(), BASE_DIM + 2 * JOINT_DIM + 3 + 2);
         assert_eq!(c.parameter_name(c.backlash_index(1)), "joint2.backlash");
+    }
+
+    #[test]
+    fn gravity_bends_each_joint_by_its_compliance_times_the_torque_of_the_masses_beyond_it() {
+        // The planar arm straight out along x, its axes along z, gravity along −y: link 1's
+        // centre at 50 mm, link 2's at 125 mm, the tool at 150 mm.
+        let mut c = planar_two_link();
+        let (m1, m2, mt) = (0.4, 0.3, 0.5);
+        c.compliance = vec![0.01, 0.02];
+        c.loads = Some(Loads { link_masses: vec![m1, m2], tool_mass: mt, down: -Vector3::y() });
+        let g = STANDARD_GRAVITY;
+        let tau = [-g * (0.05 * m1 + 0.125 * m2 + 0.15 * mt), -g * (0.025 * m2 + 0.05 * mt)];
+        let torque = c.gravity_torques(&[0.0, 0.0], &[]);
+        assert!((torque[0] - tau[0]).abs() < 1e-12 && (torque[1] - tau[1]).abs() < 1e-12, "{torque:?}");
+        let (t1, t2) = (0.01 * tau[0], 0.01 * tau[0] + 0.02 * tau[1]);
+        let bent = Vector3::new(100.0 * t1.cos() + 50.0 * t2.cos(), 100.0 * t1.sin() + 50.0 * t2.sin(), 0.0);
+        assert!((c.end_effector(&[0.0, 0.0]) - bent).norm() < 1e-9, "{}", c.end_effector(&[0.0, 0.0]));
+        // Pointing up, the arm carries no torque about its axes.
+        let up = c.gravity_torques(&[FRAC_PI_2, 0.0], &[]);
+        assert!(up.iter().all(|t| t.abs() < 1e-12), "{up:?}");
+        assert_eq!(c.parameter_name(c.compliance_index(1)), "joint2.compliance");
+        // Without compliance, no torques and the geometric arm.
+        c.compliance.clear();
+        assert!(c.gravity_torques(&[0.0, 0.0], &[]).is_empty());
+        assert!((c.end_effector(&[0.0, 0.0]) - Vector3::new(150.0, 0.0, 0.0)).norm() < 1e-12);
     }
 
     #[test]

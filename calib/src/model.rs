@@ -157,6 +157,9 @@ impl Model {
         for (i, (ba, bb)) in a.backlash.iter().zip(&b.backlash).enumerate() {
             d[a.backlash_index(i)] = bb - ba;
         }
+        for (i, (ca, cb)) in a.compliance.iter().zip(&b.compliance).enumerate() {
+            d[a.compliance_index(i)] = cb - ca;
+        }
         let origin = self.cameras.first().map(|c| c.centre());
         for (k, (ca, cb)) in self.cameras.iter().zip(&other.cameras).enumerate() {
             let o = self.camera_offset(k);

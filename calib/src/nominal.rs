@@ -74,6 +74,8 @@ mod tests {
             joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.3, beta: 0.0, offset: 0.0, gear: 101.0 }; 2],
             tool: nalgebra::Vector3::new(10.0, 0.0, 5.0),
             backlash: Vec::new(),
+            compliance: Vec::new(),
+            loads: None,
         };
         let model = Model { chain: robot_chain, cameras: vec![] };
         let pins = model.gauge_pins(0.17);

@@ -5,11 +5,14 @@
 use crate::camera::{Camera, N_INTRINSICS};
 use crate::cpa::{self, CpaError, CpaOptions};
 use crate::identify;
-use crate::kinematics::{Chain, BASE_DIM, OFFSET};
+use crate::kinematics::{Chain, Loads, BASE_DIM, OFFSET};
 use crate::lm::{self, Loss, Problem, Report, Termination};
 use crate::model::{resolve_pins, Model, CAMERA_DIM, CAMERA_POSITION, CAMERA_ROTATION};
 use crate::progress::Progress;
-use crate::refine::{ImageProblem, PixelObservation, PointObservation, PointProblem, Reading, WithPrior};
+use crate::refine::{
+    loaded, loaded_points, torques_of, ImageProblem, PixelObservation, PointObservation, PointProblem,
+    Reading, WithPrior,
+};
 use crate::samples::{approach_from_order, Sample};
 use crate::triangulate::triangulate;
 use nalgebra::{DMatrix, Point2, Vector3};
@@ -40,6 +43,10 @@ pub struct Options {
     /// order). Off by default: a joint's backlash is seen only where it reverses, and the
     /// paper's model has none.
     pub backlash: bool,
+    /// Also estimate each joint's compliance (`kinematics::Chain::compliance`) under these
+    /// known masses: the elasto-geometric model, for an arm that sags under its own weight
+    /// or a heavy tool's. Off by default (the paper's model has none).
+    pub compliance: Option<Loads>,
     /// Told as each stage begins (silent by default).
     pub progress: Progress,
 }
@@ -173,6 +180,7 @@ impl Default for Options {
             camera_prior: None,
             prior_scale: PriorScale::Estimated,
             backlash: false,
+            compliance: None,
             progress: Progress::default(),
         }
     }
@@ -199,6 +207,8 @@ pub enum CalibError {
     Unidentifiable { stage: &'static str, parameters: Vec<String>, reason: String },
     #[error("{stage}: {residuals} residuals cannot determine {parameters} free parameters; add samples")]
     TooFewObservations { stage: &'static str, residuals: usize, parameters: usize },
+    #[error("compliance loads: {0}")]
+    Loads(String),
 }
 
 /// What one estimation stage did.
@@ -267,24 +277,45 @@ fn calibrate_once(
     if opts.backlash {
         model.chain.backlash = vec![0.0; joints];
     }
+    if let Some(loads) = &opts.compliance {
+        check_loads(loads, joints)?;
+        model.chain.compliance = vec![0.0; joints];
+        model.chain.loads = Some(loads.clone());
+    }
     let gauge = model.gauge_pins(opts.cpa.parallel_tolerance);
     let user = resolve_pins(&model.parameter_names(), &opts.pins).map_err(CalibError::UnknownPin)?;
-    let never_reversed = unreversed_backlash(&model.chain, &readings);
     let mut pinned: Vec<bool> = gauge.iter().zip(&user).map(|(g, u)| *g || *u).collect();
-    let held: Vec<String> =
-        never_reversed.iter().filter(|&&i| !pinned[i]).map(|&i| model.parameter_name(i)).collect();
-    never_reversed.iter().for_each(|&i| pinned[i] = true);
+    let full_model = opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty();
+    // The compliances are learnt in the last stage, their torques from the stage before:
+    // CPA's axes are too rough to tell a joint gravity does not load (`unloaded_compliance`).
+    let compliance: Vec<usize> =
+        (0..model.chain.compliance.len()).map(|j| model.chain.compliance_index(j)).collect();
+    let mut unseen = unreversed_backlash(&model.chain, &readings);
+    if !full_model {
+        unseen.extend(unloaded_compliance(&model.chain, &readings));
+    }
+    let mut held: Vec<String> =
+        unseen.iter().filter(|&&i| !pinned[i]).map(|&i| model.parameter_name(i)).collect();
+    unseen.iter().for_each(|&i| pinned[i] = true);
+    let mut pinned_3d = pinned.clone();
+    if full_model {
+        compliance.iter().for_each(|&i| pinned_3d[i] = true);
+    }
 
     let point_data: Vec<PointObservation> = samples
         .iter()
         .zip(&points)
         .zip(&readings)
         .filter_map(|((s, p), r)| {
-            p.map(|point| PointObservation { q: s.q.clone(), approach: r.approach.clone(), point })
+            p.map(|point| PointObservation {
+                q: s.q.clone(),
+                approach: r.approach.clone(),
+                torque: Vec::new(),
+                point,
+            })
         })
         .collect();
     let cdim = model.chain.dim();
-    let full_model = opts.full_model && !model.cameras.is_empty() && !pixel_data.is_empty();
     opts.progress.stage("3D refinement");
     // With pixels to follow, the 3D fit only starts the full model: converged loosely, on
     // at most `START_POINTS` of the points, evenly spread over the samples.
@@ -292,27 +323,46 @@ fn calibrate_once(
     let stride = if full_model { point_data.len().div_ceil(START_POINTS) } else { 1 };
     let point_data: Vec<PointObservation> = point_data.into_iter().step_by(stride.max(1)).collect();
     let (chain, stage, report) =
-        refine_points_by(&model.chain, &point_data, &pinned[..cdim], &solver_3d, "3D refinement")?;
+        refine_points_by(&model.chain, &point_data, &pinned_3d[..cdim], &solver_3d, "3D refinement")?;
     model.chain = chain;
     let mut stages = vec![stage];
     let mut covariance = report.full_covariance(cdim).map(|c| embed(&c, model.dim()));
 
     if full_model {
+        let unloaded = unloaded_compliance(&model.chain, &readings);
+        held.extend(unloaded.iter().filter(|&&i| !pinned[i]).map(|&i| model.parameter_name(i)));
+        unloaded.iter().for_each(|&i| pinned[i] = true);
         let stage = if opts.camera_prior.is_some() { FULL_PRIOR_STAGE } else { FULL_STAGE };
         opts.progress.stage(stage);
-        let (m, stage, report) = match &opts.camera_prior {
+        let fit = |readings: &[Reading]| match &opts.camera_prior {
             Some(prior) => refine_pixels_with_camera_prior(
                 &model,
-                &readings,
+                readings,
                 &pixel_data,
                 &pinned,
                 opts.loss_2d,
                 &prior.rows(&model),
                 opts.prior_scale,
                 stage,
-            )?,
-            None => refine_pixels(&model, &readings, &pixel_data, &pinned, opts.loss_2d, None, stage)?,
+            ),
+            None => refine_pixels(&model, readings, &pixel_data, &pinned, opts.loss_2d, None, stage),
         };
+        let mut loaded = torques_of(&model.chain, &readings);
+        let (mut m, mut stage, mut report) = fit(&loaded)?;
+        // The fit held the gravity torques of the chain it started from; the pixels move
+        // the geometry (a 3D fit through stereo is off by mm), so the fitted chain's torques
+        // differ, and it would predict with those. Fit again from the same start (the
+        // camera prior stays centred on the given cameras) with the fitted chain's torques,
+        // until the bends settle.
+        for _ in 0..MAX_TORQUE_REFITS {
+            if bends_settled(&loaded, &m.chain) {
+                break;
+            }
+            loaded = torques_of(&m.chain, &readings);
+            let (again, next, rep) = fit(&loaded)?;
+            stage = StageReport { iterations: stage.iterations + next.iterations, ..next };
+            (m, report) = (again, rep);
+        }
         model = m;
         stages.push(stage);
         covariance = report.full_covariance(model.dim());
@@ -333,6 +383,67 @@ fn unreversed_backlash(chain: &Chain, readings: &[Reading]) -> Vec<usize> {
         })
         .map(|j| chain.backlash_index(j))
         .collect()
+}
+
+/// The compliance parameters of `chain` the data cannot determine: a joint whose gravity
+/// torque is the same at every sample (an axis along gravity has none) bends every angle by
+/// the same amount, which its encoder offset already does. Held at 0 and named as
+/// [`unreversed_backlash`]. The torques are those of the chain the stage before gave, whose
+/// axes are off by a fraction of a degree to a degree, so "the same" is relative: a joint
+/// whose torque varies by less than [`UNLOADED`] of the most varying joint's. Measured: the
+/// simulated Nico arm with gravity exactly along its first axis shows 6 % on that axis
+/// after the 3D refinement (`sim/tests/extended_model.rs`).
+fn unloaded_compliance(chain: &Chain, readings: &[Reading]) -> Vec<usize> {
+    let torques: Vec<Vec<f64>> = readings.iter().map(|r| chain.gravity_torques(&r.q, &r.approach)).collect();
+    let spread: Vec<f64> = (0..chain.compliance.len())
+        .map(|j| {
+            let (lo, hi) = torques
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| (lo.min(t[j]), hi.max(t[j])));
+            hi - lo
+        })
+        .collect();
+    let most = spread.iter().copied().fold(0.0, f64::max);
+    (0..chain.compliance.len())
+        .filter(|&j| spread[j] <= UNLOADED * most)
+        .map(|j| chain.compliance_index(j))
+        .collect()
+}
+
+/// Most refits of the full model with the torques of the chain it fitted; see [`calibrate`].
+const MAX_TORQUE_REFITS: usize = 4;
+
+/// Whether `fitted`'s bends at every reading are within 1e-5 rad (2″: 3 µm at a 300 mm
+/// lever) of the bends it was fitted with, the torques of `loaded` (true without
+/// compliance).
+fn bends_settled(loaded: &[Reading], fitted: &Chain) -> bool {
+    loaded.iter().all(|r| {
+        let after = fitted.gravity_torques(&r.q, &r.approach);
+        r.torque.iter().zip(&after).zip(&fitted.compliance).all(|((b, a), c)| (c * (a - b)).abs() <= 1e-5)
+    })
+}
+
+/// See [`unloaded_compliance`]: at equal stiffness such a joint bends by at most a tenth
+/// of the most loaded joint's bend, which is itself a fraction of a degree.
+const UNLOADED: f64 = 0.1;
+
+/// Known masses for `joints` joints: one finite, non-negative mass per joint and a unit
+/// direction of gravity.
+fn check_loads(loads: &Loads, joints: usize) -> Result<(), CalibError> {
+    if loads.link_masses.len() != joints {
+        return Err(CalibError::Loads(format!(
+            "{} link masses for {joints} joints",
+            loads.link_masses.len()
+        )));
+    }
+    let mass = |m: f64| m.is_finite() && m >= 0.0;
+    if !loads.link_masses.iter().all(|&m| mass(m)) || !mass(loads.tool_mass) {
+        return Err(CalibError::Loads("masses must be finite and ≥ 0 kg".into()));
+    }
+    if !loads.down.iter().all(|v| v.is_finite()) || (loads.down.norm() - 1.0).abs() > 1e-6 {
+        return Err(CalibError::Loads("the direction of gravity must be a unit vector".into()));
+    }
+    Ok(())
 }
 
 /// The most points the 3D refinement fits when the full model follows it. That fit is only
@@ -378,7 +489,12 @@ pub fn adapt(
         .iter()
         .zip(&readings)
         .filter_map(|(s, r)| {
-            s.point.map(|point| PointObservation { q: s.q.clone(), approach: r.approach.clone(), point })
+            s.point.map(|point| PointObservation {
+                q: s.q.clone(),
+                approach: r.approach.clone(),
+                torque: Vec::new(),
+                point,
+            })
         })
         .collect();
     let names = model.parameter_names();
@@ -536,7 +652,8 @@ fn refine_points_by(
     opts: &lm::Options,
     stage: &'static str,
 ) -> Result<(Chain, StageReport, Report), CalibError> {
-    let problem = PointProblem { chain: chain.clone(), data };
+    let data = loaded_points(chain, data);
+    let problem = PointProblem { chain: chain.clone(), data: &data };
     let names: Vec<String> = (0..chain.dim()).map(|i| chain.parameter_name(i)).collect();
     let (p, st, rep) = run_stage(problem, pinned, &names, opts, stage)?;
     Ok((p.chain, st, rep))
@@ -553,7 +670,8 @@ fn refine_points_with_prior(
         return refine_points(chain, data, pinned, loss, "all parameters");
     };
     let names: Vec<String> = (0..chain.dim()).map(|i| chain.parameter_name(i)).collect();
-    let problem = WithPrior::new(PointProblem { chain: chain.clone(), data }, s);
+    let data = loaded_points(chain, data);
+    let problem = WithPrior::new(PointProblem { chain: chain.clone(), data: &data }, s);
     let (p, st, rep) = run_stage(problem, pinned, &names, &solver(loss), "all parameters (with prior)")?;
     Ok((p.inner.chain, st, rep))
 }
@@ -570,7 +688,8 @@ pub fn refine_pixels(
     stage: &'static str,
 ) -> Result<(Model, StageReport, Report), CalibError> {
     let names = model.parameter_names();
-    let problem = ImageProblem { model: model.clone(), readings, data };
+    let readings = loaded(&model.chain, readings);
+    let problem = ImageProblem { model: model.clone(), readings: &readings, data };
     match prior {
         None => {
             let (p, st, rep) = run_stage(problem, pinned, &names, &solver(loss), stage)?;
@@ -614,7 +733,9 @@ pub fn refine_pixels_with_camera_prior(
     let groups = prior_row_groups(model, prior);
     // The first round weighs the pixels as 1 px noise: the prior's rows as stated.
     let mut weights = [1.0; PRIOR_GROUPS.len()];
-    let problem = WithPrior::new(ImageProblem { model: model.clone(), readings, data }, prior.clone());
+    let readings = loaded(&model.chain, readings);
+    let problem =
+        WithPrior::new(ImageProblem { model: model.clone(), readings: &readings, data }, prior.clone());
     // Identifiability is the data's, checked once: the rounds after the first change only
     // the prior's weights, and each starts from the normal equations where the last ended.
     let (mut problem, mut st, mut report) =
@@ -914,7 +1035,7 @@ pub fn pixel_observations(samples: &[Sample]) -> (Vec<Reading>, Vec<PixelObserva
     let readings = samples
         .iter()
         .zip(approach_from_order(samples))
-        .map(|(s, approach)| Reading { q: s.q.clone(), approach })
+        .map(|(s, approach)| Reading { q: s.q.clone(), approach, torque: Vec::new() })
         .collect();
     let data = samples
         .iter()

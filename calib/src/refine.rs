@@ -3,7 +3,7 @@
 //! (§III-B), plus a Gaussian prior wrapper for incremental re-estimation.
 
 use crate::camera::{Camera, N_INTRINSICS};
-use crate::kinematics::Chain;
+use crate::kinematics::{Chain, JointState};
 use crate::lm::{Block, NormalEquations, Problem};
 use crate::model::{Model, CAMERA_DIM, CAMERA_POSITION, CAMERA_ROTATION};
 use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Point2, SMatrix, Vector2, Vector3};
@@ -15,22 +15,67 @@ pub struct PointObservation {
     /// The side each joint approached `q` from (`kinematics::Approach`; empty: unknown), for
     /// a chain that models backlash.
     pub approach: Vec<i8>,
+    /// The gravity torque on each joint there (N·m; empty: none), for a chain that models
+    /// compliance: data to the refinement, filled from the chain it starts from.
+    pub torque: Vec<f64>,
     pub point: Vector3<f64>,
 }
 
 /// One sample's motor readings and the side each joint approached them from
-/// (`kinematics::Approach`; empty: unknown), which a chain that models backlash needs.
+/// (`kinematics::Approach`; empty: unknown), which a chain that models backlash needs, and
+/// the gravity torques a chain that models compliance bends under (empty until a
+/// refinement fills them from the chain it starts from, [`loaded`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Reading {
     pub q: Vec<f64>,
     pub approach: Vec<i8>,
+    pub torque: Vec<f64>,
 }
 
 impl Reading {
     /// Readings whose approach is not known.
     pub fn unapproached(q: Vec<f64>) -> Reading {
-        Reading { q, approach: Vec::new() }
+        Reading { q, ..Reading::default() }
     }
+
+    fn state(&self) -> JointState<'_> {
+        JointState { approach: &self.approach, torque: &self.torque }
+    }
+}
+
+/// `readings` with the gravity torques `chain` puts on its joints there, where they have
+/// none and `chain` models compliance (else as given): a refinement holds them as data, so
+/// its Jacobian is exact. Torques from the model a refinement starts from are off by the
+/// start's geometric error; a caller that knows a better geometry gives them
+/// ([`torques_of`]).
+pub fn loaded<'a>(chain: &Chain, readings: &'a [Reading]) -> std::borrow::Cow<'a, [Reading]> {
+    if chain.compliance.is_empty() || readings.iter().all(|r| !r.torque.is_empty()) {
+        return readings.into();
+    }
+    torques_of(chain, readings).into()
+}
+
+/// `readings` with the gravity torques of `chain` (none without compliance).
+pub fn torques_of(chain: &Chain, readings: &[Reading]) -> Vec<Reading> {
+    readings
+        .iter()
+        .map(|r| Reading { torque: chain.gravity_torques(&r.q, &r.approach), ..r.clone() })
+        .collect()
+}
+
+/// [`loaded`] for 3D observations.
+pub fn loaded_points<'a>(
+    chain: &Chain,
+    data: &'a [PointObservation],
+) -> std::borrow::Cow<'a, [PointObservation]> {
+    if chain.compliance.is_empty() {
+        return data.into();
+    }
+    let with = |o: &PointObservation| PointObservation {
+        torque: chain.gravity_torques(&o.q, &o.approach),
+        ..o.clone()
+    };
+    data.iter().map(with).collect::<Vec<_>>().into()
 }
 
 /// End-effector positions against measured 3D points.
@@ -54,11 +99,12 @@ impl Problem for PointProblem<'_> {
         let mut kinematics = self.chain.kinematics();
         for obs in self.data {
             let (e, columns, jacobian) = if jacobian {
-                let e =
-                    kinematics.end_effector_jacobian_approached(&obs.q, &obs.approach, &mut j) - obs.point;
+                let state = JointState { approach: &obs.approach, torque: &obs.torque };
+                let e = kinematics.end_effector_jacobian_in(&obs.q, state, &mut j) - obs.point;
                 (e, &columns[..], &j[..])
             } else {
-                (kinematics.end_effector_approached(&obs.q, &obs.approach) - obs.point, &[][..], &[][..])
+                let state = JointState { approach: &obs.approach, torque: &obs.torque };
+                (kinematics.end_effector_in(&obs.q, state) - obs.point, &[][..], &[][..])
             };
             visitor(Block { residuals: e.as_slice(), columns, jacobian, robust: true });
         }
@@ -146,9 +192,9 @@ impl Problem for ImageProblem<'_> {
                 _ => {
                     let r = &self.readings[obs.sample];
                     let x = if jacobian {
-                        kinematics.end_effector_jacobian_approached(&r.q, &r.approach, &mut chain_j)
+                        kinematics.end_effector_jacobian_in(&r.q, r.state(), &mut chain_j)
                     } else {
-                        kinematics.end_effector_approached(&r.q, &r.approach)
+                        kinematics.end_effector_in(&r.q, r.state())
                     };
                     current = Some((obs.sample, x));
                     x
@@ -289,6 +335,8 @@ pub(crate) mod tests {
             ],
             tool: Vector3::new(60.0, 0.0, 20.0),
             backlash: Vec::new(),
+            compliance: Vec::new(),
+            loads: None,
         };
         // Every distortion term non-zero, so the Jacobian check covers p1, p2 and k3 too.
         let k = Intrinsics {
@@ -335,15 +383,24 @@ pub(crate) mod tests {
             .collect()
     }
 
-    /// [`fixture`] modelling backlash, one gear reversed, and [`readings`] approached from
-    /// every combination of sides (the third joint's side left unknown in some).
+    /// [`fixture`] modelling backlash and compliance, one gear reversed, and [`readings`]
+    /// approached from every combination of sides (the third joint's side left unknown in
+    /// some), with the torques its loads put on them.
     fn with_backlash() -> (Model, Vec<Reading>) {
         let mut model = fixture();
         model.chain.backlash = vec![0.004, 0.01, 0.002];
+        model.chain.compliance = vec![0.02, 0.01, 0.03];
+        model.chain.loads = Some(crate::kinematics::Loads {
+            link_masses: vec![0.3, 0.2, 0.1],
+            tool_mass: 0.5,
+            down: Vector3::new(0.0, 1.0, 0.2).normalize(),
+        });
         model.chain.joints[1].gear = -0.8;
         let sides = [[1, -1, 0], [-1, 1, 1], [1, 1, -1], [-1, -1, 0], [0, 1, 1], [1, 0, -1]];
-        let readings =
+        let readings: Vec<Reading> =
             readings().into_iter().zip(sides).map(|(r, s)| Reading { approach: s.to_vec(), ..r }).collect();
+        let readings = loaded(&model.chain, &readings).into_owned();
+        assert!(readings.iter().all(|r| r.torque.len() == 3 && r.torque.iter().any(|t| t.abs() > 1e-3)));
         (model, readings)
     }
 
@@ -360,7 +417,7 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn jacobians_with_backlash_match_finite_differences() {
+    fn jacobians_with_backlash_and_compliance_match_finite_differences() {
         let (model, q) = with_backlash();
         let data = pixels_of(&q);
         let p = ImageProblem { model: model.clone(), readings: &q, data: &data };
@@ -370,6 +427,7 @@ pub(crate) mod tests {
             .map(|r| PointObservation {
                 q: r.q.clone(),
                 approach: r.approach.clone(),
+                torque: r.torque.clone(),
                 point: Vector3::zeros(),
             })
             .collect();
@@ -391,7 +449,12 @@ pub(crate) mod tests {
         let model = fixture();
         let data: Vec<PointObservation> = readings()
             .into_iter()
-            .map(|r| PointObservation { q: r.q, approach: r.approach, point: Vector3::new(1.0, 2.0, 400.0) })
+            .map(|r| PointObservation {
+                q: r.q,
+                approach: r.approach,
+                torque: r.torque,
+                point: Vector3::new(1.0, 2.0, 400.0),
+            })
             .collect();
         let p = PointProblem { chain: model.chain.clone(), data: &data };
         check_jacobian(&p, &|i| model.chain.parameter_name(i));

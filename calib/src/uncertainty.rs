@@ -43,7 +43,11 @@ pub struct Prediction {
 pub fn predict(model: &Model, covariance: Option<&DMatrix<f64>>, q: &[f64]) -> Prediction {
     let cdim = model.chain.dim();
     let mut jp_data = vec![0.0; 3 * cdim];
-    let point = model.chain.kinematics().end_effector_jacobian(q, &mut jp_data);
+    // A chain that models compliance bends under the torques at `q` (none otherwise: no
+    // allocation on the prediction path).
+    let torque = model.chain.gravity_torques(q, &[]);
+    let state = crate::kinematics::JointState { approach: &[], torque: &torque };
+    let point = model.chain.kinematics().end_effector_jacobian_in(q, state, &mut jp_data);
     let jp = MatrixView::<f64, U3, Dyn>::from_slice(&jp_data, cdim);
     let point_covariance = match covariance {
         // Σ_j (Jp·Σcc[:, j])·Jp[:, j]ᵀ: no 3 × cdim intermediate.

@@ -232,6 +232,8 @@ pub(crate) fn published_model_file(m: &ModelSnapshot) -> Result<String> {
             .collect(),
         tool: Vector3::from(m.tool_mm),
         backlash: Vec::new(),
+        compliance: Vec::new(),
+        loads: None,
     };
     let cameras = m.cameras[..nc]
         .iter()

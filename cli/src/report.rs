@@ -73,8 +73,12 @@ pub fn stage_line(s: &StageReport) -> String {
         s.name, s.observations, s.free_parameters, s.initial_rms, s.final_rms, s.iterations, s.termination
     );
     if !s.held.is_empty() {
-        write!(line, "\n  held at their start, the data cannot determine them: {}", s.held.join(", "))
-            .unwrap();
+        write!(
+            line,
+            "\n  held at their start (the data cannot determine them, or they move nothing the data see): {}",
+            s.held.join(", ")
+        )
+        .unwrap();
     }
     if let Some(p) = &s.prior {
         write!(line, "\n  camera prior: pixel σ {:.3} px; σ scale, χ²/redundancy per group:", p.pixel_sigma)
@@ -95,6 +99,7 @@ pub fn parameter_values(m: &Model) -> Vec<f64> {
     }
     v.extend(m.chain.tool.iter());
     v.extend(&m.chain.backlash);
+    v.extend(&m.chain.compliance);
     for c in &m.cameras {
         v.extend(c.intrinsics.to_array());
         v.extend([0.0; 6]);

@@ -575,6 +575,8 @@ mod tests {
                 joints,
                 tool: Vector3::new(1.0, 2.0, 3.0),
                 backlash: Vec::new(),
+                compliance: Vec::new(),
+                loads: None,
             },
             cameras: vec![],
         };

@@ -204,6 +204,8 @@ impl Startup {
                     ],
                     tool: Vector3::zeros(),
                     backlash: Vec::new(),
+                    compliance: Vec::new(),
+                    loads: None,
                 },
                 cameras: cameras.clone(),
             },

@@ -160,6 +160,8 @@ mod tests {
                 joints,
                 tool: Vector3::new(4.0, 5.0, 6.0),
                 backlash: Vec::new(),
+                compliance: Vec::new(),
+                loads: None,
             },
             cameras: vec![],
         };
@@ -192,6 +194,8 @@ mod tests {
                 joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, beta: 0.0, offset: 0.0, gear: 1.0 }; 2],
                 tool: Vector3::zeros(),
                 backlash: Vec::new(),
+                compliance: Vec::new(),
+                loads: None,
             },
             cameras: vec![],
         };

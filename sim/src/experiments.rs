@@ -132,7 +132,9 @@ fn points(data: &[calib::samples::Sample], cams: Option<&[Camera]>) -> Vec<Point
     data.iter()
         .zip(pipeline::measured_points(data, cams))
         .zip(calib::samples::approach_from_order(data))
-        .filter_map(|((s, p), approach)| p.map(|point| PointObservation { q: s.q.clone(), approach, point }))
+        .filter_map(|((s, p), approach)| {
+            p.map(|point| PointObservation { q: s.q.clone(), approach, torque: Vec::new(), point })
+        })
         .collect()
 }
 
@@ -383,7 +385,9 @@ pub fn messy_arm(robot: &Robot, real: &Imperfections, scale: Scale) -> Vec<Messy
     let rig = rig(robot.clone(), Visibility::AllCameras);
     let n = robot.chain.joint_count();
     let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
-    let extended = Options { backlash: true, ..opts.clone() };
+    // The extended model is told the arm's masses, as its URDF or datasheet would give them.
+    let loads = real.compliance.as_ref().map(|c| c.loads(&robot.chain));
+    let extended = Options { backlash: true, compliance: loads.clone(), ..opts.clone() };
     messy_arms(real)
         .into_iter()
         .map(|(arm, imperfections)| {
@@ -399,6 +403,12 @@ pub fn messy_arm(robot: &Robot, real: &Imperfections, scale: Scale) -> Vec<Messy
                     Some(b) => b.deadband.clone(),
                     None => vec![0.0; n],
                 },
+                compliance: match (&imperfections.compliance, &loads) {
+                    (Some(c), Some(_)) => c.stiffness.iter().map(|k| 1.0 / k).collect(),
+                    (None, Some(_)) => vec![0.0; n],
+                    (_, None) => Vec::new(),
+                },
+                loads: loads.clone(),
                 ..rig.robot.chain.clone()
             };
             for seed in 0..scale.seeds {

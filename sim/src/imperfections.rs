@@ -11,7 +11,7 @@
 //! degrade. Values and sources of [`Imperfections::realistic`]: `docs/simulator.md`.
 
 use crate::robots::{readings, Robot};
-use calib::kinematics::Chain;
+use calib::kinematics::{Chain, Loads};
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -250,15 +250,26 @@ impl Approach {
 }
 
 impl Compliance {
+    /// These masses and this gravity as an estimator that models compliance is told them
+    /// (what a URDF or a datasheet gives), for the arm `chain`.
+    pub fn loads(&self, chain: &Chain) -> Loads {
+        Loads { link_masses: self.link_masses.clone(), tool_mass: self.tool_mass, down: self.down(chain) }
+    }
+
+    /// The direction gravity pulls in, in the world frame.
+    fn down(&self, chain: &Chain) -> Vector3<f64> {
+        match self.gravity {
+            Gravity::BaseDown => -chain.base.rotation.column(2).into_owned(),
+            Gravity::World(g) => g.normalize(),
+        }
+    }
+
     /// Gravity torque about each joint's axis (N·m) at motor readings `q` of `chain`.
     pub fn torques(&self, chain: &Chain, q: &[f64]) -> Vec<f64> {
         let n = chain.joint_count();
         assert_eq!(self.link_masses.len(), n, "one link mass per joint");
         let f = chain.frames(q);
-        let down = match self.gravity {
-            Gravity::BaseDown => -chain.base.rotation.column(2).into_owned(),
-            Gravity::World(g) => g.normalize(),
-        };
+        let down = self.down(chain);
         let weight = |m: f64| down * (m * STANDARD_GRAVITY);
         // Link i's centre: from its frame origin to the next (the tool point for the last).
         let ends = |i: usize| if i + 1 < n { f.frames[i + 1].translation } else { f.end_effector };
@@ -332,6 +343,8 @@ mod tests {
             joints: vec![joint(200.0), joint(0.0)],
             tool: Vector3::new(100.0, 0.0, 0.0),
             backlash: Vec::new(),
+            compliance: Vec::new(),
+            loads: None,
         };
         let c = Compliance {
             link_masses: vec![2.0, 1.0],

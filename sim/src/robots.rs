@@ -72,6 +72,8 @@ pub fn nico_arm() -> Robot {
         ],
         tool: Vector3::new(NICO_MARKER_OFFSET, 0.0, tool_z),
         backlash: Vec::new(),
+        compliance: Vec::new(),
+        loads: None,
     };
     let deg = |a: f64, b: f64| (a.to_radians(), b.to_radians());
     Robot {
@@ -126,7 +128,11 @@ pub fn random_robot<R: Rng>(rng: &mut R, relations: &[AxisRelation]) -> Robot {
     let base = Pose { rotation: so3_exp(&w), translation: Vector3::new(0.0, 0.0, 600.0) };
     let tool = Vector3::new(rng.gen_range(30.0..90.0), 0.0, rng.gen_range(-40.0..60.0));
     let limits = (0..n).map(|_| (-1.2, 1.2)).collect();
-    Robot { name: format!("random-{n}"), chain: Chain { base, joints, tool, backlash: Vec::new() }, limits }
+    Robot {
+        name: format!("random-{n}"),
+        chain: Chain { base, joints, tool, backlash: Vec::new(), compliance: Vec::new(), loads: None },
+        limits,
+    }
 }
 
 fn sign<R: Rng>(rng: &mut R) -> f64 {

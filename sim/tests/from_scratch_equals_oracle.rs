@@ -68,6 +68,7 @@ fn random_robots_with_tracker_match_the_oracle() {
                 .map(|s| calib::refine::PointObservation {
                     q: s.q.clone(),
                     approach: Vec::new(),
+                    torque: Vec::new(),
                     point: s.point.unwrap(),
                 })
                 .collect();

@@ -74,6 +74,8 @@ fn the_tracker_sees_the_arm_sagged_by_torque_over_stiffness() {
         joints: vec![joint(200.0), joint(0.0)],
         tool: Vector3::new(100.0, 0.0, 0.0),
         backlash: Vec::new(),
+        compliance: Vec::new(),
+        loads: None,
     };
     let robot = sim::robots::Robot { name: "horizontal".into(), chain, limits: vec![(-1.0, 1.0); 2] };
     let rig = Rig { robot, ..tracker_rig() };

@@ -3,7 +3,7 @@
 //! `p1`, `p2`, `k3` may be absent (files from before ecoself had them) and then are 0.
 
 use crate::camera::{Camera, Intrinsics};
-use crate::kinematics::{Chain, Joint, Pose};
+use crate::kinematics::{Chain, Joint, Loads, Pose};
 use crate::model::Model;
 use crate::pipeline::{Calibration, PriorFit, StageReport, PRIOR_GROUPS};
 use nalgebra::{DMatrix, Matrix3, Vector3};
@@ -161,6 +161,22 @@ struct JointJson {
     /// estimates it, on none otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     backlash: Option<f64>,
+    /// Compliance (rad of link angle per N·m); present on every joint of a model that
+    /// estimates it, on none otherwise, and then with the model's `loads`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    compliance: Option<f64>,
+}
+
+/// The masses a model's compliance bends under (`kinematics::Loads`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LoadsJson {
+    /// kg, one per joint.
+    link_masses: Vec<f64>,
+    /// kg.
+    tool_mass: f64,
+    /// Unit direction of gravity in the world frame.
+    down: [f64; 3],
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -240,6 +256,8 @@ struct ModelJson {
     joints: Vec<JointJson>,
     base: PoseJson,
     tool: [f64; 3],
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    loads: Option<LoadsJson>,
     cameras: Vec<CameraJson>,
     parameters: Vec<String>,
     pinned: Vec<bool>,
@@ -337,10 +355,17 @@ fn model_document(
                 offset: j.offset,
                 gear: j.gear,
                 backlash: m.chain.backlash.get(k).copied(),
+                compliance: m.chain.compliance.get(k).copied(),
             })
             .collect(),
         base: PoseJson { r: row_major(&m.chain.base.rotation), t: m.chain.base.translation.into() },
         tool: m.chain.tool.into(),
+        // Masses matter only to a compliance (and are refused without one).
+        loads: m.chain.loads.as_ref().filter(|_| !m.chain.compliance.is_empty()).map(|l| LoadsJson {
+            link_masses: l.link_masses.clone(),
+            tool_mass: l.tool_mass,
+            down: l.down.into(),
+        }),
         cameras: m.cameras.iter().map(CameraJson::from_camera).collect(),
         parameters: m.parameter_names(),
         pinned: cal.pinned.clone(),
@@ -349,6 +374,47 @@ fn model_document(
         stages: stages.to_vec(),
     };
     serde_json::to_string_pretty(&doc).expect("plain data serialises") + "\n"
+}
+
+/// A joint parameter a model has on every joint or on none (`backlash`, `compliance`):
+/// its values, or empty.
+fn per_joint(
+    joints: &[JointJson],
+    name: &str,
+    value: impl Fn(&JointJson) -> Option<f64>,
+) -> Result<Vec<f64>, JsonError> {
+    let given: Vec<f64> = joints.iter().filter_map(&value).collect();
+    if !given.is_empty() && given.len() != joints.len() {
+        let k = joints.iter().position(|j| value(j).is_none()).expect("one joint lacks it");
+        return Err(invalid(
+            format!("joints[{k}]"),
+            format!("{name} is given for some joints but not this one"),
+        ));
+    }
+    if let Some(k) = given.iter().position(|v| !v.is_finite()) {
+        return Err(invalid(format!("joints[{k}].{name}"), "must be finite"));
+    }
+    Ok(given)
+}
+
+fn loads_from(l: &LoadsJson, joints: usize) -> Result<Loads, JsonError> {
+    if l.link_masses.len() != joints {
+        return Err(invalid(
+            "loads.link_masses",
+            format!("{} masses for {joints} joints", l.link_masses.len()),
+        ));
+    }
+    if let Some(k) = l.link_masses.iter().position(|m| !(m.is_finite() && *m >= 0.0)) {
+        return Err(invalid(format!("loads.link_masses[{k}]"), "must be a finite mass ≥ 0 (kg)"));
+    }
+    if !(l.tool_mass.is_finite() && l.tool_mass >= 0.0) {
+        return Err(invalid("loads.tool_mass", "must be a finite mass ≥ 0 (kg)"));
+    }
+    let down = Vector3::from(l.down);
+    if !down.iter().all(|v| v.is_finite()) || (down.norm() - 1.0).abs() > 1e-6 {
+        return Err(invalid("loads.down", "must be a unit vector"));
+    }
+    Ok(Loads { link_masses: l.link_masses.clone(), tool_mass: l.tool_mass, down })
 }
 
 /// Parses and validates a model file.
@@ -373,18 +439,21 @@ pub fn parse_model(text: &str) -> Result<ModelFile, JsonError> {
         }
         joints.push(Joint { d: j.d, r: j.r, alpha: j.alpha, beta: j.beta, offset: j.offset, gear: j.gear });
     }
-    let backlash: Vec<f64> = doc.joints.iter().filter_map(|j| j.backlash).collect();
-    if !backlash.is_empty() && backlash.len() != joints.len() {
-        let k = doc.joints.iter().position(|j| j.backlash.is_none()).expect("one joint lacks it");
-        return Err(invalid(format!("joints[{k}]"), "backlash is given for some joints but not this one"));
-    }
-    // A fitted deadband near zero may come out slightly negative: only finiteness is checked.
-    if let Some(k) = backlash.iter().position(|b| !b.is_finite()) {
-        return Err(invalid(format!("joints[{k}].backlash"), "must be finite"));
-    }
+    // A fitted deadband or compliance near zero may come out slightly negative: only
+    // finiteness is checked.
+    let backlash = per_joint(&doc.joints, "backlash", |j| j.backlash)?;
+    let compliance = per_joint(&doc.joints, "compliance", |j| j.compliance)?;
+    let loads = match (&doc.loads, compliance.is_empty()) {
+        (None, true) => None,
+        (None, false) => {
+            return Err(invalid("loads", "a model with compliance needs the masses it bends under"))
+        }
+        (Some(_), true) => return Err(invalid("loads", "given, but no joint has a compliance")),
+        (Some(l), false) => Some(loads_from(l, joints.len())?),
+    };
     let base = Pose { rotation: rotation_from("base", &doc.base.r)?, translation: Vector3::from(doc.base.t) };
     let model = Model {
-        chain: Chain { base, joints, tool: Vector3::from(doc.tool), backlash },
+        chain: Chain { base, joints, tool: Vector3::from(doc.tool), backlash, compliance, loads },
         cameras: cameras_from(&doc.cameras)?,
     };
     let dim = model.dim();
@@ -425,6 +494,8 @@ mod tests {
                 joints: vec![Joint { d: 1.0, r: 2.0, alpha: 0.5, beta: 0.0, offset: 0.1, gear: 2.0 }; 2],
                 tool: Vector3::new(5.0, 0.0, 7.0),
                 backlash: Vec::new(),
+                compliance: Vec::new(),
+                loads: None,
             },
             cameras: vec![Camera {
                 width: 640,
@@ -458,6 +529,65 @@ mod tests {
         assert!((back.calibration.model.chain.base.rotation - cal.model.chain.base.rotation).norm() < 1e-15);
         assert_eq!(back.calibration.model.cameras, cal.model.cameras);
         assert_eq!(back.calibration.covariance, cal.covariance);
+    }
+
+    #[test]
+    fn backlash_compliance_and_their_loads_round_trip_and_are_checked_by_name() {
+        let mut m = model();
+        let n = m.chain.joint_count();
+        m.chain.backlash = (0..n).map(|k| 0.001 * (k as f64 + 1.0)).collect();
+        m.chain.compliance = (0..n).map(|k| 0.01 - 0.002 * k as f64).collect();
+        m.chain.loads =
+            Some(Loads { link_masses: vec![0.2; n], tool_mass: 0.35, down: Vector3::new(0.0, 0.6, 0.8) });
+        let dim = m.dim();
+        let cal = Calibration { model: m, stages: vec![], covariance: None, pinned: vec![false; dim] };
+        let text = write_model(&cal, 1, 0);
+        let back = parse_model(&text).unwrap().calibration.model.chain;
+        let chain = &cal.model.chain;
+        assert_eq!(
+            (&back.backlash, &back.compliance, &back.loads),
+            (&chain.backlash, &chain.compliance, &chain.loads)
+        );
+        let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let edited = |edit: &dyn Fn(&mut serde_json::Value)| {
+            let mut d = doc.clone();
+            edit(&mut d);
+            parse_model(&d.to_string()).unwrap_err().to_string()
+        };
+        type Edit<'a> = &'a dyn Fn(&mut serde_json::Value);
+        let cases: [(Edit, &str); 6] = [
+            (
+                &|d| drop(d["joints"][1].as_object_mut().unwrap().remove("compliance")),
+                "joints[1]: compliance is given for some joints",
+            ),
+            (
+                &|d| drop(d.as_object_mut().unwrap().remove("loads")),
+                "loads: a model with compliance needs the masses",
+            ),
+            (&|d| d["loads"]["link_masses"] = serde_json::json!([0.2]), "loads.link_masses: 1 masses for"),
+            (
+                &|d| d["loads"]["link_masses"][0] = serde_json::json!(-1.0),
+                "loads.link_masses[0]: must be a finite mass",
+            ),
+            (&|d| d["loads"]["tool_mass"] = serde_json::json!(-0.1), "loads.tool_mass"),
+            (
+                &|d| d["loads"]["down"] = serde_json::json!([0.0, 9.81, 0.0]),
+                "loads.down: must be a unit vector",
+            ),
+        ];
+        for (edit, needle) in cases {
+            let e = edited(edit);
+            assert!(e.contains(needle), "`{e}` should say `{needle}`");
+        }
+        // Loads without a compliance to bend are not written, and refused when given.
+        let mut stiff = cal.clone();
+        stiff.model.chain.compliance.clear();
+        stiff.pinned.truncate(stiff.model.dim());
+        let mut d: serde_json::Value = serde_json::from_str(&write_model(&stiff, 1, 0)).unwrap();
+        assert!(d.get("loads").is_none());
+        d["loads"] = doc["loads"].clone();
+        let e = parse_model(&d.to_string()).unwrap_err().to_string();
+        assert!(e.contains("loads: given, but no joint has a compliance"), "{e}");
     }
 
     #[test]

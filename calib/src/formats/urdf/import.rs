@@ -240,7 +240,14 @@ pub fn read(text: &str, base: &str, tip: &str) -> Result<Imported, UrdfError> {
         chain_joints.push(Joint { d, r, alpha, beta, gear, offset: -gear * (offset + home_angles[k]) });
     }
     Ok(Imported {
-        chain: Chain { base: base_pose, joints: chain_joints, tool, backlash: Vec::new() },
+        chain: Chain {
+            base: base_pose,
+            joints: chain_joints,
+            tool,
+            backlash: Vec::new(),
+            compliance: Vec::new(),
+            loads: None,
+        },
         joint_names: names,
     })
 }
