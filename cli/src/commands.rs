@@ -102,12 +102,48 @@ pub struct CalibrateArgs {
     #[arg(long)]
     json: bool,
     /// Also learn each joint's backlash deadband, from the direction each joint moved in
-    /// before each row (the rows are taken in the order the arm visited them). A joint
-    /// that never reverses has its backlash held at 0 and named in the report.
+    /// before each row (the approach columns, else the rows taken in the order the arm
+    /// visited them). A joint that never reverses has its backlash held at 0 and named in
+    /// the report.
     #[arg(long)]
     backlash: bool,
+    /// Also learn each joint's compliance under gravity, given the mass (kg) of the link
+    /// each joint moves, one per joint (a URDF's inertial masses), and `--down`. A joint
+    /// gravity barely loads has its compliance held at 0 and named in the report.
+    #[arg(long, value_delimiter = ',', value_name = "KG,...", requires = "down")]
+    link_masses: Option<Vec<f64>>,
+    /// With --link-masses: the mass at the tool point (kg; default 0).
+    #[arg(long, value_name = "KG", requires = "link_masses")]
+    tool_mass: Option<f64>,
+    /// With --link-masses: which way gravity pulls, in the world frame (camera 1's when the
+    /// samples carry pixels); any length.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "X,Y,Z",
+        allow_negative_numbers = true,
+        requires = "link_masses"
+    )]
+    down: Option<Vec<f64>>,
     #[command(flatten)]
     fit: FitArgs,
+}
+
+/// The masses `--link-masses`, `--tool-mass` and `--down` give, if any.
+fn loads(a: &CalibrateArgs) -> Result<Option<calib::kinematics::Loads>> {
+    let (Some(link_masses), Some(down)) = (&a.link_masses, &a.down) else { return Ok(None) };
+    let down = match down[..] {
+        [x, y, z] => nalgebra::Vector3::new(x, y, z),
+        _ => bail!("--down needs three components X,Y,Z, got {}", down.len()),
+    };
+    if !(down.iter().all(|v| v.is_finite()) && down.norm() > 0.0) {
+        bail!("--down must be a finite, non-zero direction");
+    }
+    Ok(Some(calib::kinematics::Loads {
+        link_masses: link_masses.clone(),
+        tool_mass: a.tool_mass.unwrap_or(0.0),
+        down: down.normalize(),
+    }))
 }
 
 pub fn calibrate(a: CalibrateArgs) -> Result<()> {
@@ -125,7 +161,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
             );
         }
     }
-    let mut opts = Options { backlash: a.backlash, ..a.fit.options() };
+    let mut opts = Options { backlash: a.backlash, compliance: loads(&a)?, ..a.fit.options() };
     opts.progress = progress(&line);
     if let (Some(path), Some(cams)) = (&a.camera_report, &cameras) {
         let report = calib::stereo::Report::from_json(&files::read(path)?)
@@ -392,6 +428,11 @@ pub struct SimulateArgs {
     /// each link lagging its encoder by half the deadband against the way it last moved.
     #[arg(long, value_name = "DEG")]
     backlash_deg: Option<f64>,
+    /// Let the joints sag under gravity as docs/simulator.md sizes them for the robot
+    /// (servo-class stiffness, links of a servo plus 1 kg/m); the masses and the direction
+    /// of gravity are printed as the `calibrate` flags that give them.
+    #[arg(long)]
+    compliance: bool,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Output directory (created).
@@ -427,16 +468,29 @@ pub fn simulate(a: SimulateArgs) -> Result<()> {
     let noise = if a.exact { Noise::none() } else { Noise::realistic() };
     let rig = Rig { robot: robot.clone(), cameras: truth_cameras.clone(), noise, visibility };
     let n = robot.chain.joint_count();
-    let imperfections = match a.backlash_deg {
+    let backlash = match a.backlash_deg {
         Some(deg) if !(deg.is_finite() && (0.0..=10.0).contains(&deg)) => {
             bail!("--backlash-deg must be 0 to 10 degrees, got {deg}")
         }
-        Some(deg) => Imperfections {
-            backlash: Some(Backlash { deadband: vec![deg.to_radians(); n] }),
-            ..Imperfections::none()
-        },
-        None => Imperfections::none(),
+        deg => deg.map(|deg| Backlash { deadband: vec![deg.to_radians(); n] }),
     };
+    let compliance = a.compliance.then(|| match a.robot {
+        RobotKind::Nico => Imperfections::realistic().compliance.expect("realistic compliance"),
+        RobotKind::Random => Imperfections::realistic_for(&robot).compliance.expect("realistic compliance"),
+    });
+    if let Some(c) = &compliance {
+        let l = c.loads(&robot.chain);
+        let masses: Vec<String> = l.link_masses.iter().map(|m| format!("{m}")).collect();
+        eprintln!(
+            "simulated masses: --link-masses {} --tool-mass {} --down {},{},{}",
+            masses.join(","),
+            l.tool_mass,
+            l.down.x,
+            l.down.y,
+            l.down.z
+        );
+    }
+    let imperfections = Imperfections { backlash, compliance, ..Imperfections::none() };
     let mut arm = rig.sampler(&imperfections);
     let mut train = arm.cpa(&mut rng, a.cpa_per_joint, false);
     train.extend(arm.random(&mut rng, a.random));

@@ -654,3 +654,68 @@ assert header[-n:] == [f"approach{k}" for k in range(1, n + 1)], header
     assert!(backlash < 0.6 * geometric, "backlash model {backlash} px, geometric {geometric} px");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// The model file's joint model as docs/formats.md states it, computed by an independent
+/// reader (cli/tests/model_forward.py, plain Python, none of ecoself's code): `predict`'s
+/// end-effector at every held-out row equals it, for a model with backlash and compliance
+/// learnt from a simulated arm that has both.
+#[test]
+fn a_model_with_backlash_and_compliance_predicts_as_its_documented_joint_model() {
+    let d = tmp("extended");
+    let p = |f: &str| d.join(f).to_str().unwrap().to_string();
+    let sim = ecoself(&["simulate", "--backlash-deg", "0.33", "--compliance", "--out-dir", s(&d)]);
+    assert!(sim.status.success(), "{}", String::from_utf8_lossy(&sim.stderr));
+    let said = String::from_utf8(sim.stderr).unwrap();
+    let masses: Vec<String> = said
+        .lines()
+        .find_map(|l| l.strip_prefix("simulated masses: "))
+        .expect("simulate names the masses")
+        .split(' ')
+        .map(String::from)
+        .collect();
+    let (train, cameras, model) = (p("train.csv"), p("cameras.json"), p("m.json"));
+    let mut args =
+        vec!["calibrate", "--backlash", "--samples", &train, "--cameras", &cameras, "--out", &model];
+    args.extend(masses.iter().map(String::as_str));
+    let report = ok(ecoself(&args));
+    assert!(report.contains("joint1.compliance"), "{report}");
+    ok(ecoself(&["predict", "--model", &model, "--samples", &p("test.csv"), "--out", &p("pred.csv")]));
+    let python = |model: &str| -> Vec<Vec<f64>> {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/model_forward.py");
+        let out = Command::new("python3")
+            .arg(&script)
+            .args([model, &p("test.csv")])
+            .output()
+            .expect("python3 runs");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+            .collect()
+    };
+    let theirs = python(&model);
+    let (_, ours) = read_csv(&d.join("pred.csv"));
+    assert_eq!(theirs.len(), ours.len());
+    let gap = |a: &[Vec<f64>], b: &dyn Fn(usize, usize) -> f64| {
+        a.iter()
+            .enumerate()
+            .map(|(i, row)| (0..3).map(|k| (row[k] - b(i, k)).powi(2)).sum::<f64>().sqrt())
+            .fold(0.0, f64::max)
+    };
+    let agreement = gap(&theirs, &|i, k| ours[i][k].parse().unwrap());
+    assert!(agreement < 1e-6, "ecoself and the documented model differ by {agreement} mm");
+    // The agreement is about the extension: without it, the same file predicts mm apart.
+    let mut doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&model).unwrap()).unwrap();
+    doc.as_object_mut().unwrap().remove("loads");
+    doc["joints"]
+        .as_array_mut()
+        .unwrap()
+        .iter_mut()
+        .for_each(|j| drop(j.as_object_mut().unwrap().remove("backlash")));
+    let stiff = p("stiff.json");
+    std::fs::write(&stiff, doc.to_string()).unwrap();
+    let moved = gap(&python(&stiff), &|i, k| theirs[i][k]);
+    assert!(moved > 0.5, "backlash and compliance move the predictions by only {moved} mm");
+    std::fs::remove_dir_all(&d).unwrap();
+}
