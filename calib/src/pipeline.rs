@@ -347,7 +347,8 @@ fn calibrate_once(
             ),
             None => refine_pixels(&model, readings, &pixel_data, &pinned, opts.loss_2d, None, stage),
         };
-        let mut loaded = torques_of(&model.chain, &readings);
+        // Borrowed as given without compliance: a million readings are not copied.
+        let mut loaded = loaded(&model.chain, &readings);
         let (mut m, mut stage, mut report) = fit(&loaded)?;
         // The fit held the gravity torques of the chain it started from; the pixels move
         // the geometry (a 3D fit through stereo is off by mm), so the fitted chain's torques
@@ -358,7 +359,7 @@ fn calibrate_once(
             if bends_settled(&loaded, &m.chain) {
                 break;
             }
-            loaded = torques_of(&m.chain, &readings);
+            loaded = torques_of(&m.chain, &readings).into();
             let (again, next, rep) = fit(&loaded)?;
             stage = StageReport { iterations: stage.iterations + next.iterations, ..next };
             (m, report) = (again, rep);
@@ -410,7 +411,8 @@ fn unloaded_compliance(chain: &Chain, readings: &[Reading]) -> Vec<usize> {
         .collect()
 }
 
-/// Most refits of the full model with the torques of the chain it fitted; see [`calibrate`].
+/// Most refits of the full model with the torques of the chain it fitted (the comment in
+/// `calibrate_once` says why); each starts from the same model, with the last fit's torques.
 const MAX_TORQUE_REFITS: usize = 4;
 
 /// Whether `fitted`'s bends at every reading are within 1e-5 rad (2″: 3 µm at a 300 mm
