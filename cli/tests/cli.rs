@@ -679,6 +679,9 @@ fn a_model_with_backlash_and_compliance_predicts_as_its_documented_joint_model()
     args.extend(masses.iter().map(String::as_str));
     let report = ok(ecoself(&args));
     assert!(report.contains("joint1.compliance"), "{report}");
+    // Every key of the extended file is in docs/formats.md's table, and every key there is in it.
+    let file = std::fs::read_to_string(&model).unwrap();
+    assert_documented(&[&file], &documented_keys("formats.md", "## Model JSON"), "model JSON");
     ok(ecoself(&["predict", "--model", &model, "--samples", &p("test.csv"), "--out", &p("pred.csv")]));
     let python = |model: &str| -> Vec<Vec<f64>> {
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/model_forward.py");
