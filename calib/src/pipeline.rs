@@ -240,6 +240,74 @@ pub struct Calibration {
     pub pinned: Vec<bool>,
 }
 
+impl Calibration {
+    /// What the fit suggests is wrong with its input, as text: the model's unit warnings
+    /// (`Model::unit_warnings`), then the deadbands and the compliances fitted below zero.
+    /// Neither can be negative in an arm; the fit makes them so where the input contradicts
+    /// the data (approach sides of the wrong sign, masses or a direction of gravity that
+    /// are not the arm's), and would otherwise absorb the contradiction silently. A
+    /// parameter is named when it alone is [`CONTRADICTED`] σ below zero; else the family
+    /// is, when its precision-weighted mean is (each joint's sag alone may be a few σ, as
+    /// on the simulated Nico arm: 3.5σ).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut out = self.model.unit_warnings();
+        let Some(cov) = &self.covariance else { return out };
+        let chain = &self.model.chain;
+        let backlash: Vec<usize> = (0..chain.backlash.len()).map(|j| chain.backlash_index(j)).collect();
+        let compliance: Vec<usize> = (0..chain.compliance.len()).map(|j| chain.compliance_index(j)).collect();
+        let families = [
+            (&backlash, "backlash", "a deadband cannot be negative; the data contradict the approach sides given (are they the signs of the readings' own motion?)"),
+            (&compliance, "compliance", "a joint cannot stiffen under load; the data contradict the masses or the direction of gravity given (down is where gravity pulls, in the world frame)"),
+        ];
+        let value = |i: usize| {
+            if backlash.contains(&i) {
+                chain.backlash[i - backlash[0]]
+            } else {
+                chain.compliance[i - compliance[0]]
+            }
+        };
+        for (indices, name, why) in families {
+            let free: Vec<usize> =
+                indices.iter().copied().filter(|&i| !self.pinned[i] && cov[(i, i)] > 0.0).collect();
+            let below: Vec<String> = free
+                .iter()
+                .filter(|&&i| value(i) < -CONTRADICTED * cov[(i, i)].sqrt())
+                .map(|&i| {
+                    format!(
+                        "{} = {:.4e} ± {:.1e}",
+                        self.model.parameter_name(i),
+                        value(i),
+                        cov[(i, i)].sqrt()
+                    )
+                })
+                .collect();
+            if !below.is_empty() {
+                out.push(format!("{}: {why}", below.join(", ")));
+                continue;
+            }
+            // w·v over its σ, w the precisions: the family's best single estimate of "how negative".
+            let w: Vec<f64> = free.iter().map(|&i| 1.0 / cov[(i, i)]).collect();
+            let mean: f64 = free.iter().zip(&w).map(|(&i, w)| w * value(i)).sum();
+            let var: f64 = free
+                .iter()
+                .zip(&w)
+                .flat_map(|(&a, wa)| free.iter().zip(&w).map(move |(&b, wb)| wa * wb * cov[(a, b)]))
+                .sum();
+            if var > 0.0 && mean < -CONTRADICTED * var.sqrt() {
+                out.push(format!(
+                    "the {name} values are {:.1}σ below zero together: {why}",
+                    -mean / var.sqrt()
+                ));
+            }
+        }
+        out
+    }
+}
+
+/// σ multiples below zero at which a fitted deadband or compliance contradicts the input:
+/// at 4σ a correct input raises it once in 30,000 parameters.
+const CONTRADICTED: f64 = 4.0;
+
 /// Calibrates from no prior model (CPA, then the refinements).
 pub fn calibrate(
     samples: &[Sample],

@@ -189,7 +189,7 @@ pub fn calibrate(a: CalibrateArgs) -> Result<()> {
     drop(line);
     files::write_model(&a.out, &json::write_model(&cal, 0, 0))?;
     eprintln!("wrote {}", a.out.display());
-    for w in cal.model.unit_warnings() {
+    for w in cal.warnings() {
         eprintln!("warning: {w}");
     }
     print_report(&cal, a.json);

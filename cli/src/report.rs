@@ -35,7 +35,7 @@ pub fn json(cal: &Calibration) -> serde_json::Value {
     serde_json::json!({
         "stages": stages,
         "parameters": parameters,
-        "warnings": cal.model.unit_warnings(),
+        "warnings": cal.warnings(),
     })
 }
 

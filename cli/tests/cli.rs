@@ -722,3 +722,45 @@ fn a_model_with_backlash_and_compliance_predicts_as_its_documented_joint_model()
     assert!(moved > 0.5, "backlash and compliance move the predictions by only {moved} mm");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// Inputs the data contradict are reported, not absorbed: gravity given upside down makes
+/// the compliances negative together, approach sides of the wrong sign make the deadbands
+/// negative, and `--json`'s `warnings` says which and why; the right inputs say nothing.
+#[test]
+fn masses_and_sides_the_data_contradict_are_reported() {
+    let d = tmp("contradicted");
+    let p = |f: &str| d.join(f).to_str().unwrap().to_string();
+    ok(ecoself(&["simulate", "--backlash-deg", "0.33", "--compliance", "--out-dir", s(&d)]));
+    let (train, cameras, model) = (p("train.csv"), p("cameras.json"), p("m.json"));
+    let warnings = |samples: &str, down: &str| {
+        let args =
+            ["calibrate", "--json", "--backlash", "--link-masses", "0.05,0.2,0.05,0.15", "--down", down];
+        let mut args = args.to_vec();
+        args.extend(["--samples", samples, "--cameras", &cameras, "--out", &model]);
+        jq(&ok(ecoself(&args)), ".warnings")
+    };
+    assert_eq!(warnings(&train, "0,1,0"), "[]");
+    let upside_down = warnings(&train, "0,-1,0");
+    assert!(
+        upside_down.contains("compliance values are") && upside_down.contains("direction of gravity"),
+        "{upside_down}"
+    );
+    // Every approach column negated: the sides as a reversed encoder would give them.
+    let text = std::fs::read_to_string(&train).unwrap();
+    let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
+    let flipped: String = text
+        .lines()
+        .enumerate()
+        .map(|(n, l)| {
+            let cells = l.split(',').zip(&header).map(|(c, h)| match (n, h.starts_with("approach")) {
+                (1.., true) => (-c.parse::<i8>().unwrap()).to_string(),
+                _ => c.to_string(),
+            });
+            cells.collect::<Vec<_>>().join(",") + "\n"
+        })
+        .collect();
+    std::fs::write(d.join("flipped.csv"), flipped).unwrap();
+    let reversed = warnings(&p("flipped.csv"), "0,1,0");
+    assert!(reversed.contains("joint1.backlash = -") && reversed.contains("approach sides"), "{reversed}");
+    std::fs::remove_dir_all(&d).unwrap();
+}

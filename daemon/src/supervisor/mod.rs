@@ -826,7 +826,7 @@ impl Context {
             return None;
         }
         self.last_version = version;
-        for w in m.calibration.model.unit_warnings() {
+        for w in m.calibration.warnings() {
             tracing::warn!(version, "{w}");
         }
         self.events.push(Event::Activated { version });
