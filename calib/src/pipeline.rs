@@ -47,6 +47,10 @@ pub struct Options {
     /// known masses: the elasto-geometric model, for an arm that sags under its own weight
     /// or a heavy tool's. Off by default (the paper's model has none).
     pub compliance: Option<Loads>,
+    /// For [`adapt`] of a model with compliance: the mass now at the tool point (kg), a
+    /// gripped tool's, whose weight bends the arm by the compliances already learnt. `None`
+    /// keeps the model's.
+    pub tool_mass: Option<f64>,
     /// Told as each stage begins (silent by default).
     pub progress: Progress,
 }
@@ -181,6 +185,7 @@ impl Default for Options {
             prior_scale: PriorScale::Estimated,
             backlash: false,
             compliance: None,
+            tool_mass: None,
             progress: Progress::default(),
         }
     }
@@ -545,6 +550,18 @@ pub fn adapt(
     let cams = (!previous.cameras.is_empty()).then_some(previous.cameras.as_slice());
     validate(samples, joints, cams)?;
     let mut model = previous.clone();
+    if let Some(mass) = opts.tool_mass {
+        let bends = !model.chain.compliance.is_empty();
+        let Some(loads) = model.chain.loads.as_mut().filter(|_| bends) else {
+            return Err(CalibError::Loads(
+                "a tool mass bends only a model with compliance (calibrate --link-masses)".into(),
+            ));
+        };
+        if !(mass.is_finite() && mass >= 0.0) {
+            return Err(CalibError::Loads(format!("the tool mass must be finite and ≥ 0 kg, got {mass}")));
+        }
+        loads.tool_mass = mass;
+    }
     let gauge = model.gauge_pins(opts.cpa.parallel_tolerance);
     let user = resolve_pins(&model.parameter_names(), &opts.pins).map_err(CalibError::UnknownPin)?;
     let pinned: Vec<bool> = gauge.iter().zip(&user).map(|(g, u)| *g || *u).collect();

@@ -353,6 +353,10 @@ pub struct AdaptArgs {
     /// Print the fit report as one JSON object (docs/formats.md, "Machine-readable output").
     #[arg(long)]
     json: bool,
+    /// The mass now at the tool point (kg), for a model with compliance: the gripped tool's
+    /// weight bends the arm by the compliances the model learnt.
+    #[arg(long, value_name = "KG")]
+    tool_mass: Option<f64>,
     #[command(flatten)]
     fit: FitArgs,
 }
@@ -365,7 +369,7 @@ pub fn adapt(a: AdaptArgs) -> Result<()> {
         &line,
         &format!("adapting model version {} to {} samples…", previous.version, file.samples.len()),
     );
-    let opts = Options { progress: progress(&line), ..a.fit.options() };
+    let opts = Options { progress: progress(&line), tool_mass: a.tool_mass, ..a.fit.options() };
     let cal = pipeline::adapt(
         &previous.calibration.model,
         previous.calibration.covariance.as_ref(),

@@ -4,11 +4,14 @@
 //! not guessed: a joint that never reverses, a joint gravity does not load.
 
 use calib::kinematics::Loads;
-use calib::pipeline::{calibrate, Options};
+use calib::pipeline::{adapt, calibrate, Options};
 use calib::samples::approach_from_order;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use sim::camera_quality::robots;
+use sim::experiments::Errors;
 use sim::experiments::{messy_arm, stereo_data_with, Scale};
-use sim::imperfections::{Backlash, Imperfections};
+use sim::imperfections::{Backlash, Compliance, Imperfections};
 use sim::sampling::{Noise, Rig};
 
 #[test]
@@ -150,4 +153,51 @@ fn masses_that_do_not_fit_the_arm_are_refused_by_name() {
         let e = calibrate(&train.samples, 4, Some(&cams.cameras), &opts).expect_err(reason);
         assert!(e.to_string().contains(reason), "`{e}` should say `{reason}`");
     }
+}
+
+#[test]
+fn a_heavy_tool_bends_the_adapted_arm_as_its_mass_says() {
+    let rig = Rig::nico_stereo(Noise::realistic());
+    let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
+    let loads = compliance.loads(&rig.robot.chain);
+    let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
+    let opts = Options {
+        camera_prior: Some(calib::pipeline::CameraPrior::Chessboard),
+        compliance: Some(loads),
+        ..Options::default()
+    };
+    // A 0.4 kg tool 100 mm out: about 1.5° more sag at the shoulder, 10 mm at the tool.
+    let tooled = Rig { robot: rig.robot.with_tool(sim::robots::tool_offset(100.0)), ..rig.clone() };
+    let heavy = Imperfections {
+        compliance: Some(Compliance { tool_mass: 0.4, ..compliance }),
+        ..Imperfections::none()
+    };
+    for seed in 0..3 {
+        let (train, _, cams) = stereo_data_with(&rig, &sagging, seed);
+        let cal = calibrate(&train.samples, 4, Some(&cams.cameras), &opts).expect("calibrates");
+        let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
+        let mut arm = tooled.sampler(&heavy);
+        let (new, test) = (arm.random(&mut rng, 10), arm.random(&mut rng, 100));
+        let adapted = |tool_mass| {
+            let o = Options { tool_mass, ..opts.clone() };
+            let a = adapt(&cal.model, cal.covariance.as_ref(), &new.samples, &o).expect("adapts");
+            Errors::of(&a.model, &test)
+        };
+        let (weighed, unweighed) = (adapted(Some(0.4)), adapted(None));
+        println!(
+            "seed {seed}: with the tool's mass {:.3} px {:.3} mm, without {:.3} px {:.3} mm",
+            weighed.px().mean,
+            weighed.marker_mm().mean,
+            unweighed.px().mean,
+            unweighed.marker_mm().mean
+        );
+        assert!(weighed.marker_mm().mean < 0.7 * unweighed.marker_mm().mean, "seed {seed}");
+        assert!(weighed.px().mean < unweighed.px().mean, "seed {seed}");
+    }
+    // A tool mass needs compliances to bend.
+    let (train, _, cams) = stereo_data_with(&rig, &sagging, 0);
+    let stiff = calibrate(&train.samples, 4, Some(&cams.cameras), &Options::default()).expect("calibrates");
+    let o = Options { tool_mass: Some(0.4), ..Options::default() };
+    let e = adapt(&stiff.model, None, &train.samples, &o).expect_err("no compliance");
+    assert!(e.to_string().contains("bends only a model with compliance"), "{e}");
 }
