@@ -197,6 +197,39 @@ pub struct Loads {
     pub down: Vector3<f64>,
 }
 
+/// Why [`Loads`] cannot be a chain's: the field at fault (`link_masses[2]`, `down`) and the
+/// reason, which each caller words for its own input (a model file's `loads.` keys, the
+/// CLI's flags).
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadsFault {
+    pub field: String,
+    pub reason: String,
+}
+
+impl Loads {
+    /// Whether these can be the loads of a `joints`-joint chain: one finite, non-negative
+    /// mass per joint, a finite non-negative tool mass and a unit `down`. The one check under
+    /// every way loads enter (a model file, `calibrate`'s and `adapt`'s options).
+    pub fn check(&self, joints: usize) -> Result<(), LoadsFault> {
+        let fault = |field: String, reason: &str| Err(LoadsFault { field, reason: reason.into() });
+        let n = self.link_masses.len();
+        if n != joints {
+            return fault("link_masses".into(), &format!("{n} masses for {joints} joints"));
+        }
+        let mass = |m: f64| m.is_finite() && m >= 0.0;
+        if let Some(k) = self.link_masses.iter().position(|&m| !mass(m)) {
+            return fault(format!("link_masses[{k}]"), "must be a finite mass ≥ 0 (kg)");
+        }
+        if !mass(self.tool_mass) {
+            return fault("tool_mass".into(), "must be a finite mass ≥ 0 (kg)");
+        }
+        if !self.down.iter().all(|v| v.is_finite()) || (self.down.norm() - 1.0).abs() > 1e-6 {
+            return fault("down".into(), "must be a unit vector");
+        }
+        Ok(())
+    }
+}
+
 /// Kinematic chain: base pose, joints, end-effector point.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Chain {
@@ -550,7 +583,7 @@ pub(crate) mod tests {
     use nalgebra::DMatrix;
     use std::f64::consts::FRAC_PI_2;
 
-    fn planar_two_link() -> Chain {
+    pub(crate) fn planar_two_link() -> Chain {
         Chain {
             base: Pose::identity(),
             joints: vec![

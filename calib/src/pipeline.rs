@@ -233,6 +233,10 @@ pub struct StageReport {
     pub held: Vec<String>,
     /// The camera prior's scale and consistency, for a stage that had one.
     pub prior: Option<PriorFit>,
+    /// With compliance: the largest change of a joint's bend (rad) between the torques the
+    /// stage was last fitted with and its fitted chain's, when [`MAX_TORQUE_REFITS`] ran out
+    /// before the bends settled ([`Calibration::warnings`] reports it); `None` otherwise.
+    pub unsettled_bend: Option<f64>,
 }
 
 /// A fitted model, its uncertainty and how it was obtained.
@@ -247,7 +251,8 @@ pub struct Calibration {
 
 impl Calibration {
     /// What the fit suggests is wrong with its input, as text: the model's unit warnings
-    /// (`Model::unit_warnings`), then the deadbands and the compliances fitted below zero.
+    /// (`Model::unit_warnings`), a stage whose bends had not settled (`StageReport::
+    /// unsettled_bend`), then the deadbands and the compliances fitted below zero.
     /// Neither can be negative in an arm; the fit makes them so where the input contradicts
     /// the data (approach sides of the wrong sign, masses or a direction of gravity that
     /// are not the arm's), and would otherwise absorb the contradiction silently. A
@@ -256,6 +261,11 @@ impl Calibration {
     /// on the simulated Nico arm: 3.5σ).
     pub fn warnings(&self) -> Vec<String> {
         let mut out = self.model.unit_warnings();
+        for (stage, change) in self.stages.iter().filter_map(|s| Some((s.name, s.unsettled_bend?))) {
+            out.push(format!(
+                "{stage}: the bends had not settled after {MAX_TORQUE_REFITS} refits (a joint's bend still moved by {change:.1e} rad), so the compliances fit torques the model does not predict; are the masses and the direction of gravity the arm's?"
+            ));
+        }
         let Some(cov) = &self.covariance else { return out };
         let chain = &self.model.chain;
         let backlash: Vec<usize> = (0..chain.backlash.len()).map(|j| chain.backlash_index(j)).collect();
@@ -429,7 +439,7 @@ fn calibrate_once(
         // camera prior stays centred on the given cameras) with the fitted chain's torques,
         // until the bends settle.
         for _ in 0..MAX_TORQUE_REFITS {
-            if bends_settled(&loaded, &m.chain) {
+            if bend_change(&loaded, &m.chain) <= BENDS_SETTLED {
                 break;
             }
             loaded = torques_of(&m.chain, &readings).into();
@@ -437,6 +447,8 @@ fn calibrate_once(
             stage = StageReport { iterations: stage.iterations + next.iterations, ..next };
             (m, report) = (again, rep);
         }
+        let change = bend_change(&loaded, &m.chain);
+        stage.unsettled_bend = (change > BENDS_SETTLED).then_some(change);
         model = m;
         stages.push(stage);
         covariance = report.full_covariance(model.dim());
@@ -488,37 +500,37 @@ fn unloaded_compliance(chain: &Chain, readings: &[Reading]) -> Vec<usize> {
 /// `calibrate_once` says why); each starts from the same model, with the last fit's torques.
 const MAX_TORQUE_REFITS: usize = 4;
 
-/// Whether `fitted`'s bends at every reading are within 1e-5 rad (2″: 3 µm at a 300 mm
-/// lever) of the bends it was fitted with, the torques of `loaded` (true without
-/// compliance).
-fn bends_settled(loaded: &[Reading], fitted: &Chain) -> bool {
-    loaded.iter().all(|r| {
-        let after = fitted.gravity_torques(&r.q, &r.approach);
-        r.torque.iter().zip(&after).zip(&fitted.compliance).all(|((b, a), c)| (c * (a - b)).abs() <= 1e-5)
-    })
+/// The largest difference, over readings and joints, between `fitted`'s bends under its own
+/// gravity torques and under the torques of `loaded`, which it was fitted with (rad; 0
+/// without compliance).
+fn bend_change(loaded: &[Reading], fitted: &Chain) -> f64 {
+    loaded
+        .iter()
+        .flat_map(|r| {
+            let after = fitted.gravity_torques(&r.q, &r.approach);
+            let bends: Vec<f64> = r
+                .torque
+                .iter()
+                .zip(&after)
+                .zip(&fitted.compliance)
+                .map(|((b, a), c)| (c * (a - b)).abs())
+                .collect();
+            bends
+        })
+        .fold(0.0, f64::max)
 }
+
+/// The bends have settled when [`bend_change`] is at most this: 1e-5 rad, 2″, 3 µm at a
+/// 300 mm lever.
+const BENDS_SETTLED: f64 = 1e-5;
 
 /// See [`unloaded_compliance`]: at equal stiffness such a joint bends by at most a tenth
 /// of the most loaded joint's bend, which is itself a fraction of a degree.
 const UNLOADED: f64 = 0.1;
 
-/// Known masses for `joints` joints: one finite, non-negative mass per joint and a unit
-/// direction of gravity.
+/// [`Loads::check`] worded as a calibration error.
 fn check_loads(loads: &Loads, joints: usize) -> Result<(), CalibError> {
-    if loads.link_masses.len() != joints {
-        return Err(CalibError::Loads(format!(
-            "{} link masses for {joints} joints",
-            loads.link_masses.len()
-        )));
-    }
-    let mass = |m: f64| m.is_finite() && m >= 0.0;
-    if !loads.link_masses.iter().all(|&m| mass(m)) || !mass(loads.tool_mass) {
-        return Err(CalibError::Loads("masses must be finite and ≥ 0 kg".into()));
-    }
-    if !loads.down.iter().all(|v| v.is_finite()) || (loads.down.norm() - 1.0).abs() > 1e-6 {
-        return Err(CalibError::Loads("the direction of gravity must be a unit vector".into()));
-    }
-    Ok(())
+    loads.check(joints).map_err(|f| CalibError::Loads(format!("{}: {}", f.field, f.reason)))
 }
 
 /// The most points the 3D refinement fits when the full model follows it. That fit is only
@@ -557,10 +569,8 @@ pub fn adapt(
                 "a tool mass bends only a model with compliance (calibrate --link-masses)".into(),
             ));
         };
-        if !(mass.is_finite() && mass >= 0.0) {
-            return Err(CalibError::Loads(format!("the tool mass must be finite and ≥ 0 kg, got {mass}")));
-        }
         loads.tool_mass = mass;
+        check_loads(loads, joints)?;
     }
     let gauge = model.gauge_pins(opts.cpa.parallel_tolerance);
     let user = resolve_pins(&model.parameter_names(), &opts.pins).map_err(CalibError::UnknownPin)?;
@@ -992,6 +1002,7 @@ fn stage_report(stage: &'static str, initial_rms: f64, report: &Report) -> Stage
         termination: report.termination,
         held: Vec::new(),
         prior: None,
+        unsettled_bend: None,
     }
 }
 
@@ -1135,4 +1146,70 @@ pub fn pixel_observations(samples: &[Sample]) -> (Vec<Reading>, Vec<PixelObserva
         })
         .collect();
     (readings, data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::{tests::planar_two_link, STANDARD_GRAVITY};
+
+    /// The planar arm straight out along x under gravity along −y, with compliance.
+    fn bending_arm() -> Chain {
+        let mut c = planar_two_link();
+        c.compliance = vec![0.01, 0.02];
+        c.loads = Some(Loads { link_masses: vec![0.4, 0.3], tool_mass: 0.5, down: -Vector3::y() });
+        c
+    }
+
+    #[test]
+    fn the_bend_change_is_the_largest_bend_between_the_torques_given_and_the_chains_own() {
+        let arm = bending_arm();
+        let readings = [Reading { q: vec![0.0, 0.0], approach: Vec::new(), torque: Vec::new() }];
+        let loaded = torques_of(&arm, &readings);
+        assert_eq!(bend_change(&loaded, &arm), 0.0);
+        // Fitted pointing up, the arm carries no torque: each joint's bend changes by all of
+        // its bend straight out (link 1's centre at 50 mm, link 2's at 125 mm, the tool at 150).
+        let mut up = arm.clone();
+        up.joints[0].offset = -std::f64::consts::FRAC_PI_2;
+        let g = STANDARD_GRAVITY;
+        let bends =
+            [0.01 * g * (0.05 * 0.4 + 0.125 * 0.3 + 0.15 * 0.5), 0.02 * g * (0.025 * 0.3 + 0.05 * 0.5)];
+        let change = bend_change(&loaded, &up);
+        assert!((change - bends[0].max(bends[1])).abs() < 1e-12, "{change} vs {bends:?}");
+        // Without compliance nothing bends.
+        assert_eq!(bend_change(&readings, &planar_two_link()), 0.0);
+    }
+
+    #[test]
+    fn bends_left_unsettled_are_a_warning_naming_the_stage() {
+        let model = Model { chain: bending_arm(), cameras: Vec::new() };
+        let dim = model.dim();
+        let stage = |unsettled_bend| StageReport {
+            name: FULL_STAGE,
+            observations: 100,
+            free_parameters: 12,
+            initial_rms: 2.0,
+            final_rms: 1.0,
+            iterations: 40,
+            termination: Termination::MaxIterations,
+            held: Vec::new(),
+            prior: None,
+            unsettled_bend,
+        };
+        let cal = |s| Calibration {
+            model: model.clone(),
+            stages: vec![s],
+            covariance: None,
+            pinned: vec![false; dim],
+        };
+        assert!(cal(stage(None)).warnings().is_empty());
+        let w = cal(stage(Some(3.2e-4))).warnings();
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            w[0].starts_with("full-model refinement: the bends had not settled after 4 refits"),
+            "{}",
+            w[0]
+        );
+        assert!(w[0].contains("3.2e-4 rad"), "{}", w[0]);
+    }
 }

@@ -210,6 +210,7 @@ mod tests {
             termination: calib::lm::Termination::CostConverged,
             held: vec![],
             prior: None,
+            unsettled_bend: None,
         };
         let cal = Calibration { model, stages: vec![stage], covariance: None, pinned: vec![false; dim] };
         let text = calib::formats::json::write_model(&cal, 3, 2);

@@ -144,10 +144,19 @@ fn masses_that_do_not_fit_the_arm_are_refused_by_name() {
     let (train, _, cams) = stereo_data_with(&rig, &Imperfections::none(), 2);
     let down = nalgebra::Vector3::y();
     for (loads, reason) in [
-        (Loads { link_masses: vec![0.1; 3], tool_mass: 0.0, down }, "3 link masses for 4 joints"),
-        (Loads { link_masses: vec![0.1, -0.1, 0.1, 0.1], tool_mass: 0.0, down }, "finite and ≥ 0 kg"),
-        (Loads { link_masses: vec![0.1; 4], tool_mass: f64::NAN, down }, "finite and ≥ 0 kg"),
-        (Loads { link_masses: vec![0.1; 4], tool_mass: 0.0, down: down * 9.81 }, "unit vector"),
+        (Loads { link_masses: vec![0.1; 3], tool_mass: 0.0, down }, "link_masses: 3 masses for 4 joints"),
+        (
+            Loads { link_masses: vec![0.1, -0.1, 0.1, 0.1], tool_mass: 0.0, down },
+            "link_masses[1]: must be a finite mass ≥ 0",
+        ),
+        (
+            Loads { link_masses: vec![0.1; 4], tool_mass: f64::NAN, down },
+            "tool_mass: must be a finite mass ≥ 0",
+        ),
+        (
+            Loads { link_masses: vec![0.1; 4], tool_mass: 0.0, down: down * 9.81 },
+            "down: must be a unit vector",
+        ),
     ] {
         let opts = Options { compliance: Some(loads), ..Options::default() };
         let e = calibrate(&train.samples, 4, Some(&cams.cameras), &opts).expect_err(reason);

@@ -398,23 +398,10 @@ fn per_joint(
 }
 
 fn loads_from(l: &LoadsJson, joints: usize) -> Result<Loads, JsonError> {
-    if l.link_masses.len() != joints {
-        return Err(invalid(
-            "loads.link_masses",
-            format!("{} masses for {joints} joints", l.link_masses.len()),
-        ));
-    }
-    if let Some(k) = l.link_masses.iter().position(|m| !(m.is_finite() && *m >= 0.0)) {
-        return Err(invalid(format!("loads.link_masses[{k}]"), "must be a finite mass ≥ 0 (kg)"));
-    }
-    if !(l.tool_mass.is_finite() && l.tool_mass >= 0.0) {
-        return Err(invalid("loads.tool_mass", "must be a finite mass ≥ 0 (kg)"));
-    }
-    let down = Vector3::from(l.down);
-    if !down.iter().all(|v| v.is_finite()) || (down.norm() - 1.0).abs() > 1e-6 {
-        return Err(invalid("loads.down", "must be a unit vector"));
-    }
-    Ok(Loads { link_masses: l.link_masses.clone(), tool_mass: l.tool_mass, down })
+    let loads =
+        Loads { link_masses: l.link_masses.clone(), tool_mass: l.tool_mass, down: Vector3::from(l.down) };
+    loads.check(joints).map_err(|f| invalid(format!("loads.{}", f.field), f.reason))?;
+    Ok(loads)
 }
 
 /// Parses and validates a model file.

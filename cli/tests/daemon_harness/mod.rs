@@ -97,6 +97,7 @@ pub fn calibration(tool_mm: f64) -> Calibration {
         termination: calib::lm::Termination::CostConverged,
         held: vec![],
         prior: None,
+        unsettled_bend: None,
     };
     Calibration { model, stages: vec![stage], covariance: None, pinned: vec![false; dim] }
 }
