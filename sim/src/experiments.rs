@@ -3,7 +3,7 @@
 //! do. `docs/results.md` is generated from these by the `paper-results` binary.
 
 use crate::cameras::{chessboard_calibration, stereo_rig};
-use crate::imperfections::Imperfections;
+use crate::imperfections::{Compliance, Imperfections};
 use crate::robots::{nico_arm, tool_offset, Robot};
 use crate::sampling::{Dataset, Noise, Rig, Visibility};
 use calib::camera::Camera;
@@ -96,6 +96,13 @@ impl Errors {
                 }
             }
         }
+    }
+
+    /// Pools `other`'s errors (another seed's) with these.
+    pub fn append(&mut self, other: Errors) {
+        self.mm.extend(other.mm);
+        self.px.extend(other.px);
+        self.marker_mm.extend(other.marker_mm);
     }
 
     pub fn mm(&self) -> Stat {
@@ -398,19 +405,7 @@ pub fn messy_arm(robot: &Robot, real: &Imperfections, scale: Scale) -> Vec<Messy
                 seed_marker_mm: Vec::new(),
                 refused: Vec::new(),
             };
-            let truth = Chain {
-                backlash: match &imperfections.backlash {
-                    Some(b) => b.deadband.clone(),
-                    None => vec![0.0; n],
-                },
-                compliance: match (&imperfections.compliance, &loads) {
-                    (Some(c), Some(_)) => c.stiffness.iter().map(|k| 1.0 / k).collect(),
-                    (None, Some(_)) => vec![0.0; n],
-                    (_, None) => Vec::new(),
-                },
-                loads: loads.clone(),
-                ..rig.robot.chain.clone()
-            };
+            let truth = imperfections.true_chain(&rig.robot.chain, true, loads.clone());
             for seed in 0..scale.seeds {
                 let (train, test, calibration) = stereo_data_with(&rig, &imperfections, seed);
                 let cams = &calibration.cameras;
@@ -455,6 +450,80 @@ pub fn link_lengths(model: &Model) -> [f64; 2] {
     let shoulder = meet(axis(0), axis(1));
     let elbow = meet(axis(2), axis(3));
     [(elbow - shoulder).norm(), (f.end_effector - elbow).norm()]
+}
+
+/// Issue 14's heavy tool: the Nico arm with servo-class sag, calibrated with its masses
+/// (`calibrate --link-masses … --down …`, chessboard-grade camera prior), then a
+/// [`HEAVY_TOOL_KG`] tool 100 mm out gripped and the model adapted from
+/// [`HEAVY_TOOL_POSES`] random poses with the tool (`adapt --tool-mass`) and without its
+/// mass (plain `adapt`); test on 100 tool poses, 3D against where the marker really was.
+pub struct HeavyToolRun {
+    /// The first model on its own (untooled) test poses: the error the adaptation inherits.
+    pub before: Errors,
+    /// Adapted with the tool's mass, beside its oracle: the same adaptation started at the
+    /// true tooled arm (its true compliances, the tool's mass) and true cameras, as in
+    /// [`tool`].
+    pub weighed: Comparison,
+    /// Adapted without the tool's mass (the geometry absorbs the sag).
+    pub unweighed: Errors,
+    /// Per seed the adapted model's mean pixel error over its oracle's.
+    pub px_ratios: Vec<f64>,
+}
+
+/// The gripped tool of [`heavy_tool`] (kg): with 100 mm of lever it sags the Nico arm by
+/// about 1.5° more at the shoulder, 10 mm at the tool.
+pub const HEAVY_TOOL_KG: f64 = 0.4;
+
+/// The poses [`heavy_tool`] adapts from (issue 14: ≤ 10).
+pub const HEAVY_TOOL_POSES: usize = 10;
+
+pub fn heavy_tool(scale: Scale) -> HeavyToolRun {
+    let rig = Rig::nico_stereo(Noise::realistic());
+    let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
+    let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
+    let opts = Options {
+        camera_prior: Some(pipeline::CameraPrior::Chessboard),
+        compliance: Some(compliance.loads(&rig.robot.chain)),
+        ..Options::default()
+    };
+    let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
+    let heavy = Imperfections {
+        compliance: Some(Compliance { tool_mass: HEAVY_TOOL_KG, ..compliance }),
+        ..Imperfections::none()
+    };
+    let truth = Model {
+        chain: heavy.true_chain(
+            &tooled.robot.chain,
+            false,
+            heavy.compliance.as_ref().map(|c| c.loads(&tooled.robot.chain)),
+        ),
+        cameras: tooled.cameras.clone(),
+    };
+    let mut run = HeavyToolRun {
+        before: Errors::default(),
+        weighed: Comparison::default(),
+        unweighed: Errors::default(),
+        px_ratios: Vec::new(),
+    };
+    for seed in 0..scale.seeds {
+        let (train, before, cams) = stereo_data_with(&rig, &sagging, seed);
+        let cal = pipeline::calibrate(&train.samples, 4, Some(&cams.cameras), &opts).expect("calibrates");
+        run.before.add(&cal.model, &before);
+        let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
+        let mut arm = tooled.sampler(&heavy);
+        let (new, test) = (arm.random(&mut rng, HEAVY_TOOL_POSES), arm.random(&mut rng, 100));
+        let adapted = |start: &Model, tool_mass| {
+            let o = Options { tool_mass, ..opts.clone() };
+            let a = pipeline::adapt(start, cal.covariance.as_ref(), &new.samples, &o).expect("adapts");
+            Errors::of(&a.model, &test)
+        };
+        let (ours, oracle) = (adapted(&cal.model, Some(HEAVY_TOOL_KG)), adapted(&truth, Some(HEAVY_TOOL_KG)));
+        run.px_ratios.push(ours.px().mean / oracle.px().mean);
+        run.unweighed.append(adapted(&cal.model, None));
+        run.weighed.ours.append(ours);
+        run.weighed.oracle.append(oracle);
+    }
+    run
 }
 
 /// §IV-D: the fully trained stereo model (under its cameras' calibration covariance)

@@ -101,6 +101,28 @@ impl Imperfections {
         Imperfections::default()
     }
 
+    /// The arm `geometric` as an estimator with the extended model would know it if it knew
+    /// the truth: its true deadbands (`backlash`: 0 where there is none; empty when the model
+    /// has no backlash) and, with `loads`, its true compliances (1/stiffness, 0 on a stiff
+    /// arm). An oracle starts here.
+    pub fn true_chain(&self, geometric: &Chain, backlash: bool, loads: Option<Loads>) -> Chain {
+        let n = geometric.joint_count();
+        Chain {
+            backlash: match (&self.backlash, backlash) {
+                (_, false) => Vec::new(),
+                (Some(b), true) => b.deadband.clone(),
+                (None, true) => vec![0.0; n],
+            },
+            compliance: match (&self.compliance, &loads) {
+                (_, None) => Vec::new(),
+                (Some(c), Some(_)) => c.stiffness.iter().map(|k| 1.0 / k).collect(),
+                (None, Some(_)) => vec![0.0; n],
+            },
+            loads,
+            ..geometric.clone()
+        }
+    }
+
     /// Every effect at a plausible size for the simulated Nico arm (4 joints, world frame =
     /// camera 1 with y pointing down). Values and their sources: `docs/simulator.md`.
     pub fn realistic() -> Imperfections {

@@ -6,12 +6,10 @@
 use calib::kinematics::Loads;
 use calib::pipeline::{adapt, calibrate, Options};
 use calib::samples::approach_from_order;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use sim::camera_quality::robots;
-use sim::experiments::Errors;
-use sim::experiments::{messy_arm, stereo_data_with, Scale};
-use sim::imperfections::{Backlash, Compliance, Imperfections};
+
+use sim::experiments::{heavy_tool, messy_arm, stereo_data_with, Scale};
+use sim::imperfections::{Backlash, Imperfections};
 use sim::sampling::{Noise, Rig};
 
 #[test]
@@ -166,43 +164,33 @@ fn masses_that_do_not_fit_the_arm_are_refused_by_name() {
 
 #[test]
 fn a_heavy_tool_bends_the_adapted_arm_as_its_mass_says() {
+    // Issue 14: after a grip of a heavy tool (several mm of sag), the adapted model from
+    // ≤ 10 poses within 1.2× its oracle; 20 seeds, the figures of docs/results.md.
+    let run = heavy_tool(Scale { seeds: 20 });
+    let (ours, oracle, unweighed) = (&run.weighed.ours, &run.weighed.oracle, &run.unweighed);
+    println!(
+        "before the grip {:.3} px {:.3} mm; with the tool's mass {:.3} px {:.3} mm; without {:.3} px {:.3} mm; oracle {:.3} px {:.3} mm; per seed px / oracle ≤ {:.2}",
+        run.before.px().mean,
+        run.before.marker_mm().mean,
+        ours.px().mean,
+        ours.marker_mm().mean,
+        unweighed.px().mean,
+        unweighed.marker_mm().mean,
+        oracle.px().mean,
+        oracle.marker_mm().mean,
+        run.px_ratios.iter().copied().fold(0.0, f64::max)
+    );
+    assert!(ours.px().mean <= 1.2 * oracle.px().mean, "pixels against the oracle's");
+    // In 3D the oracle knows the true cameras and arm, which the first calibration does not:
+    // what the adaptation must not do is lose more than that calibration's own error.
+    assert!(ours.marker_mm().mean <= 1.25 * run.before.marker_mm().mean, "3D against the first model's");
+    // Without the mass the geometry absorbs the sag and pays for it.
+    assert!(ours.marker_mm().mean < 0.7 * unweighed.marker_mm().mean, "3D without the mass");
+    assert!(ours.px().mean < 0.5 * unweighed.px().mean, "pixels without the mass");
+
     let rig = Rig::nico_stereo(Noise::realistic());
-    let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
-    let loads = compliance.loads(&rig.robot.chain);
-    let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
-    let opts = Options {
-        camera_prior: Some(calib::pipeline::CameraPrior::Chessboard),
-        compliance: Some(loads),
-        ..Options::default()
-    };
-    // A 0.4 kg tool 100 mm out: about 1.5° more sag at the shoulder, 10 mm at the tool.
-    let tooled = Rig { robot: rig.robot.with_tool(sim::robots::tool_offset(100.0)), ..rig.clone() };
-    let heavy = Imperfections {
-        compliance: Some(Compliance { tool_mass: 0.4, ..compliance }),
-        ..Imperfections::none()
-    };
-    for seed in 0..3 {
-        let (train, _, cams) = stereo_data_with(&rig, &sagging, seed);
-        let cal = calibrate(&train.samples, 4, Some(&cams.cameras), &opts).expect("calibrates");
-        let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
-        let mut arm = tooled.sampler(&heavy);
-        let (new, test) = (arm.random(&mut rng, 10), arm.random(&mut rng, 100));
-        let adapted = |tool_mass| {
-            let o = Options { tool_mass, ..opts.clone() };
-            let a = adapt(&cal.model, cal.covariance.as_ref(), &new.samples, &o).expect("adapts");
-            Errors::of(&a.model, &test)
-        };
-        let (weighed, unweighed) = (adapted(Some(0.4)), adapted(None));
-        println!(
-            "seed {seed}: with the tool's mass {:.3} px {:.3} mm, without {:.3} px {:.3} mm",
-            weighed.px().mean,
-            weighed.marker_mm().mean,
-            unweighed.px().mean,
-            unweighed.marker_mm().mean
-        );
-        assert!(weighed.marker_mm().mean < 0.7 * unweighed.marker_mm().mean, "seed {seed}");
-        assert!(weighed.px().mean < unweighed.px().mean, "seed {seed}");
-    }
+    let sagging =
+        Imperfections { compliance: Imperfections::realistic().compliance, ..Imperfections::none() };
     // A tool mass needs compliances to bend.
     let (train, _, cams) = stereo_data_with(&rig, &sagging, 0);
     let stiff = calibrate(&train.samples, 4, Some(&cams.cameras), &Options::default()).expect("calibrates");

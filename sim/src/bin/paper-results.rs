@@ -184,6 +184,8 @@ fn main() {
     next_poses(w, seeds, &out);
     section("messy arm");
     messy_arm(w, scale);
+    section("heavy tool");
+    heavy_tool(w, scale);
     drop(line);
     std::fs::write(out.join("results.md"), md).unwrap();
     eprintln!("wrote {}", out.join("results.md").display());
@@ -299,6 +301,31 @@ fn messy_arm(w: &mut String, scale: Scale) {
         }
         writeln!(w).unwrap();
     }
+}
+
+/// Issue 14: a heavy tool's sag learnt at adaptation from a few poses.
+fn heavy_tool(w: &mut String, scale: Scale) {
+    use sim::experiments::{HEAVY_TOOL_KG, HEAVY_TOOL_POSES};
+    let r = experiments::heavy_tool(scale);
+    writeln!(w, "## A heavy tool's sag at adaptation\n").unwrap();
+    writeln!(w, "The Nico arm with servo-class sag alone (`Imperfections::realistic().compliance`), calibrated with its masses (`ecoself calibrate --link-masses … --down …`, chessboard-grade camera prior, stereo data as above); then a {HEAVY_TOOL_KG} kg tool 100 mm out gripped (about 1.5° more sag at the shoulder, 10 mm at the tool) and the model adapted from {HEAVY_TOOL_POSES} random poses with it: with the tool's mass (`ecoself adapt --tool-mass {HEAVY_TOOL_KG}`, the compliances the first calibration learnt bend the arm under it) and without (plain `adapt`: the geometry absorbs the sag). The *oracle* is the same adaptation (with the mass) started at the true tooled arm, its true compliances and the true cameras, as in §IV-D. {} seeds, 100 test poses with the tool; 3D against where the marker really was. *Before the grip* is the first model on its own test poses without the tool.\n", scale.seeds).unwrap();
+    writeln!(w, "| model | 2D (px) | 3D (mm) |").unwrap();
+    writeln!(w, "|---|---|---|").unwrap();
+    for (name, e) in [
+        ("before the grip", &r.before),
+        ("adapted, with the tool's mass", &r.weighed.ours),
+        ("adapted, without it", &r.unweighed),
+        ("oracle", &r.weighed.oracle),
+    ] {
+        writeln!(w, "| {name} | {:.3} | {:.3} |", e.px(), e.marker_mm()).unwrap();
+    }
+    let worst = r.px_ratios.iter().copied().fold(0.0, f64::max);
+    writeln!(w, "\nWith the mass the adapted model's pixels are {:.2}× the oracle's (per seed at most {worst:.2}×). Its 3D error is {:.2}× that of the model before the grip: the oracle knows the true cameras and arm, which the first calibration only estimated (its 3D error above), and the adaptation's prior keeps that calibration, as in §IV-D. Without the mass the sag costs {:.1}× in pixels and {:.1}× in 3D. Asserted in `sim/tests/extended_model.rs` (pixels within 1.2× the oracle, 3D within 1.25× the first model's).\n",
+        r.weighed.ours.px().mean / r.weighed.oracle.px().mean,
+        r.weighed.ours.marker_mm().mean / r.before.marker_mm().mean,
+        r.unweighed.px().mean / r.weighed.ours.px().mean,
+        r.unweighed.marker_mm().mean / r.weighed.ours.marker_mm().mean,
+    ).unwrap();
 }
 
 /// Issue 14, item 2: proposed next poses against random ones, error against pose count.
