@@ -4,6 +4,7 @@
 
 mod support;
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -655,6 +656,39 @@ assert header[-n:] == [f"approach{k}" for k in range(1, n + 1)], header
     std::fs::remove_dir_all(&d).unwrap();
 }
 
+/// Rewrites a samples CSV (argv 1) to argv 2 with Python's csv module: columns reversed,
+/// an unknown `note` column first.
+const SHUFFLE_CSV: &str = r#"
+import csv, sys
+with open(sys.argv[1], newline="") as f:
+    rows = list(csv.DictReader(f))
+columns = ["note"] + list(reversed(list(rows[0].keys())))
+with open(sys.argv[2], "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=columns, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({"note": "from python", **r})
+"#;
+
+/// Every column name docs/formats.md's samples table spells out (`q1`, `qN`, `x`, `y`, …).
+fn samples_columns_documented() -> Vec<String> {
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/formats.md")).unwrap();
+    let table = text.split("## Samples CSV").nth(1).unwrap().split("\n#").next().unwrap();
+    table
+        .lines()
+        .filter_map(|l| l.strip_prefix("| `"))
+        .flat_map(|l| {
+            let cell = l.split(" |").next().unwrap();
+            cell.split('`')
+                .step_by(2)
+                .map(str::to_string)
+                .filter(|w| !w.is_empty() && w.chars().all(|c| c.is_ascii_alphanumeric()))
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
 /// The model file's joint model as docs/formats.md states it, computed by an independent
 /// reader (cli/tests/model_forward.py, plain Python, none of ecoself's code): `predict`'s
 /// end-effector at every held-out row equals it, for a model with backlash and compliance
@@ -683,6 +717,35 @@ fn a_model_with_backlash_and_compliance_predicts_as_its_documented_joint_model()
     let file = std::fs::read_to_string(&model).unwrap();
     assert_documented(&[&file], &documented_keys("formats.md", "## Model JSON"), "model JSON");
     ok(ecoself(&["predict", "--model", &model, "--samples", &p("test.csv"), "--out", &p("pred.csv")]));
+    // The samples columns `simulate` writes, for the stereo pair here and for a tracker,
+    // are those docs/formats.md's table names, and together every one of them (the name's
+    // letters; `q1`..`qN` is `q`).
+    let family = |c: &str| c.trim_end_matches(|ch: char| ch.is_ascii_digit() || ch == 'N').to_string();
+    let documented: BTreeSet<String> = samples_columns_documented().iter().map(|c| family(c)).collect();
+    let tracked = d.join("tracker");
+    ok(ecoself(&["simulate", "--sensor", "tracker", "--backlash-deg", "0.33", "--out-dir", s(&tracked)]));
+    let columns = |f: &Path| read_csv(f).0.iter().map(|c| family(c)).collect::<BTreeSet<String>>();
+    let (stereo, tracker) = (columns(&d.join("train.csv")), columns(&tracked.join("train.csv")));
+    assert!(
+        stereo.is_subset(&documented) && tracker.is_subset(&documented),
+        "{stereo:?} {tracker:?} {documented:?}"
+    );
+    assert_eq!(&stereo | &tracker, documented, "samples CSV columns written against docs/formats.md's");
+    // Written by another program (Python's csv module), in another column order and with a
+    // column ecoself does not know, the same rows predict the same: the order is free,
+    // unknown columns are ignored, the approach columns are read by name.
+    let shuffled = p("shuffled.csv");
+    let out = Command::new("python3")
+        .args(["-c", SHUFFLE_CSV, &p("test.csv"), &shuffled])
+        .output()
+        .expect("python3 runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    ok(ecoself(&["predict", "--model", &model, "--samples", &shuffled, "--out", &p("pred2.csv")]));
+    assert_eq!(
+        read_csv(&d.join("pred2.csv")),
+        read_csv(&d.join("pred.csv")),
+        "predictions of the reordered file"
+    );
     let python = |model: &str| -> Vec<Vec<f64>> {
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/model_forward.py");
         let out = Command::new("python3")
