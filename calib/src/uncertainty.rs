@@ -41,12 +41,24 @@ pub struct Prediction {
 /// enough for it; the pixels' need all of `model`'s parameters (it panics otherwise, when
 /// a camera sees the point).
 pub fn predict(model: &Model, covariance: Option<&DMatrix<f64>>, q: &[f64]) -> Prediction {
+    predict_approached(model, covariance, q, &[])
+}
+
+/// [`predict`] at readings approached from `approach` (one side per joint, or none: every
+/// side unknown), for a model with backlash: the daemon's drift monitor knows each sample's
+/// sides from the encoder stream, a prediction request does not.
+pub fn predict_approached(
+    model: &Model,
+    covariance: Option<&DMatrix<f64>>,
+    q: &[f64],
+    approach: &[i8],
+) -> Prediction {
     let cdim = model.chain.dim();
     let mut jp_data = vec![0.0; 3 * cdim];
     // A chain that models compliance bends under the torques at `q` (none otherwise: no
     // allocation on the prediction path).
-    let torque = model.chain.gravity_torques(q, &[]);
-    let state = crate::kinematics::JointState { approach: &[], torque: &torque };
+    let torque = model.chain.gravity_torques(q, approach);
+    let state = crate::kinematics::JointState { approach, torque: &torque };
     let point = model.chain.kinematics().end_effector_jacobian_in(q, state, &mut jp_data);
     let jp = MatrixView::<f64, U3, Dyn>::from_slice(&jp_data, cdim);
     let point_covariance = match covariance {

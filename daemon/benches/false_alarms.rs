@@ -63,6 +63,7 @@ fn run(rig: &Rig, seed: u64, per_pose: usize, samples: usize) -> (usize, Vec<usi
                 time_ns: 1_000_000_000 + fed as u64 * CAMERA_PERIOD_NS,
                 q: s.q,
                 pixels: s.pixels,
+                approach: s.approach,
             });
             if sup.estimating() {
                 sup.wait_estimator(std::time::Duration::from_secs(120));

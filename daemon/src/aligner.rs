@@ -15,6 +15,7 @@ use drivers::can::JointReading;
 use nalgebra::Point2;
 use shm_types::CameraDetections;
 
+use crate::approach::Sides;
 use crate::config::AlignmentConfig;
 
 /// Joint history kept per joint (ns): covers any configured latency and speed window.
@@ -32,6 +33,8 @@ pub struct Aligned {
     pub time_ns: u64,
     pub q: Vec<f64>,
     pub pixels: Vec<Option<Point2<f64>>>,
+    /// Per joint the side its reading was approached from (`crate::approach`).
+    pub approach: Vec<i8>,
 }
 
 /// Why detections did not become a sample.
@@ -64,6 +67,8 @@ pub struct Aligner {
     /// Per joint, time-ordered; kept contiguous (`make_contiguous` after each push, O(1)
     /// unless the ring wrapped) so it is searched as a slice by `calib::trace`.
     tracks: Vec<VecDeque<(u64, f64)>>,
+    /// Each joint's side, from every reading (not only the 2 s kept).
+    sides: Sides,
     cameras: usize,
     pending: VecDeque<Group>,
     newest_detection_ns: u64,
@@ -81,6 +86,7 @@ impl Aligner {
         Self {
             config,
             tracks: vec![VecDeque::new(); joints],
+            sides: Sides::new(joints, config.reversal_rad),
             cameras,
             pending: VecDeque::new(),
             newest_detection_ns: 0,
@@ -186,6 +192,7 @@ impl Aligner {
         }
         track.push_back((r.time_ns, r.q_rad));
         track.make_contiguous();
+        self.sides.add(r.joint, r.time_ns, r.q_rad);
     }
 
     /// Drops the readings no sample can need any more: those more than [`HISTORY_NS`] behind
@@ -200,6 +207,7 @@ impl Aligner {
             .pending
             .front()
             .map(|g| g.time_ns.saturating_sub(self.still_half_ns() + self.config.max_encoder_gap_ns));
+        let mut oldest_kept = u64::MAX;
         for track in &mut self.tracks {
             let Some(&(newest, _)) = track.back() else { continue };
             let keep_from = newest.saturating_sub(HISTORY_NS).min(need.unwrap_or(u64::MAX));
@@ -207,6 +215,11 @@ impl Aligner {
             while track.get(1).is_some_and(|&(t, _)| t <= keep_from) {
                 track.pop_front();
             }
+            oldest_kept = oldest_kept.min(track.front().map_or(u64::MAX, |r| r.0));
+        }
+        // No frame can be formed before the oldest reading kept.
+        if oldest_kept < u64::MAX {
+            self.sides.forget_before(oldest_kept);
         }
     }
 
@@ -264,7 +277,7 @@ impl Aligner {
                 Ok(q) => {
                     let g = self.pending.pop_front().expect("front exists");
                     self.counters.samples += 1;
-                    out.push(Aligned { time_ns: t, q, pixels: g.pixels });
+                    out.push(Aligned { time_ns: t, q, pixels: g.pixels, approach: self.sides.at(t) });
                 }
                 Err(Refusal::NotYet) if self.newest_detection_ns < t + GIVE_UP_NS => return,
                 Err(r) => {
@@ -440,6 +453,27 @@ mod tests {
             a.drain(&mut out);
         }
         (out, a.counters())
+    }
+
+    #[test]
+    fn a_frame_carries_the_side_each_joint_last_moved_from_even_when_formed_after_the_next_move() {
+        let mut a = aligner();
+        let mut out = Vec::new();
+        // Joint 0 rests at 0.1, rises to 0.2 by 200 ms (0.5 rad/s), rests, falls back by
+        // 600 ms and rests; joint 1 never moves.
+        readings(&mut a, 0, 100 * MS, 0.1, 0.0);
+        readings(&mut a, 100 * MS, 300 * MS, 0.1 - 0.05, 0.5);
+        readings(&mut a, 300 * MS, 500 * MS, 0.2, 0.0);
+        readings(&mut a, 500 * MS, 600 * MS, 0.2 + 0.25, -0.5);
+        readings(&mut a, 600 * MS, 900 * MS, 0.15, 0.0);
+        for (k, t) in [50, 400, 800].into_iter().enumerate() {
+            for c in 0..2 {
+                a.add_detection(&det(c, t * MS, k as f64));
+            }
+        }
+        a.drain(&mut out);
+        let sides: Vec<_> = out.iter().map(|f| (f.time_ns / MS, f.approach.clone())).collect();
+        assert_eq!(sides, [(50, vec![0, 0]), (400, vec![1, 0]), (800, vec![-1, 0])]);
     }
 
     #[test]

@@ -4,9 +4,11 @@
 
 use std::path::{Path, PathBuf};
 
+use calib::kinematics::Loads;
 use drivers::can::CanConfig;
 use drivers::ipc::IpcConfig;
 use drivers::placement::ThreadPlacement;
+use nalgebra::Vector3;
 use serde::Deserialize;
 
 /// Everything `ecoselfd` is configured with.
@@ -75,6 +77,10 @@ pub struct AlignmentConfig {
     pub camera_sync_ns: u64,
     /// Marker id of the end-effector; `None` takes the first marker of a frame.
     pub marker_id: Option<u32>,
+    /// A joint has reversed once its reading goes this far (motor rad) back from its last
+    /// extreme (`crate::approach`): above the encoder's noise at rest, below a backlash
+    /// deadband.
+    pub reversal_rad: f64,
 }
 
 impl Default for AlignmentConfig {
@@ -89,6 +95,7 @@ impl Default for AlignmentConfig {
             speed_window_ns: 20_000_000,
             camera_sync_ns: 2_000_000,
             marker_id: None,
+            reversal_rad: 2e-3,
         }
     }
 }
@@ -140,6 +147,30 @@ pub struct CalibrationConfig {
     pub camera_prior: bool,
     /// Parameters never estimated (see `calib::model::resolve_pins`).
     pub pins: Vec<String>,
+    /// Learn each joint's backlash deadband (`calib::pipeline::Options::backlash`), from
+    /// the side each sample's readings were approached from (`alignment.reversal_rad`).
+    pub backlash: bool,
+    /// The mass of the link each joint moves (kg), one per joint: with `gravity_down`, learn
+    /// each joint's compliance under gravity (`calib::pipeline::Options::compliance`).
+    /// Empty: off.
+    pub link_masses_kg: Vec<f64>,
+    /// The mass at the tool point (kg) with the compliance.
+    pub tool_mass_kg: f64,
+    /// The direction gravity pulls in, in the model's world frame (camera 1's, as the
+    /// cameras file gives it); any length, normalised. Needed with `link_masses_kg`.
+    pub gravity_down: Option<[f64; 3]>,
+}
+
+impl CalibrationConfig {
+    /// The masses the compliance bends under, if configured.
+    pub fn loads(&self) -> Option<Loads> {
+        let down = Vector3::from(self.gravity_down?);
+        (!self.link_masses_kg.is_empty()).then(|| Loads {
+            link_masses: self.link_masses_kg.clone(),
+            tool_mass: self.tool_mass_kg,
+            down: down / down.norm(),
+        })
+    }
 }
 
 impl Default for CalibrationConfig {
@@ -154,6 +185,10 @@ impl Default for CalibrationConfig {
             pixel_sigma_px: 0.5,
             camera_prior: true,
             pins: Vec::new(),
+            backlash: false,
+            link_masses_kg: Vec::new(),
+            tool_mass_kg: 0.0,
+            gravity_down: None,
         }
     }
 }
@@ -344,6 +379,9 @@ impl Config {
         if a.camera_sync_ns > 100_000_000 {
             return bad("alignment.camera_sync_ns", format!("must be ≤ 100 ms, got {}", a.camera_sync_ns));
         }
+        if !(a.reversal_rad.is_finite() && a.reversal_rad > 0.0 && a.reversal_rad <= 0.1) {
+            return bad("alignment.reversal_rad", format!("must be in (0, 0.1] rad, got {}", a.reversal_rad));
+        }
         let b = &self.buffer;
         if !(100..=1_000_000).contains(&b.capacity) {
             return bad("buffer.capacity", format!("must be 100..=1000000 samples, got {}", b.capacity));
@@ -404,6 +442,40 @@ impl Config {
         }
         if !(c.pixel_sigma_px.is_finite() && c.pixel_sigma_px > 0.0) {
             return bad("calibration.pixel_sigma_px", format!("must be > 0, got {}", c.pixel_sigma_px));
+        }
+        match (c.link_masses_kg.is_empty(), c.gravity_down) {
+            (true, None) if c.tool_mass_kg == 0.0 => {}
+            (true, _) => {
+                return bad(
+                    "calibration.link_masses_kg",
+                    "gravity_down and tool_mass_kg are for the compliance, which needs the link masses"
+                        .into(),
+                )
+            }
+            (false, None) => {
+                return bad(
+                    "calibration.gravity_down",
+                    "the link masses need the direction gravity pulls in".into(),
+                )
+            }
+            (false, Some(d)) => {
+                let norm = Vector3::from(d).norm();
+                if !(norm.is_finite() && norm > 0.0) {
+                    return bad(
+                        "calibration.gravity_down",
+                        format!("must be a finite, non-zero direction, got {d:?}"),
+                    );
+                }
+            }
+        }
+        if let Some(Err(f)) = c.loads().map(|l| l.check(joints)) {
+            let key = match f.field.split('[').next() {
+                Some("link_masses") => "calibration.link_masses_kg",
+                Some("tool_mass") => "calibration.tool_mass_kg",
+                _ => "calibration.gravity_down",
+            };
+            let index = f.field.find('[').map_or("", |i| &f.field[i..]);
+            return bad(key, format!("{index}{}{}", if index.is_empty() { "" } else { " " }, f.reason));
         }
         if !(self.drift.false_alarm_interval.is_finite() && self.drift.false_alarm_interval >= 100.0) {
             return bad(
@@ -471,6 +543,26 @@ node_id = 2
     }
 
     #[test]
+    fn the_extended_model_is_off_unless_configured_and_its_masses_are_the_estimators() {
+        let c = parse(MINIMAL).unwrap();
+        assert!(!c.calibration.backlash && c.calibration.loads().is_none());
+        let text = format!(
+            "{MINIMAL}\n[calibration]\nbacklash = true\nlink_masses_kg = [0.3, 0.2]\ntool_mass_kg = 0.5\ngravity_down = [0.0, 9.81, 0.0]\n"
+        );
+        let c = parse(&text).unwrap();
+        assert!(c.calibration.backlash);
+        let loads = c.calibration.loads().expect("configured");
+        assert_eq!((loads.link_masses, loads.tool_mass), (vec![0.3, 0.2], 0.5));
+        assert_eq!(loads.down, Vector3::y(), "normalised");
+        let e = parse(&format!(
+            "{MINIMAL}\n[calibration]\nlink_masses_kg = [0.1, -0.2]\ngravity_down = [0.0, 1.0, 0.0]\n"
+        ))
+        .unwrap_err()
+        .to_string();
+        assert!(e.ends_with("calibration.link_masses_kg: [1] must be a finite mass ≥ 0 (kg)"), "{e}");
+    }
+
+    #[test]
     fn unknown_key_is_refused_with_its_name() {
         let e = parse(&format!("{MINIMAL}\n[drift]\nfalse_alarm_intervall = 5.0\n")).unwrap_err().to_string();
         assert!(e.contains("false_alarm_intervall"), "{e}");
@@ -494,6 +586,18 @@ node_id = 2
             ("[calibration]\ntarget_sigma_px = -0.1", "calibration.target_sigma_px"),
             ("[calibration]\ntarget_sigma_px = nan", "calibration.target_sigma_px"),
             ("[calibration]\ntarget_sigma_px = inf", "calibration.target_sigma_px"),
+            ("[alignment]\nreversal_rad = 0.0", "alignment.reversal_rad"),
+            ("[calibration]\nlink_masses_kg = [0.1, 0.2]", "calibration.gravity_down"),
+            ("[calibration]\ngravity_down = [0.0, 1.0, 0.0]", "calibration.link_masses_kg"),
+            ("[calibration]\ntool_mass_kg = 0.4", "calibration.link_masses_kg"),
+            ("[calibration]\nlink_masses_kg = [0.1]\ngravity_down = [0.0, 1.0, 0.0]", "calibration.link_masses_kg"),
+            ("[calibration]\nlink_masses_kg = [0.1, -0.2]\ngravity_down = [0.0, 1.0, 0.0]", "calibration.link_masses_kg"),
+            ("[calibration]\nlink_masses_kg = [0.1, 0.2]\ngravity_down = [0.0, 0.0, 0.0]", "calibration.gravity_down"),
+            ("[calibration]\nlink_masses_kg = [0.1, 0.2]\ngravity_down = [0.0, nan, 0.0]", "calibration.gravity_down"),
+            (
+                "[calibration]\nlink_masses_kg = [0.1, 0.2]\ngravity_down = [0.0, 1.0, 0.0]\ntool_mass_kg = -1.0",
+                "calibration.tool_mass_kg",
+            ),
             ("[drift]\nfalse_alarm_interval = 10.0", "drift.false_alarm_interval"),
             ("[promotion]\nmax_holdout_ratio = 0.5", "promotion.max_holdout_ratio"),
             ("[prediction]\nrealtime_priority = 100", "prediction.realtime_priority"),

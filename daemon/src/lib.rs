@@ -3,6 +3,7 @@
 //! demo run the same loop on mock or in-process sources (see `docs/daemon.md`).
 
 pub mod aligner;
+pub mod approach;
 pub mod arcs;
 pub mod buffer;
 pub mod clock;

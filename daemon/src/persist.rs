@@ -56,6 +56,9 @@ impl Slot {
 const BUFFER_FILE: &str = "buffer.json";
 const JOURNAL_FILE: &str = "buffer.journal";
 const BUFFER_FORMAT: &str = "ecoself-buffer";
+/// The version written; 2 added each entry's `approach`. Version 1 files are read (their
+/// samples' sides unknown).
+const BUFFER_FORMAT_VERSION: u32 = 2;
 
 /// A persistence failure, naming the file.
 #[derive(Debug, thiserror::Error)]
@@ -135,6 +138,9 @@ impl Shape {
         }
         if s.pixels.len() != self.images.len() {
             return Err(format!("{place}.pixels: {} for {} cameras", s.pixels.len(), self.images.len()));
+        }
+        if !s.approach.is_empty() && s.approach.len() != self.joints {
+            return Err(format!("{place}.approach: {} sides for {} joints", s.approach.len(), self.joints));
         }
         match s.tag {
             Tag::Arc(j) if j >= self.joints => {
@@ -252,7 +258,7 @@ impl StateDir {
     pub fn write_buffer(&self, entries: &[Entry], next_seq: u64) -> Result<(), PersistError> {
         let doc = BufferJson {
             format: BUFFER_FORMAT.into(),
-            format_version: 1,
+            format_version: BUFFER_FORMAT_VERSION,
             next_seq,
             entries: entries.iter().map(EntryJson::from).collect(),
         };
@@ -464,6 +470,10 @@ struct EntryJson {
     tag: String,
     q: Vec<f64>,
     pixels: Vec<Option<[f64; 2]>>,
+    /// Per joint the side its reading was approached from (1, −1, 0 unknown); absent in
+    /// version 1, and where no side is known.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    approach: Vec<i8>,
 }
 
 impl From<&Entry> for EntryJson {
@@ -479,6 +489,7 @@ impl From<&Entry> for EntryJson {
             tag,
             q: e.sample.q.clone(),
             pixels: e.sample.pixels.iter().map(|p| p.map(|p| [p.x, p.y])).collect(),
+            approach: e.sample.approach.clone(),
         }
     }
 }
@@ -505,8 +516,11 @@ impl From<&Change> for ChangeJson {
 
 fn parse_buffer(text: &str, shape: Option<&Shape>) -> Result<(Vec<Entry>, u64), String> {
     let doc: BufferJson = serde_json::from_str(text).map_err(|e| e.to_string())?;
-    if doc.format != BUFFER_FORMAT || doc.format_version != 1 {
-        return Err(format!("not an {BUFFER_FORMAT} version 1 file"));
+    if doc.format != BUFFER_FORMAT || !(1..=BUFFER_FORMAT_VERSION).contains(&doc.format_version) {
+        return Err(format!(
+            "not an {BUFFER_FORMAT} file of version 1 to {BUFFER_FORMAT_VERSION} (format {:?}, version {})",
+            doc.format, doc.format_version
+        ));
     }
     let entries = doc
         .entries
@@ -547,7 +561,10 @@ fn entry(e: EntryJson, shape: Option<&Shape>, place: &str) -> Result<Entry, Stri
         return Err(format!("{place}: non-finite value"));
     }
     let pixels = e.pixels.iter().map(|p| p.map(|[u, v]| Point2::new(u, v))).collect();
-    let sample = Sample { tag, q: e.q, point: None, pixels, approach: Vec::new() };
+    if let Some(k) = e.approach.iter().position(|s| !(-1..=1).contains(s)) {
+        return Err(format!("{place}.approach[{k}]: a side is 1, -1 or 0, got {}", e.approach[k]));
+    }
+    let sample = Sample { tag, q: e.q, point: None, pixels, approach: e.approach };
     if let Some(shape) = shape {
         shape.check_sample(place, &sample)?;
     }
@@ -639,7 +656,8 @@ mod tests {
                     q: vec![0.1 * i as f64, 0.3],
                     point: None,
                     pixels: vec![Some(Point2::new(1.5, 2.25)), None],
-                    approach: Vec::new(),
+                    // Sides known, partly known, and not at all (a version 1 entry).
+                    approach: [vec![1, -1], vec![0, 1], Vec::new()][i].clone(),
                 },
             })
             .collect();
@@ -648,6 +666,31 @@ mod tests {
         assert_eq!((back, next), (entries, 13));
         s.remove(Slot::Candidate).unwrap();
         fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_version_1_buffer_is_read_with_its_sides_unknown_and_a_bad_side_is_refused_by_place() {
+        let shape = Shape { joints: 2, images: vec![(640, 480)] };
+        let entry = |approach: &str| {
+            format!(r#"{{"seq":4,"time_ns":9,"tag":"random","q":[0.1,0.2],"pixels":[[1.0,2.0]]{approach}}}"#)
+        };
+        let file = |version: u32, entry: &str| {
+            format!(
+                r#"{{"format":"ecoself-buffer","format_version":{version},"next_seq":5,"entries":[{entry}]}}"#
+            )
+        };
+        let (v1, _) = parse_buffer(&file(1, &entry("")), Some(&shape)).unwrap();
+        assert!(v1[0].sample.approach.is_empty());
+        let (v2, _) = parse_buffer(&file(2, &entry(r#","approach":[-1,1]"#)), Some(&shape)).unwrap();
+        assert_eq!(v2[0].sample.approach, [-1, 1]);
+        for (text, says) in [
+            (file(2, &entry(r#","approach":[2,1]"#)), "entries[0].approach[0]: a side is 1, -1 or 0, got 2"),
+            (file(2, &entry(r#","approach":[1]"#)), "entries[0].approach: 1 sides for 2 joints"),
+            (file(3, &entry("")), "version 1 to 2"),
+        ] {
+            let e = parse_buffer(&text, Some(&shape)).expect_err(says);
+            assert!(e.contains(says), "`{e}` should say `{says}`");
+        }
     }
 
     /// A buffer of 6 that has evicted, dropped and added since its snapshot, its changes

@@ -41,6 +41,8 @@ struct Open {
     q_sum: Vec<f64>,
     /// Per camera: the sum of its pixels and how many frames saw it.
     pixel_sum: Vec<(Vector2<f64>, u32)>,
+    /// The sides the joints rest on; a frame on other sides is another pose.
+    approach: Vec<i8>,
 }
 
 impl Open {
@@ -53,6 +55,7 @@ impl Open {
             time_sum: 0,
             q_sum: vec![0.0; a.q.len()],
             pixel_sum: vec![(Vector2::zeros(), 0); a.pixels.len()],
+            approach: a.approach.clone(),
         };
         open.add(a);
         open
@@ -79,6 +82,7 @@ impl Open {
     /// Whether `a` is another frame of this pose.
     fn takes(&self, a: &Aligned, tolerance: f64) -> bool {
         a.time_ns < self.first_ns + MAX_SPAN_NS
+            && a.approach == self.approach
             && a.q.iter().zip(&self.anchor_q).all(|(q, f)| (q - f).abs() <= tolerance)
     }
 
@@ -93,6 +97,7 @@ impl Open {
                 .iter()
                 .map(|&(sum, seen)| (seen > 0).then(|| Point2::from(sum / f64::from(seen))))
                 .collect(),
+            approach: self.approach,
         }
     }
 }
@@ -146,6 +151,7 @@ mod tests {
             time_ns: t_ms * MS,
             q: q.to_vec(),
             pixels: pixels.iter().map(|p| p.map(|(x, y)| Point2::new(x, y))).collect(),
+            approach: vec![1; q.len()],
         }
     }
 
@@ -211,6 +217,21 @@ mod tests {
         assert_eq!(out.len(), 3, "and the rest at shutdown");
         g.close(&mut out);
         assert_eq!(out.len(), 3, "nothing twice");
+    }
+
+    #[test]
+    fn a_frame_on_other_sides_is_another_pose_and_a_pose_keeps_its_sides() {
+        let mut g = PoseGrouper::new(1e-3);
+        let mut out = Vec::new();
+        g.add(frame(0, &[0.0, 0.0], &[Some((1.0, 1.0))]), &mut out);
+        let reversed = Aligned { approach: vec![1, -1], ..frame(17, &[0.0, 0.0], &[Some((1.0, 1.0))]) };
+        g.add(reversed, &mut out);
+        g.close(&mut out);
+        assert_eq!(out.len(), 2, "{out:?}");
+        assert_eq!(
+            (out[0].approach.as_slice(), out[1].approach.as_slice()),
+            ([1, 1].as_slice(), [1, -1].as_slice())
+        );
     }
 
     #[test]

@@ -35,7 +35,11 @@ fn documented(e: &Entry) -> Value {
     };
     let pixels: Vec<Value> =
         e.sample.pixels.iter().map(|p| p.map_or(Value::Null, |p| json!([p.x, p.y]))).collect();
-    json!({ "seq": e.seq, "time_ns": e.time_ns, "tag": tag, "q": e.sample.q, "pixels": pixels })
+    let mut v = json!({ "seq": e.seq, "time_ns": e.time_ns, "tag": tag, "q": e.sample.q, "pixels": pixels });
+    if !e.sample.approach.is_empty() {
+        v["approach"] = json!(e.sample.approach);
+    }
+    v
 }
 
 fn loaded(state: &StateDir) -> (Value, usize) {
@@ -57,7 +61,14 @@ fn entry(seq: u64) -> Entry {
     Entry {
         seq,
         time_ns: 1_000_000_000 + seq * 16_666_667,
-        sample: Sample { tag, q, point: None, pixels, approach: Vec::new() },
+        // Sides known on most entries, none on every fifth (as a version 1 file's).
+        sample: Sample {
+            tag,
+            q,
+            point: None,
+            pixels,
+            approach: if seq.is_multiple_of(5) { Vec::new() } else { vec![1, -1, 0, 1] },
+        },
     }
 }
 
@@ -91,5 +102,7 @@ fn python_replays_the_daemons_buffer_and_the_daemon_loads_pythons() {
         ours["entries"].as_array().unwrap().iter().map(|e| e["seq"].as_u64().unwrap()).collect();
     assert_eq!(seqs, [5, 6, 7, 11], "Python's changes: 1 and 3 evicted or forgotten, 11 added");
     assert_eq!(ours["next_seq"], 12);
+    assert_eq!(ours["entries"][3]["approach"], json!([-1, 0, 1, 1]), "Python's sides read back");
+    assert_eq!(ours["entries"][0].get("approach"), None, "entry 5 has none");
     let _ = std::fs::remove_dir_all(&dir);
 }

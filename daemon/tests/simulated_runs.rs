@@ -73,7 +73,12 @@ impl Replay {
 
     fn feed(&mut self, s: &Sample) {
         let time_ns = 1_000_000_000 + self.fed.len() as u64 * SAMPLE_PERIOD_NS;
-        self.sup.on_sample(Aligned { time_ns, q: s.q.clone(), pixels: s.pixels.clone() });
+        self.sup.on_sample(Aligned {
+            time_ns,
+            q: s.q.clone(),
+            pixels: s.pixels.clone(),
+            approach: s.approach.clone(),
+        });
         if self.sup.estimating() {
             self.sup.wait_estimator(Duration::from_secs(120));
         }

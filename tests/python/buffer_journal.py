@@ -17,8 +17,12 @@ TAGS = ("home", "random")
 
 
 def check_entry(e, place):
-    if set(e) != {"seq", "time_ns", "tag", "q", "pixels"}:
+    keys = {"seq", "time_ns", "tag", "q", "pixels"}
+    if set(e) - {"approach"} != keys:
         raise ValueError(f"{place}: keys {sorted(e)}")
+    approach = e.get("approach", [])
+    if approach and (len(approach) != len(e["q"]) or any(s not in (1, -1, 0) for s in approach)):
+        raise ValueError(f"{place}: approach {approach!r}")
     tag = e["tag"]
     if tag not in TAGS and not (tag.startswith("arc") and tag[3:].isdigit()):
         raise ValueError(f"{place}: tag {tag!r}")
@@ -34,8 +38,8 @@ def read(directory):
     if os.path.exists(path):
         with open(path, encoding="utf-8") as f:
             doc = json.load(f)
-        if doc.get("format") != "ecoself-buffer" or doc.get("format_version") != 1:
-            raise ValueError("not an ecoself-buffer version 1 file")
+        if doc.get("format") != "ecoself-buffer" or doc.get("format_version") not in (1, 2):
+            raise ValueError("not an ecoself-buffer version 1 or 2 file")
         entries = [check_entry(e, f"entries[{i}]") for i, e in enumerate(doc["entries"])]
         next_seq = doc["next_seq"]
     path = os.path.join(directory, "buffer.journal")
@@ -69,7 +73,7 @@ def write(directory):
     snapshot = {
         "entries": [dict(reversed(list(e.items()))) for e in entries],
         "next_seq": buffer["next_seq"],
-        "format_version": 1,
+        "format_version": 2,
         "format": "ecoself-buffer",
     }
     with open(os.path.join(directory, "buffer.json"), "w", encoding="utf-8") as f:
@@ -81,6 +85,7 @@ def write(directory):
         "tag": "arc2",
         "q": [v + 0.125 for v in last["q"]],
         "pixels": [None] + [[320.5, 240.25]] * (len(last["pixels"]) - 1),
+        "approach": [-1, 0] + [1] * (len(last["q"]) - 2),
     }
     changes = [
         {"added": entries[0]},

@@ -26,7 +26,7 @@ use calib::model::Model;
 use calib::pipeline::{Calibration, CameraPrior, Options};
 use calib::samples::{Sample, Tag};
 use calib::stats::median;
-use calib::uncertainty::{pixel_chi2, predict};
+use calib::uncertainty::{pixel_chi2, predict_approached};
 
 use crate::aligner::Aligned;
 use crate::arcs::{ArcTagger, Needs, Pose};
@@ -147,6 +147,8 @@ impl Parts {
             cpa: CpaOptions { still_tolerance: c.still_tolerance_rad, ..CpaOptions::default() },
             pins: c.pins.clone(),
             camera_prior: c.camera_prior.then_some(CameraPrior::Chessboard),
+            backlash: c.backlash,
+            compliance: c.loads(),
             ..Options::default()
         })?;
         Ok(Parts {
@@ -471,7 +473,7 @@ impl Supervisor {
             Lifecycle::Serving(_) => Tag::Random,
             _ => cx.tagger.tag(&a.q),
         };
-        let sample = Sample { tag, q: a.q, point: None, pixels: a.pixels, approach: Vec::new() };
+        let sample = Sample { tag, q: a.q, point: None, pixels: a.pixels, approach: a.approach };
         let seq = cx.buffer.push(a.time_ns, sample.clone());
         cx.samples_total += 1;
         match &mut self.life {
@@ -751,7 +753,7 @@ impl Context {
 
     fn monitor(&mut self, s: &mut Serving, seq: u64, sample: &Sample) {
         let cal = &s.active.calibration;
-        let prediction = predict(&cal.model, cal.covariance.as_ref(), &sample.q);
+        let prediction = predict_approached(&cal.model, cal.covariance.as_ref(), &sample.q, &sample.approach);
         for (p, o) in prediction.pixels.iter().zip(&sample.pixels) {
             if let (Some(p), Some(o)) = (p, o) {
                 if s.residuals.len() == RESIDUAL_WINDOW {
@@ -1109,7 +1111,7 @@ pub fn median_pixel_error(model: &Model, samples: &[Sample]) -> f64 {
             .iter()
             .flat_map(|s| {
                 model
-                    .predict_pixels(&s.q)
+                    .predict_pixels_approached(&s.q, &s.approach)
                     .into_iter()
                     .zip(&s.pixels)
                     .filter_map(|(p, o)| Some((p? - (*o)?).norm()))
