@@ -4,11 +4,13 @@
 //! not guessed: a joint that never reverses, a joint gravity does not load.
 
 use calib::kinematics::Loads;
+use calib::model::Model;
 use calib::pipeline::{adapt, calibrate, Options};
 use calib::samples::approach_from_order;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use sim::camera_quality::robots;
-
-use sim::experiments::{heavy_tool, messy_arm, stereo_data_with, Scale};
+use sim::experiments::{heavy_tool, messy_arm, stereo_data_with, Errors, Scale};
 use sim::imperfections::{Backlash, Imperfections};
 use sim::sampling::{Noise, Rig};
 
@@ -197,4 +199,49 @@ fn a_heavy_tool_bends_the_adapted_arm_as_its_mass_says() {
     let o = Options { tool_mass: Some(0.4), ..Options::default() };
     let e = adapt(&stiff.model, None, &train.samples, &o).expect_err("no compliance");
     assert!(e.to_string().contains("bends only a model with compliance"), "{e}");
+}
+
+/// With a 3D tracker and no cameras the compliances are learnt in the 3D refinement, their
+/// torques taken from CPA's chain (no full model follows to refit them): a tracker places
+/// the axes well enough that this equals the oracle started at the true compliances.
+#[test]
+fn a_tracker_alone_learns_the_sag_as_well_as_its_oracle() {
+    use calib::refine::PointObservation;
+    use sim::sampling::Visibility;
+    let rig = Rig { visibility: Visibility::Tracker, ..Rig::nico_stereo(Noise::realistic()) };
+    let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
+    let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
+    let loads = compliance.loads(&rig.robot.chain);
+    let opts = Options { compliance: Some(loads.clone()), ..Options::default() };
+    let truth = sagging.true_chain(&rig.robot.chain, false, Some(loads));
+    let (mut ours, mut geometric, mut oracle) = (Errors::default(), Errors::default(), Errors::default());
+    for seed in 0..10 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut arm = rig.sampler(&sagging);
+        let mut train = arm.cpa(&mut rng, 15, true);
+        train.extend(arm.random(&mut rng, 100));
+        let test = arm.random(&mut rng, 100);
+        let extended = calibrate(&train.samples, 4, None, &opts).expect("calibrates");
+        let plain = calibrate(&train.samples, 4, None, &Options::default()).expect("calibrates");
+        let points = calib::pipeline::measured_points(&train.samples, None);
+        let observed: Vec<PointObservation> = train
+            .samples
+            .iter()
+            .zip(&points)
+            .filter_map(|(s, p)| {
+                let point = (*p)?;
+                Some(PointObservation { q: s.q.clone(), approach: Vec::new(), torque: Vec::new(), point })
+            })
+            .collect();
+        let pins = truth.gauge_pins(opts.cpa.parallel_tolerance);
+        let (best, _, _) =
+            calib::pipeline::refine_points(&truth, &observed, &pins, opts.loss_3d, "oracle").expect("fits");
+        ours.append(Errors::of(&extended.model, &test));
+        geometric.append(Errors::of(&plain.model, &test));
+        oracle.append(Errors::of(&Model { chain: best, cameras: Vec::new() }, &test));
+    }
+    let (b, a, c) = (ours.marker_mm().mean, geometric.marker_mm().mean, oracle.marker_mm().mean);
+    println!("tracker, 10 seeds: extended {b:.3} mm, geometric {a:.3} mm, oracle {c:.3} mm");
+    assert!(b <= 1.1 * c, "extended {b:.3} mm against the oracle's {c:.3}");
+    assert!(b < 0.6 * a, "extended {b:.3} mm against the geometric model's {a:.3}");
 }
