@@ -44,6 +44,9 @@
 #define ECOSELF_SERVICE_COMMAND_REQUESTED "ecoself/command/requested"
 #define ECOSELF_SERVICE_COMMAND_ANSWERED "ecoself/command/answered"
 #define ECOSELF_SERVICE_NEEDS "ecoself/needs"
+#define ECOSELF_SERVICE_TOOL "ecoself/tool"
+#define ECOSELF_SERVICE_TOOL_REQUESTED "ecoself/tool/requested"
+#define ECOSELF_SERVICE_TOOL_ANSWERED "ecoself/tool/answered"
 /* Settings of the detection service every opener must ask for (iceoryx2). */
 #define ECOSELF_DETECTIONS_SUBSCRIBER_BUFFER 1024
 #define ECOSELF_DETECTIONS_MAX_SUBSCRIBERS 4
@@ -88,6 +91,17 @@ enum ecoself_command_status {
     ECOSELF_COMMAND_PERSIST_FAILED = 4,
     ECOSELF_COMMAND_UNKNOWN_COMMAND = 5,
     ECOSELF_COMMAND_WRONG_FORMAT_VERSION = 6
+};
+
+/* ecoself_tool_reply.status */
+enum ecoself_tool_status {
+    ECOSELF_TOOL_OK = 0,
+    ECOSELF_TOOL_NO_MODEL = 1,
+    ECOSELF_TOOL_NO_COMPLIANCE = 2,
+    ECOSELF_TOOL_INVALID_MASS = 3,
+    ECOSELF_TOOL_VERSION_MISMATCH = 4,
+    ECOSELF_TOOL_PERSIST_FAILED = 5,
+    ECOSELF_TOOL_WRONG_FORMAT_VERSION = 6
 };
 
 /* ecoself_calibration_needs.next_kind */
@@ -286,5 +300,24 @@ typedef struct ecoself_calibration_needs {
     double home_q[ECOSELF_MAX_JOINTS]; /* NaN until known */
     double next_q[ECOSELF_MAX_JOINTS]; /* NaN where any reading will do */
 } ecoself_calibration_needs;
+
+/* The tool a controller gripped (or released): the daemon bends a model that learnt
+ * compliance under its mass. */
+/* type name "ecoself::ToolRequest" */
+typedef struct ecoself_tool_request {
+    uint32_t format_version;
+    uint32_t reserved;
+    uint64_t request_id;
+    uint64_t expected_version; /* the active model the client means; 0 = any */
+    double tool_mass_kg;       /* finite and >= 0; 0 when the tool was released */
+} ecoself_tool_request;
+
+/* type name "ecoself::ToolReply" */
+typedef struct ecoself_tool_reply {
+    uint32_t format_version;
+    uint32_t status; /* enum ecoself_tool_status */
+    uint64_t request_id;
+    uint64_t active_model_version; /* after the request; 0 when there is none */
+} ecoself_tool_reply;
 
 #endif /* ECOSELF_SHM_H */

@@ -28,6 +28,9 @@ SERVICE_COMMAND = "ecoself/command"
 SERVICE_COMMAND_REQUESTED = "ecoself/command/requested"
 SERVICE_COMMAND_ANSWERED = "ecoself/command/answered"
 SERVICE_NEEDS = "ecoself/needs"
+SERVICE_TOOL = "ecoself/tool"
+SERVICE_TOOL_REQUESTED = "ecoself/tool/requested"
+SERVICE_TOOL_ANSWERED = "ecoself/tool/answered"
 
 # Codes and flags (docs/io.md "Codes"; a reader treats an unknown code as an error).
 MODEL_FLAG_FITTED = 1 << 0
@@ -58,6 +61,14 @@ COMMAND_VERSION_MISMATCH = 3
 COMMAND_PERSIST_FAILED = 4
 COMMAND_UNKNOWN_COMMAND = 5
 COMMAND_WRONG_FORMAT_VERSION = 6
+# ToolReply.status
+TOOL_OK = 0
+TOOL_NO_MODEL = 1
+TOOL_NO_COMPLIANCE = 2
+TOOL_INVALID_MASS = 3
+TOOL_VERSION_MISMATCH = 4
+TOOL_PERSIST_FAILED = 5
+TOOL_WRONG_FORMAT_VERSION = 6
 # CalibrationNeeds.next_kind
 NEXT_POSE_NONE = 0
 NEXT_POSE_HOME = 1
@@ -272,6 +283,24 @@ class CalibrationNeeds(_Payload):
     ]
 
 
+class ToolRequest(_Payload):
+    """The mass (kg) the robot now holds at its tool point, 0 when it released the tool."""
+
+    _type_name_ = "ecoself::ToolRequest"
+    _fields_ = [
+        ("format_version", u32),
+        ("reserved", u32),
+        ("request_id", u64),
+        ("expected_version", u64),
+        ("tool_mass_kg", f64),
+    ]
+
+
+class ToolReply(_Payload):
+    _type_name_ = "ecoself::ToolReply"
+    _fields_ = [("format_version", u32), ("status", u32), ("request_id", u64), ("active_model_version", u64)]
+
+
 PAYLOADS = [
     Marker,
     CameraDetections,
@@ -288,4 +317,6 @@ PAYLOADS = [
     CommandRequest,
     CommandReply,
     CalibrationNeeds,
+    ToolRequest,
+    ToolReply,
 ]

@@ -46,6 +46,7 @@ mod needs;
 mod prediction;
 mod services;
 mod status;
+mod tool;
 
 pub use command::{CommandKind, CommandReply, CommandRequest, CommandStatus};
 pub use detections::{CameraDetections, Marker};
@@ -54,6 +55,7 @@ pub use needs::{CalibrationNeeds, NextPose};
 pub use prediction::{PixelPrediction, PredictionReply, PredictionRequest, PredictionStatus};
 pub use services::{detection_service, service_names};
 pub use status::{DaemonState, DaemonStatus, InputCounters};
+pub use tool::{ToolReply, ToolRequest, ToolStatus};
 
 /// A payload type of this crate: `#[repr(C)]`, `Copy`, and without implicit padding (every
 /// byte belongs to a field; `tests/c_header.rs` checks that the field sizes add up to the
@@ -106,7 +108,9 @@ payloads!(
     DaemonStatus,
     CommandRequest,
     CommandReply,
-    CalibrationNeeds
+    CalibrationNeeds,
+    ToolRequest,
+    ToolReply
 );
 
 /// Layout version carried in every payload; bump it on any layout change.

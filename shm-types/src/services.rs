@@ -45,4 +45,10 @@ pub mod service_names {
     pub const COMMAND_ANSWERED: &str = "ecoself/command/answered";
     /// Publish-subscribe of [`crate::CalibrationNeeds`] with history 1.
     pub const NEEDS: &str = "ecoself/needs";
+    /// Request-response: [`crate::ToolRequest`] → [`crate::ToolReply`] (the tool now held).
+    pub const TOOL: &str = "ecoself/tool";
+    /// Event a tool client notifies after sending a request (as [`PREDICT_REQUESTED`]).
+    pub const TOOL_REQUESTED: &str = "ecoself/tool/requested";
+    /// Event the daemon notifies after answering tool requests (as [`PREDICT_ANSWERED`]).
+    pub const TOOL_ANSWERED: &str = "ecoself/tool/answered";
 }

@@ -41,6 +41,12 @@ macro_rules! layout {
             (format!("_Alignof({})", $c), align_of::<$rust>()),
         ];
         $(checks.push((format!("offsetof({}, {})", $c, stringify!($field)), offset_of!($rust, $field)));)*
+        // Each field's size too: a trailing `float` where Rust has an `f64` keeps every offset
+        // and, padded, the struct's size.
+        $(checks.push((
+            format!("sizeof((({} *)0)->{})", $c, stringify!($field)),
+            field_size(|s: &$rust| &s.$field),
+        ));)*
         let field_bytes = 0 $(+ field_size(|s: &$rust| &s.$field))*;
         assert_eq!(field_bytes, size_of::<$rust>(), "{} has implicit padding", $c);
         let fields =
@@ -201,6 +207,12 @@ fn layouts() -> Vec<Layout> {
                 next_q
             ]
         ),
+        layout!(
+            ToolRequest,
+            "ecoself_tool_request",
+            [format_version, reserved, request_id, expected_version, tool_mass_kg]
+        ),
+        layout!(ToolReply, "ecoself_tool_reply", [format_version, status, request_id, active_model_version]),
     ]
 }
 
@@ -246,6 +258,13 @@ fn constants() -> (IntConstants, StrConstants) {
         ("ECOSELF_NEXT_POSE_ARC", NextPose::Arc as u64),
         ("ECOSELF_NEXT_POSE_ANYWHERE", NextPose::Anywhere as u64),
         ("ECOSELF_NEXT_POSE_PROPOSED", NextPose::Proposed as u64),
+        ("ECOSELF_TOOL_OK", ToolStatus::Ok as u64),
+        ("ECOSELF_TOOL_NO_MODEL", ToolStatus::NoModel as u64),
+        ("ECOSELF_TOOL_NO_COMPLIANCE", ToolStatus::NoCompliance as u64),
+        ("ECOSELF_TOOL_INVALID_MASS", ToolStatus::InvalidMass as u64),
+        ("ECOSELF_TOOL_VERSION_MISMATCH", ToolStatus::VersionMismatch as u64),
+        ("ECOSELF_TOOL_PERSIST_FAILED", ToolStatus::PersistFailed as u64),
+        ("ECOSELF_TOOL_WRONG_FORMAT_VERSION", ToolStatus::WrongFormatVersion as u64),
     ];
     let strings = vec![
         ("ECOSELF_SERVICE_DETECTIONS", service_names::DETECTIONS),
@@ -259,6 +278,9 @@ fn constants() -> (IntConstants, StrConstants) {
         ("ECOSELF_SERVICE_COMMAND_REQUESTED", service_names::COMMAND_REQUESTED),
         ("ECOSELF_SERVICE_COMMAND_ANSWERED", service_names::COMMAND_ANSWERED),
         ("ECOSELF_SERVICE_NEEDS", service_names::NEEDS),
+        ("ECOSELF_SERVICE_TOOL", service_names::TOOL),
+        ("ECOSELF_SERVICE_TOOL_REQUESTED", service_names::TOOL_REQUESTED),
+        ("ECOSELF_SERVICE_TOOL_ANSWERED", service_names::TOOL_ANSWERED),
     ];
     (ints, strings)
 }
@@ -394,6 +416,29 @@ fn c_reads_the_values_rust_writes() {
          d.markers[i].u, d.markers[i].v, d.markers[i].sigma_px);\n  printf(\"\\n\");",
     );
     assert_eq!(out.trim(), "2 99 123456789012 2 41:10.5,-0.25,0.29999999999999999 42:639.5,479.5,nan");
+
+    let t = ToolRequest::new(0x0A0B_0C0D_0E0F_1011, 0x0102_0304_0506_0708, 0.4);
+    let out = run_c(
+        "read_tool",
+        t.as_bytes(),
+        "  ecoself_tool_request t;\n  memcpy(&t, buf, sizeof t);\n\
+         printf(\"%u %u %llu %llu %.17g\\n\", t.format_version, t.reserved, (unsigned long long)t.request_id,\n\
+         (unsigned long long)t.expected_version, t.tool_mass_kg);",
+    );
+    assert_eq!(
+        out.trim(),
+        format!("{FORMAT_VERSION} 0 723685415333072913 72623859790382856 0.40000000000000002")
+    );
+
+    let r = ToolReply::new(99, ToolStatus::NoCompliance, 0x1122_3344_5566_7788);
+    let out = run_c(
+        "read_tool_reply",
+        r.as_bytes(),
+        "  ecoself_tool_reply r;\n  memcpy(&r, buf, sizeof r);\n\
+         printf(\"%u %d %llu %llu\\n\", r.format_version, r.status == ECOSELF_TOOL_NO_COMPLIANCE,\n\
+         (unsigned long long)r.request_id, (unsigned long long)r.active_model_version);",
+    );
+    assert_eq!(out.trim(), format!("{FORMAT_VERSION} 1 99 1234605616436508552"));
 }
 
 /// Runs `script` in Python with the mirror importable and `args` as `sys.argv[1:]`; its stdout.

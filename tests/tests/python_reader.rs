@@ -2,15 +2,18 @@
 //! joins after the daemon published its model, receives it at once, and reads every field
 //! the same as Rust wrote it; its ctypes mirror has the Rust sizes for every payload. Another
 //! (shm-types/python/predict.py) asks the prediction service the way docs/io.md says, with
-//! the "requested" and "answered" events.
+//! the "requested" and "answered" events, and a third (shm-types/python/tool.py) reports the
+//! tool's mass to a tool server the same way.
 
 mod support;
 
 use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Mutex};
 use std::time::{Duration, Instant};
 use support::{python, workspace};
 
-use drivers::ipc::{IpcNode, ModelPublisher, PredictionService, Predictor};
+use drivers::ipc::{IpcConfig, IpcNode, ModelPublisher, PredictionService, Predictor, ToolServer};
 use drivers::mock::{discard_isolated, isolated_ipc};
 use serde_json::Value;
 use shm_types::*;
@@ -37,6 +40,8 @@ fn rust_payloads() -> Vec<(&'static str, usize)> {
         CommandRequest => "ecoself::CommandRequest",
         CommandReply => "ecoself::CommandReply",
         CalibrationNeeds => "ecoself::CalibrationNeeds",
+        ToolRequest => "ecoself::ToolRequest",
+        ToolReply => "ecoself::ToolReply",
     )
 }
 
@@ -162,6 +167,80 @@ fn a_python_controller_gets_predictions_with_the_documented_events() {
         assert_eq!((v["request_id"].as_u64(), v["model_version"].as_u64()), (Some(1), Some(5)));
         assert_eq!(v["xyz_mm"], serde_json::json!([1.75, 1.25, 7.0]));
     }
+    let left = discard_isolated(&config);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+/// Runs shm-types/python/tool.py against `config` with `args`; its JSON output.
+fn run_tool_py(python: &std::path::Path, config: &IpcConfig, args: &[&str]) -> Value {
+    let out = Command::new(python)
+        .arg(workspace().join("shm-types/python/tool.py"))
+        .args(["--root", config.root_path.to_str().unwrap(), "--prefix", &config.prefix])
+        .args(["--timeout", "20"])
+        .args(args)
+        .output()
+        .expect("starting python");
+    assert!(out.status.success(), "tool.py {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// Sets the flag when dropped, so the server thread stops even when an assertion fails.
+struct StopOnDrop<'a>(&'a AtomicBool);
+
+impl Drop for StopOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+#[test]
+fn a_python_controller_reports_its_tool_with_the_documented_events() {
+    let python = python();
+    let config = isolated_ipc("py-tool");
+    // What reached the server's handler: (expected version, mass).
+    let received = Mutex::new(Vec::<(u64, f64)>::new());
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        let _stop = StopOnDrop(&stop);
+        let (ready, is_ready) = mpsc::channel();
+        // The daemon's loop, answering every 5 ms; the ports are created on the thread that
+        // uses them.
+        let (config, received, stop) = (&config, &received, &stop);
+        s.spawn(move || {
+            let node = IpcNode::new(config, "daemon").unwrap();
+            let server = ToolServer::new(&node).unwrap();
+            ready.send(()).unwrap();
+            while !stop.load(Ordering::Relaxed) {
+                server
+                    .serve_pending(|expected, mass| {
+                        received.lock().unwrap().push((expected, mass));
+                        if (expected, mass) == (7, 0.4) {
+                            (ToolStatus::Ok, 8)
+                        } else {
+                            (ToolStatus::VersionMismatch, 7)
+                        }
+                    })
+                    .unwrap();
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        });
+        is_ready.recv().expect("the tool server did not start");
+
+        let v = run_tool_py(&python, config, &["--expect", "7", "0.4"]);
+        assert_eq!(v["format_version"], FORMAT_VERSION);
+        assert_eq!(v["status"], ToolStatus::Ok as u32);
+        assert_eq!(v["status_name"], "TOOL_OK");
+        assert_eq!((v["request_id"].as_u64(), v["active_model_version"].as_u64()), (Some(1), Some(8)));
+        assert_eq!(*received.lock().unwrap(), [(7, 0.4)]);
+
+        // Refused by the server itself: the handler never sees it.
+        let v = run_tool_py(&python, config, &["--expect", "7", "--", "-1"]);
+        assert_eq!(v["format_version"], FORMAT_VERSION);
+        assert_eq!(v["status"], ToolStatus::InvalidMass as u32);
+        assert_eq!(v["status_name"], "TOOL_INVALID_MASS");
+        assert_eq!((v["request_id"].as_u64(), v["active_model_version"].as_u64()), (Some(1), Some(0)));
+        assert_eq!(*received.lock().unwrap(), [(7, 0.4)]);
+    });
     let left = discard_isolated(&config);
     assert!(left.is_empty(), "left behind: {left:?}");
 }

@@ -1,5 +1,5 @@
-//! iceoryx2 input and output: detections and operator commands in, model / status / needs /
-//! predictions out.
+//! iceoryx2 input and output: detections, operator commands and the tool held in; model /
+//! status / needs / predictions out.
 //!
 //! Every service is opened through one function in `services.rs`, so creators and openers
 //! always agree on its settings. Publishers of "latest value" services (model, status) keep
@@ -14,6 +14,7 @@ mod latest;
 mod predict;
 mod request;
 mod services;
+mod tool;
 
 pub use command::{CommandClient, CommandOutcome, CommandServer};
 pub use config::{IpcConfig, IpcError, IpcNode};
@@ -23,3 +24,4 @@ pub use detections::{
 };
 pub use latest::{LatestPublisher, LatestSubscriber, ModelPublisher, ModelWatcher};
 pub use predict::{PredictionClient, PredictionService, PredictionServiceError, Predictor};
+pub use tool::{ToolClient, ToolServer};

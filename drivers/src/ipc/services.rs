@@ -13,6 +13,9 @@ pub(crate) const PREDICT_WAKE: Wake =
 /// The command service's events.
 pub(crate) const COMMAND_WAKE: Wake =
     Wake { requested: service_names::COMMAND_REQUESTED, answered: service_names::COMMAND_ANSWERED };
+/// The tool service's events.
+pub(crate) const TOOL_WAKE: Wake =
+    Wake { requested: service_names::TOOL_REQUESTED, answered: service_names::TOOL_ANSWERED };
 
 fn name(n: &str) -> Result<ServiceName, IpcError> {
     ServiceName::new(n).map_err(ipc_err(format!("service name {n:?}")))

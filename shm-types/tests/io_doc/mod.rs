@@ -71,6 +71,7 @@ fn code_tables() -> BTreeMap<&'static str, Vec<(u32, String)>> {
         ("CommandKind", codes!(CommandKind)),
         ("CommandStatus", codes!(CommandStatus)),
         ("NextPose", codes!(NextPose)),
+        ("ToolStatus", codes!(ToolStatus)),
         ("model_flags (bits)", flags.iter().map(|(bit, n)| (bit.trailing_zeros(), n.to_string())).collect()),
     ])
 }
@@ -236,6 +237,8 @@ fn a_change_in_the_doc_only_is_caught() {
         ("`format_version` ≠ 5", "`format_version` ≠ 1", "format version 1, FORMAT_VERSION is"),
         ("4 WRONG_FORMAT_VERSION |", "5 WRONG_FORMAT_VERSION |", "codes `PredictionStatus`"),
         ("2 DRIFT_SUSPECTED", "3 DRIFT_SUSPECTED", "codes `model_flags (bits)`"),
+        ("tool_mass_kg@24 f64", "tool_mass_kg@20 f64", "ecoself_tool_request: fields differ"),
+        ("3 INVALID_MASS, 4", "4 INVALID_MASS, 4", "codes `ToolStatus`"),
         ("`ecoself::Marker`", "`ecoself::Mark`", "ecoself_marker: type name `ecoself::Mark`"),
         (
             "| `NextPose` | `CalibrationNeeds.next_kind`",
