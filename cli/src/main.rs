@@ -65,6 +65,8 @@ enum Command {
     Approve(online::CommandArgs),
     /// Return the running daemon to its previous model.
     Rollback(online::CommandArgs),
+    /// Tell the running daemon the mass of the tool the robot now holds.
+    Tool(online::ToolArgs),
     /// Record what a running daemon sees (CAN, detections) and says (status, needs, models)
     /// into an MCAP file (docs/recording.md); or import a `candump -l` log and a detections
     /// CSV into one.
@@ -115,6 +117,7 @@ fn main() {
         Command::Model(a) => online::model(a),
         Command::Approve(a) => online::command(shm_types::CommandKind::Approve, a),
         Command::Rollback(a) => online::command(shm_types::CommandKind::Rollback, a),
+        Command::Tool(a) => online::tool(a),
         Command::Record(a) => record::run(a),
         Command::Replay(a) => replay::run(a),
         #[cfg(feature = "fleet")]

@@ -13,12 +13,14 @@ use calib::kinematics::{Chain, Joint, Pose, ALPHA, BETA, D, GEAR, OFFSET, R};
 use calib::model::Model;
 use calib::pipeline::Calibration;
 use clap::Args;
-use drivers::ipc::{CommandClient, IpcConfig, IpcNode, LatestSubscriber, ModelWatcher, PredictionClient};
+use drivers::ipc::{
+    CommandClient, IpcConfig, IpcNode, LatestSubscriber, ModelWatcher, PredictionClient, ToolClient,
+};
 use nalgebra::{Matrix3, Vector3};
 use recording::json::{state_name, status_json};
 use shm_types::{
     service_names, CalibrationNeeds, CommandKind, CommandRequest, CommandStatus, DaemonStatus, ModelSnapshot,
-    NextPose, PredictionReply, PredictionRequest, PredictionStatus,
+    NextPose, PredictionReply, PredictionRequest, PredictionStatus, ToolRequest, ToolStatus,
 };
 
 /// Where the daemon's iceoryx2 services live.
@@ -349,6 +351,51 @@ pub fn command(kind: CommandKind, a: CommandArgs) -> Result<()> {
     let active = send_command(&client, kind, a.version.unwrap_or(0), Duration::from_millis(a.at.timeout_ms))?;
     outln!("model {active} is active");
     Ok(())
+}
+
+#[derive(Args)]
+pub struct ToolArgs {
+    #[command(flatten)]
+    at: Placement,
+    /// The mass the robot now holds at its tool point (kg); 0 when it released the tool.
+    #[arg(long)]
+    mass: f64,
+    /// Act only if this is the active model's version, as `ecoself status` showed it.
+    #[arg(long)]
+    version: Option<u64>,
+}
+
+/// `ecoself tool --mass KG`: tells the daemon the mass the robot now holds, so a model that
+/// learnt compliance bends under it (docs/daemon.md).
+pub fn tool(a: ToolArgs) -> Result<()> {
+    if !(a.mass.is_finite() && a.mass >= 0.0) {
+        bail!("--mass must be a finite mass ≥ 0 (kg), got {}", a.mass);
+    }
+    let node = a.at.node()?;
+    let client = ToolClient::new(&node)?;
+    let version = a.version.unwrap_or(0);
+    let timeout = Duration::from_millis(a.at.timeout_ms);
+    let request = ToolRequest::new(std::process::id().into(), version, a.mass);
+    let reply = client
+        .request(&request, timeout)?
+        .with_context(|| format!("no reply from ecoselfd within {} ms", timeout.as_millis()))?;
+    let active = reply.active_model_version;
+    match ToolStatus::from_code(reply.status) {
+        Some(ToolStatus::Ok) => {
+            outln!("model {active} is active, bending under {} kg at the tool", a.mass);
+            Ok(())
+        }
+        Some(ToolStatus::NoModel) => bail!("ecoselfd has no model yet"),
+        Some(ToolStatus::NoCompliance) => bail!(
+            "model {active} learnt no compliance, so a mass does not bend it (configure calibration.link_masses_kg)"
+        ),
+        Some(ToolStatus::VersionMismatch) => bail!("refused: --version {version} is not the active model {active}"),
+        Some(ToolStatus::PersistFailed) => {
+            bail!("ecoselfd could not write its state directory; nothing changed (see its journal)")
+        }
+        Some(s) => bail!("ecoselfd refused the tool mass: {s:?}"),
+        None => bail!("ecoselfd answered with unknown status {}", reply.status),
+    }
 }
 
 /// Sends `kind` for `version` (0: whichever) and waits up to `timeout` for the daemon's

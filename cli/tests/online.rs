@@ -1,4 +1,4 @@
-//! `ecoself status`, `model`, `predict --q`, `approve` and `rollback` against a running
+//! `ecoself status`, `model`, `predict --q`, `approve`, `rollback` and `tool` against a running
 //! daemon: the service (`daemon::service::run`) in a thread of this test on an isolated
 //! iceoryx2 placement; the CLI binary as another process.
 
@@ -124,5 +124,54 @@ fn status_shows_what_a_first_calibration_needs_and_the_pose_to_drive_next() {
 
     let (ok, text) = d.cli(&["rollback"]);
     assert!(!ok && text.contains("no previous model"), "{text}");
+    d.stop();
+}
+
+/// `ecoself tool --mass` over iceoryx2: a model that learnt compliance becomes a new version
+/// bending under the tool's weight (the predictions follow at once, and the state directory
+/// agrees); a model without compliance, a version that is not the active one and a mass
+/// that is not one are refused with the reason.
+#[test]
+fn a_tools_mass_makes_the_running_daemon_predict_the_arm_bent_under_it() {
+    let mut sagging = calibration(100.0);
+    let chain = &mut sagging.model.chain;
+    chain.compliance = vec![0.02; 4];
+    chain.loads = Some(calib::kinematics::Loads {
+        link_masses: vec![0.05, 0.2, 0.05, 0.15],
+        tool_mass: 0.0,
+        down: nalgebra::Vector3::y(),
+    });
+    sagging.pinned = vec![false; sagging.model.dim()];
+    let d = Daemon::start("tool", "", |s| s.write_model(Slot::Active, &sagging, 5, 0).unwrap());
+    let q = [0.1, -0.2, 0.3, 0.4];
+    // The status first: it waits for the service to be up (a request sent before its server
+    // exists is not delivered).
+    let (ok, text) = d.cli(&["status"]);
+    assert!(ok && text.contains("model 5"), "{text}");
+    let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
+    assert!(ok && text.contains(&predicted(&sagging, 5, &q)), "{text}");
+    let (ok, text) = d.cli(&["tool", "--mass", "0.4", "--version", "4"]);
+    assert!(!ok && text.contains("refused: --version 4 is not the active model 5"), "{text}");
+    let (ok, text) = d.cli(&["tool", "--mass=-1"]);
+    assert!(!ok && text.contains("--mass must be a finite mass ≥ 0 (kg), got -1"), "{text}");
+    let (ok, text) = d.cli(&["tool", "--mass", "0.4", "--version", "5"]);
+    assert!(ok && text.contains("model 6 is active, bending under 0.4 kg at the tool"), "{text}");
+    let mut weighed = sagging.clone();
+    weighed.model.chain.loads.as_mut().unwrap().tool_mass = 0.4;
+    let sag = (weighed.model.predict_point(&q) - sagging.model.predict_point(&q)).norm();
+    assert!(sag > 1.0, "a tool that bends the arm visibly: {sag} mm");
+    let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
+    assert!(ok && text.contains(&predicted(&weighed, 6, &q)), "{text}");
+    let dir = d.stop();
+    let active = dir.active.expect("active.json");
+    assert_eq!((active.version, active.parent_version), (6, 5));
+    assert_eq!(active.calibration.model.chain.loads.map(|l| l.tool_mass), Some(0.4));
+    assert_eq!(dir.previous.map(|m| m.version), Some(5));
+
+    let d =
+        Daemon::start("tool-stiff", "", |s| s.write_model(Slot::Active, &calibration(0.0), 2, 0).unwrap());
+    assert!(d.cli(&["status"]).0, "the service is up");
+    let (ok, text) = d.cli(&["tool", "--mass", "0.4"]);
+    assert!(!ok && text.contains("model 2 learnt no compliance"), "{text}");
     d.stop();
 }

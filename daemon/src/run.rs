@@ -10,7 +10,7 @@ use drivers::ipc::CommandOutcome;
 use drivers::source::{DetectionSource, EncoderSource, ModelSink};
 use shm_types::{
     CalibrationNeeds, CameraDetections, CommandKind, CommandStatus, DaemonStatus, FitStats, InputCounters,
-    NextPose, MAX_JOINTS,
+    NextPose, ToolStatus, MAX_JOINTS,
 };
 
 use crate::aligner::{AlignCounters, Aligned, Aligner};
@@ -20,7 +20,7 @@ use crate::latency::LatencyTracker;
 use crate::persist::PersistError;
 use crate::poses::PoseGrouper;
 use crate::snapshot::snapshot;
-use crate::supervisor::{CommandError, Event, Supervisor};
+use crate::supervisor::{CommandError, Event, Supervisor, ToolError};
 
 /// The loop's I/O ports and state.
 pub struct DaemonLoop<E, D, M> {
@@ -344,6 +344,33 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         let events = self.publish_events();
         self.carried.extend(events);
         outcome
+    }
+
+    /// Takes the mass of the tool the robot holds from `now_ns` on (CLOCK_MONOTONIC, the
+    /// encoders' clock; [`Supervisor::set_tool_mass`]); returns the reply's status and the
+    /// active version after it. A new model is published before this returns, as by
+    /// [`DaemonLoop::execute`].
+    pub fn tool(&mut self, expected: u64, mass_kg: f64, now_ns: u64) -> (ToolStatus, u64) {
+        let result = self.supervisor.set_tool_mass(expected, mass_kg, now_ns);
+        let status = match &result {
+            Ok(version) => {
+                tracing::info!(mass_kg, version, "tool mass taken");
+                ToolStatus::Ok
+            }
+            Err(e) => {
+                tracing::warn!(mass_kg, expected, error = %e, "tool mass refused");
+                match e {
+                    ToolError::NoModel => ToolStatus::NoModel,
+                    ToolError::NoCompliance => ToolStatus::NoCompliance,
+                    ToolError::VersionMismatch { .. } => ToolStatus::VersionMismatch,
+                    ToolError::Persist(_) => ToolStatus::PersistFailed,
+                }
+            }
+        };
+        let active = self.supervisor.active().map_or(0, |m| m.version);
+        let events = self.publish_events();
+        self.carried.extend(events);
+        (status, active)
     }
 
     /// Shutdown: ends the pose being seen, waits up to `grace` for an estimation in flight,

@@ -15,14 +15,14 @@ use drivers::can::CanEncoderDriver;
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{
     CommandServer, DetectionSubscriber, DetectionValidator, ImageSize, IpcNode, LatestPublisher,
-    ModelPublisher, PredictionService, PredictionServiceError, Predictor,
+    ModelPublisher, PredictionService, PredictionServiceError, Predictor, ToolServer,
 };
 use drivers::placement::PlacementError;
 use nalgebra::Vector3;
 use sd_notify::NotifyState;
 use shm_types::{
     service_names, CalibrationNeeds, CommandStatus, DaemonStatus, PredictionReply, PredictionStatus,
-    MAX_CAMERAS,
+    ToolStatus, MAX_CAMERAS,
 };
 
 use crate::config::{Config, ConfigError};
@@ -298,6 +298,7 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
         config.prediction.placement(),
     )?;
     let commands = CommandServer::new(&node)?;
+    let tools = ToolServer::new(&node)?;
     let mut l =
         DaemonLoop::new(supervisor, config.alignment, joints, sizes.len(), encoders, detections, model_pub);
     // The resumed model is published by the first tick (its `Activated` event), once.
@@ -325,6 +326,17 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
         if let Err(e) = served {
             l.io_errors += 1;
             tracing::warn!(error = %e, "command server");
+        }
+        let served = tools.serve_pending(|expected, mass_kg| {
+            let (status, active) = l.tool(expected, mass_kg, monotonic_ns());
+            if status == ToolStatus::Ok {
+                predictions.set_predictor(predictor(l.supervisor()));
+            }
+            (status, active)
+        });
+        if let Err(e) = served {
+            l.io_errors += 1;
+            tracing::warn!(error = %e, "tool server");
         }
         let ticks = [l.sink().tick(), status_pub.tick(), needs_pub.tick()];
         // Also at every tick with events: a recording then holds the sample count at which

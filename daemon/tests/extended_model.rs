@@ -89,3 +89,134 @@ fn configured_with_backlash_and_masses_the_daemon_learns_both_as_well_as_the_ora
         assert!(ours.chain.compliance.iter().any(|&c| c > 0.0), "a sag learnt: {:?}", ours.chain.compliance);
     }
 }
+
+/// A run of the grip protocol on the sagging arm with a heavy tool from the grip on; the
+/// daemon learns compliance, and is told the tool's mass at the grip if `tell`.
+struct Gripped {
+    /// Model 1 with its covariance: what the adaptation starts from.
+    before: calib::pipeline::Calibration,
+    /// The first model the daemon promoted after the grip, and the samples it trained on.
+    adapted: Model,
+    training: Vec<Sample>,
+}
+
+/// The gripped tool (kg) and the poses the adaptation trains on (issue 14: ≤ 10).
+const HEAVY_KG: f64 = 0.4;
+const TOOL_POSES: usize = 10;
+
+fn gripped(tag: &str, seed: u64, sagging: &Imperfections, masses: &str, tell: Option<f64>) -> Gripped {
+    use sim::publish::RobotScenario;
+    let rig = rig();
+    let (scenario, grip) =
+        RobotScenario::grip_protocol(&rig, seed, 15, 160, 40, sim::robots::tool_offset(100.0), START_NS);
+    let scenario = scenario.with_imperfections(sagging.clone()).with_tool_mass(HEAVY_KG);
+    let promotion = format!("[promotion]\ntrain_samples = {TOOL_POSES}\nholdout_samples = 4");
+    let config =
+        config_in(&temp_state(tag), &format!("[calibration]\narc_samples = 10\n{masses}\n{promotion}"));
+    let mut l = mock_loop(&config, grip_scenario(seed, 0).1).unwrap();
+    let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
+    // The controller tells the mass as it grips: during the move to the first pose with the
+    // tool.
+    let at_grip = scenario.arrival_ns(grip) - 1;
+    p.play(&mut l, &scenario, START_NS, at_grip, None, |_, _| {});
+    let before = l.supervisor().active().expect("model 1 before the grip").clone();
+    assert_eq!(before.version, 1);
+    let mut last = before.version;
+    if let Some(kg) = tell {
+        let (status, version) = l.tool(0, kg, at_grip);
+        assert_eq!((status, version), (shm_types::ToolStatus::Ok, 2), "the tool's mass taken");
+        let weighed = &l.supervisor().active().expect("active").calibration.model.chain;
+        assert_eq!(weighed.loads.as_ref().map(|l| l.tool_mass), Some(kg));
+        last = version;
+    }
+    let mut adapted = None;
+    p.play(&mut l, &scenario, at_grip, scenario.end_ns(), None, |l, events| {
+        let promoted = events.iter().any(|e| matches!(e, Event::Activated { version } if *version > last));
+        if adapted.is_none() && promoted {
+            let a = l.supervisor().active().expect("promoted").clone();
+            let f = a.fitted.expect("fitted on buffered samples");
+            let entries = l.supervisor().buffer().entries();
+            let training = entries
+                .iter()
+                .filter(|e| (f.first_seq..=f.last_seq).contains(&e.seq))
+                .map(|e| e.sample.clone());
+            adapted = Some((a.calibration.model, training.collect()));
+        }
+    });
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+    let (adapted, training) = adapted.expect("adapted after the grip");
+    Gripped { before: before.calibration, adapted, training }
+}
+
+/// Issue 14: after a grip of a heavy tool (0.4 kg 100 mm out: about 10 mm of sag at the
+/// tool), the daemon told the tool's mass (`ecoself tool --mass`) adapts from 10 poses to
+/// within 1.2× the oracle in pixels: the same adaptation started at the true tooled arm,
+/// its true compliances and the true cameras, as `sim::experiments::heavy_tool`'s.
+#[test]
+fn told_a_heavy_tools_mass_the_daemon_adapts_from_ten_poses_as_well_as_the_oracle() {
+    let rig = rig();
+    let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
+    let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
+    let loads = compliance.loads(&rig.robot.chain);
+    let [x, y, z] = [loads.down.x, loads.down.y, loads.down.z];
+    let masses: Vec<String> = loads.link_masses.iter().map(f64::to_string).collect();
+    let masses = format!("link_masses_kg = [{}]\ngravity_down = [{x}, {y}, {z}]", masses.join(", "));
+    let tooled = rig.robot.with_tool(sim::robots::tool_offset(100.0));
+    let heavy = Imperfections {
+        compliance: Some(sim::imperfections::Compliance { tool_mass: HEAVY_KG, ..compliance }),
+        ..Imperfections::none()
+    };
+    let heavy_loads = heavy.compliance.as_ref().map(|c| c.loads(&tooled.chain));
+    let truth =
+        Model { chain: heavy.true_chain(&tooled.chain, false, heavy_loads), cameras: rig.cameras.clone() };
+    let opts = Options {
+        camera_prior: Some(CameraPrior::Chessboard),
+        compliance: Some(loads),
+        ..Options::default()
+    };
+    let tooled_rig = sim::sampling::Rig { robot: tooled, ..rig.clone() };
+    let (mut ours, mut oracle, mut untold) = (Errors::default(), Errors::default(), Errors::default());
+    let mut before = Errors::default();
+    for seed in 0..3u64 {
+        let told = gripped(&format!("heavy-told-{seed}"), 400 + seed, &sagging, &masses, Some(HEAVY_KG));
+        let not = gripped(&format!("heavy-untold-{seed}"), 400 + seed, &sagging, &masses, None);
+        assert!(told.training.len() <= TOOL_POSES, "{} training poses", told.training.len());
+        let best = calib::pipeline::adapt(&truth, told.before.covariance.as_ref(), &told.training, &opts)
+            .expect("the oracle adapts");
+        let rng = |k: u64| rand_chacha::ChaCha8Rng::seed_from_u64(k + seed);
+        let test = tooled_rig.sampler(&heavy).random(&mut rng(3000), 100);
+        // Model 1 on the arm without the tool: the 3D error the adaptation inherits.
+        let bare = rig.sampler(&sagging).random(&mut rng(5000), 100);
+        let first = Errors::of(&told.before.model, &bare);
+        let (e, o, u) = (
+            Errors::of(&told.adapted, &test),
+            Errors::of(&best.model, &test),
+            Errors::of(&not.adapted, &test),
+        );
+        println!(
+            "seed {seed}: model 1 {:.3} px {:.3} mm; adapted on {} poses: told the mass {:.3} px {:.3} mm, oracle {:.3} px {:.3} mm, not told {:.3} px {:.3} mm (on {} poses)",
+            first.px().mean,
+            first.marker_mm().mean,
+            told.training.len(),
+            e.px().mean,
+            e.marker_mm().mean,
+            o.px().mean,
+            o.marker_mm().mean,
+            u.px().mean,
+            u.marker_mm().mean,
+            not.training.len()
+        );
+        before.append(first);
+        ours.append(e);
+        oracle.append(o);
+        untold.append(u);
+    }
+    let (b, c, a) = (ours.px().mean, oracle.px().mean, untold.px().mean);
+    let (b3, f3, a3) = (ours.marker_mm().mean, before.marker_mm().mean, untold.marker_mm().mean);
+    println!("3 seeds: told {b:.3} px {b3:.3} mm, oracle {c:.3} px, not told {a:.3} px {a3:.3} mm, model 1 {f3:.3} mm");
+    assert!(b <= 1.2 * c, "adapted {b:.3} px against the oracle's {c:.3}");
+    assert!(b < 0.7 * a, "told the mass {b:.3} px against not told {a:.3}");
+    // In 3D the oracle knows the true cameras and arm; the adaptation keeps model 1 (its
+    // prior) and must not lose more than model 1's own error.
+    assert!(b3 <= 1.25 * f3, "adapted {b3:.3} mm against model 1's {f3:.3} mm");
+}

@@ -130,6 +130,19 @@ pub enum CommandError {
     Persist(#[from] PersistError),
 }
 
+/// Why a tool's mass was not taken ([`Supervisor::set_tool_mass`]).
+#[derive(Debug, thiserror::Error)]
+pub enum ToolError {
+    #[error("there is no active model yet")]
+    NoModel,
+    #[error("the active model learnt no compliance (calibration.link_masses_kg), so a tool's mass does not bend it")]
+    NoCompliance,
+    #[error("the request expected model {expected}, but the active model is model {found}")]
+    VersionMismatch { expected: u64, found: u64 },
+    #[error(transparent)]
+    Persist(#[from] PersistError),
+}
+
 /// What the supervisor runs on besides the configuration: the daemon's are
 /// [`Parts::for_config`]; tests pass scripted ones.
 pub struct Parts {
@@ -206,6 +219,11 @@ struct Context {
     candidate: Option<Held>,
     last_version: u64,
     alarms: Alarms,
+    /// When the robot last told of a change it made (a tool's mass, `set_tool_mass`; the
+    /// samples' clock, ns): the samples before it are the robot as it was, so an adaptation
+    /// never trains on them even when the drift test places the change a sample or two
+    /// earlier.
+    changed_at_ns: u64,
     job: Option<InFlight>,
     faults: Faults,
     since_persist: usize,
@@ -289,6 +307,7 @@ impl Supervisor {
             candidate,
             last_version,
             alarms: Alarms::default(),
+            changed_at_ns: 0,
             job: None,
             faults: Faults::default(),
             since_persist: 0,
@@ -611,6 +630,48 @@ impl Supervisor {
         Ok(version)
     }
 
+    /// The robot now holds a tool of `mass_kg` at its tool point (0: released): makes the
+    /// active model with that tool mass active, as a new version; returns it. A model that
+    /// learnt each joint's compliance then bends under the tool's weight at once, so the
+    /// adaptation the grip sets off learns only the tool's geometry (the mass itself the few
+    /// poses of an adaptation cannot tell from a longer tool: `sim/tests/extended_model.rs`).
+    /// As after a rollback the monitor starts afresh and an adaptation in flight is
+    /// dropped: it started from the model without the mass. `expected` (0: any) is the
+    /// active version the client means; `now_ns` (the samples' clock) when the robot took or
+    /// left the tool: no adaptation trains on the samples before it. Nothing changes unless
+    /// the state directory did.
+    pub fn set_tool_mass(&mut self, expected: u64, mass_kg: f64, now_ns: u64) -> Result<u64, ToolError> {
+        let cx = &mut self.cx;
+        let Lifecycle::Serving(s) = &mut self.life else { return Err(ToolError::NoModel) };
+        if expected != 0 && expected != s.active.version {
+            return Err(ToolError::VersionMismatch { expected, found: s.active.version });
+        }
+        let mut weighed = s.active.clone();
+        let chain = &mut weighed.calibration.model.chain;
+        let bends = !chain.compliance.is_empty();
+        let Some(loads) = chain.loads.as_mut().filter(|_| bends) else { return Err(ToolError::NoCompliance) };
+        loads.tool_mass = mass_kg;
+        let version = cx.last_version + 1;
+        let weighed = Versioned { version, parent: s.active.version, ..weighed };
+        let changes = [(Slot::Previous, Some(s.active.write())), (Slot::Active, Some(weighed.write()))];
+        if let Err(e) = cx.store.commit(&changes) {
+            cx.persist_failed("the tool mass", &e);
+            return Err(e.into());
+        }
+        cx.last_version = version;
+        cx.changed_at_ns = now_ns;
+        cx.events.push(Event::Activated { version });
+        cx.detector.restart();
+        let why = format!(
+            "a {mass_kg} kg tool held: model {version} is model {} bending under it",
+            s.active.version
+        );
+        cx.previous = Some(std::mem::replace(&mut s.active, weighed));
+        s.residuals.clear();
+        cx.enter(s, Phase::Monitoring, why);
+        Ok(version)
+    }
+
     fn finish(&mut self, done: Done<Outcome>) {
         let cx = &mut self.cx;
         cx.faults.estimations_finished += 1;
@@ -792,6 +853,7 @@ impl Context {
     fn try_adapt(&mut self, s: &mut Serving, alarm: Alarmed) {
         let p = self.config.promotion;
         let since = self.buffer.since(alarm.change_seq);
+        let since = &since[since.partition_point(|e| e.time_ns < self.changed_at_ns)..];
         let needed = p.train_samples + p.holdout_samples * (alarm.attempts + 1);
         if self.estimator.busy() || since.len() < needed {
             return;

@@ -495,6 +495,62 @@ fn rollback_restores_the_previous_model_as_a_new_version_and_only_once_it_is_wri
     assert_eq!(b.sup.active().unwrap().calibration.model.chain.tool.x, 20.0, "model 1 again");
 }
 
+/// `model` with compliance under known masses (the Nico arm's servo-class sag).
+fn sagging(mut model: Model) -> Model {
+    let chain = &mut model.chain;
+    chain.compliance = vec![0.02; JOINTS];
+    chain.loads = Some(calib::kinematics::Loads {
+        link_masses: vec![0.05, 0.2, 0.05, 0.15],
+        tool_mass: 0.0,
+        down: nalgebra::Vector3::y(),
+    });
+    model
+}
+
+#[test]
+fn a_tool_mass_makes_the_active_model_bend_under_it_as_a_new_version_once_written() {
+    let (a, t) = (sagging(robot(20.0)), robot(60.0));
+    let mut b = Bench::new("tool-mass", FEW, false);
+    assert!(matches!(b.sup.set_tool_mass(0, 0.4, 0), Err(ToolError::NoModel)));
+    b.calibrated(&a);
+    b.transitions();
+    assert!(matches!(
+        b.sup.set_tool_mass(2, 0.4, 0),
+        Err(ToolError::VersionMismatch { expected: 2, found: 1 })
+    ));
+    b.block("active.json");
+    assert!(matches!(b.sup.set_tool_mass(1, 0.4, 0), Err(ToolError::Persist(_))));
+    assert_eq!((b.versions(), b.on_disk()), ([1, 0, 0], [1, 0, 0]), "nothing changed");
+    b.unblock("active.json");
+    let q = [0.3, -0.4, 0.5, 0.2];
+    let before = b.sup.active().unwrap().calibration.model.predict_point(&q);
+    assert_eq!(b.sup.set_tool_mass(1, 0.4, 0).unwrap(), 2);
+    assert_eq!(b.transitions(), [(State::Calibrated, State::Monitoring)]);
+    assert_eq!((b.versions(), b.on_disk()), ([2, 1, 0], [2, 1, 0]));
+    let weighed = &b.sup.active().unwrap().calibration.model;
+    assert_eq!(weighed.chain.loads.as_ref().unwrap().tool_mass, 0.4);
+    let sag = (weighed.predict_point(&q) - before).norm();
+    assert!(sag > 0.5, "the tool's weight bends the arm: {sag} mm");
+    let on_disk = StateDir::open(&b.dir).unwrap().load().active.unwrap();
+    assert_eq!(on_disk.calibration.model.chain.loads.unwrap().tool_mass, 0.4, "active.json");
+    // While adapting to a change the mass is taken and the adaptation dropped; a model that
+    // learnt no compliance does not take one.
+    b.poses(&a, 5);
+    b.alarm_and_adapt(&t);
+    b.transitions();
+    assert_eq!(b.sup.set_tool_mass(0, 0.0, 0).unwrap(), 3);
+    assert_eq!(b.transitions(), [(State::Adapting, State::Monitoring)]);
+    b.answer(fitted(t.clone()));
+    assert_eq!(
+        (b.sup.state(), b.versions()),
+        (State::Monitoring, [3, 2, 0]),
+        "the late candidate is dropped"
+    );
+    let mut stiff = Bench::new("tool-mass-stiff", FEW, false);
+    stiff.calibrated(&robot(20.0));
+    assert!(matches!(stiff.sup.set_tool_mass(0, 0.4, 0), Err(ToolError::NoCompliance)));
+}
+
 #[test]
 fn a_rollback_while_adapting_drops_the_candidate_that_arrives_after() {
     let (a, t) = (robot(20.0), robot(60.0));

@@ -61,6 +61,11 @@ pub struct RobotScenario {
     /// Frame stamp minus true capture instant (ns).
     stamp_offset_ns: i64,
     imperfections: Imperfections,
+    /// `imperfections` while the robot holds the tool: the compliance with the tool's mass
+    /// ([`RobotScenario::with_tool_mass`]).
+    tooled_imperfections: Imperfections,
+    /// The mass of the tool held from the grip on (kg).
+    tool_mass_kg: f64,
     /// Per pose, each joint's backlash side on arrival there (see [`Approach`]); empty
     /// without backlash.
     sides: Vec<Vec<f64>>,
@@ -82,6 +87,8 @@ impl RobotScenario {
             seed,
             stamp_offset_ns: 0,
             imperfections: Imperfections::none(),
+            tooled_imperfections: Imperfections::none(),
+            tool_mass_kg: 0.0,
             sides: Vec::new(),
         }
     }
@@ -134,7 +141,32 @@ impl RobotScenario {
             None => Vec::new(),
         };
         self.imperfections = imperfections;
+        self.weigh();
         self
+    }
+
+    /// The tool held from the grip on (`with_tool_from`) weighs `kg`: with compliance, the
+    /// arm sags under it too.
+    pub fn with_tool_mass(mut self, kg: f64) -> Self {
+        self.tool_mass_kg = kg;
+        self.weigh();
+        self
+    }
+
+    fn weigh(&mut self) {
+        let mut tooled = self.imperfections.clone();
+        if let Some(c) = &mut tooled.compliance {
+            c.tool_mass = self.tool_mass_kg;
+        }
+        self.tooled_imperfections = tooled;
+    }
+
+    /// The imperfections at `t_ns`: with the tool's mass once it is held.
+    fn imperfections_at(&self, t_ns: u64) -> &Imperfections {
+        match &self.tooled {
+            Some((from, _)) if self.pose_at(t_ns).0 >= *from => &self.tooled_imperfections,
+            _ => &self.imperfections,
+        }
     }
 
     /// The robot holds `tooled` (e.g. `robot.with_tool(..)`) from pose `from` on.
@@ -227,7 +259,7 @@ impl Scenario for RobotScenario {
         self.joints_at(t_ns, &mut q);
         let chain = &self.robot_at(t_ns).chain;
         let cam = self.camera_at(t_ns, camera);
-        let imperfect = &self.imperfections;
+        let imperfect = self.imperfections_at(t_ns);
         let x = if imperfect.changes_the_marker() {
             let angles = angles(chain, &q);
             let none = vec![0.0; angles.len()];
