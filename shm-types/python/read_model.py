@@ -18,6 +18,7 @@ import time
 import iceoryx2 as iox2
 
 import ecoself_shm as shm
+from ipc import node as ipc_node, placement_arguments
 
 
 def to_plain(value):
@@ -33,16 +34,10 @@ def to_plain(value):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--root", default="/run/ecoself/iceoryx2")
-    ap.add_argument("--prefix", default="ecoself_")
-    ap.add_argument("--timeout", type=float, default=5.0)
+    placement_arguments(ap)
     args = ap.parse_args()
 
-    config = iox2.config.default()
-    root = args.root if args.root.endswith("/") else args.root + "/"
-    config.global_cfg.root_path = iox2.Path.new(root)
-    config.global_cfg.prefix = iox2.FileName.new(args.prefix)
-    node = iox2.NodeBuilder.new().config(config).create(iox2.ServiceType.Ipc)
+    node = ipc_node(args)
     service = (
         node.service_builder(iox2.ServiceName.new(shm.SERVICE_MODEL))
         .publish_subscribe(shm.ModelSnapshot)
