@@ -83,6 +83,21 @@ pub struct AlignmentConfig {
     pub reversal_rad: f64,
 }
 
+impl AlignmentConfig {
+    /// How far ahead of the host clock a detection's capture time may be before it is
+    /// refused as a clock error (`det_time_future`): 50 ms of clock noise beyond the latest
+    /// the latency may put it, `camera_latency_ns` and, when estimated, the search around
+    /// it. A fixed 50 ms refused half the frames of a camera stamping 50 ms late with 1 ms of
+    /// jitter, and its first calibration never came (`daemon/tests/latency_mock.rs`).
+    pub fn max_future_ns(&self) -> u64 {
+        let search = if self.estimate_latency { self.latency_search_ns } else { 0 };
+        CLOCK_NOISE_NS + u64::try_from(self.camera_latency_ns).unwrap_or(0) + search
+    }
+}
+
+/// Clock noise a detection's stamp may show beyond its latency (ns).
+const CLOCK_NOISE_NS: u64 = 50_000_000;
+
 impl Default for AlignmentConfig {
     fn default() -> Self {
         Self {

@@ -34,8 +34,6 @@ use crate::supervisor::{Event, Supervisor};
 const TICK: Duration = Duration::from_millis(5);
 /// Status (and calibration needs) publication interval.
 const STATUS_EVERY: Duration = Duration::from_millis(100);
-/// Detections may lead the host clock by this much.
-const MAX_FUTURE_NS: u64 = 50_000_000;
 /// How often the resources of crashed peers (cameras, controllers) are removed.
 const DEAD_NODE_SWEEP: Duration = Duration::from_secs(1);
 /// On SIGTERM an estimation in flight gets this long to finish.
@@ -273,7 +271,8 @@ pub fn run(startup: Startup, stop: &AtomicBool) -> Result<(), ServiceError> {
     let supervisor = Supervisor::open(&config, cameras, nominal)?;
     let node = IpcNode::new(&config.ipc, "ecoselfd")?;
     let encoders = CanEncoderDriver::new(config.can.clone())?;
-    let detections = DetectionSubscriber::new(&node, DetectionValidator::new(&sizes, MAX_FUTURE_NS))?;
+    let detections =
+        DetectionSubscriber::new(&node, DetectionValidator::new(&sizes, config.alignment.max_future_ns()))?;
     // The model service takes one publisher: a second daemon on the same placement is
     // refused here, before it publishes anything.
     let model_pub = ModelPublisher::new(&node).map_err(|source| {

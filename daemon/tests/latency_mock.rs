@@ -268,3 +268,29 @@ fn stamp_errors_of_10_to_50_ms_over_twenty_seeds() {
     // optimistic.
     assert!(first <= 1.5, "the first estimate's σ: normalised error RMS {first:.2}");
 }
+
+/// Cameras stamping 50 ms late with 1 ms of jitter and 2 % of frames lost (`sim::imperfections`,
+/// `StampErrors`): a fixed 50 ms margin for stamps ahead of the host clock refused about half
+/// the frames as from the future, an arc never filled and there was no first calibration.
+/// The margin now follows the configured latency and its search
+/// (`AlignmentConfig::max_future_ns`): every frame is taken and model 1 comes, paired at
+/// the estimated latency.
+#[test]
+fn cameras_stamping_50_ms_late_with_jitter_are_not_refused_as_from_the_future() {
+    let (scenario, cameras, _) = grip_scenario(119, 0);
+    let jitter = sim::imperfections::StampErrors { jitter_ns: 1.0e6, drop_rate: 0.02 };
+    let messy = sim::imperfections::Imperfections { stamps: Some(jitter), ..Default::default() };
+    let scenario = scenario.with_stamp_offset(50 * MS as i64).with_imperfections(messy);
+    let extra = "[alignment]\nestimate_latency = true\n[calibration]\narc_samples = 10";
+    let config = config_in(&temp_state("latency-jitter-50"), extra);
+    let mut l = mock_loop(&config, cameras).unwrap();
+    let mut p = Player::new(&config, START_NS, Pace::Virtual).unwrap();
+    p.play(&mut l, &scenario, START_NS, scenario.end_ns(), None, |_, _| {});
+    let c = l.input_counters();
+    println!("{c:?}; latency {} ns, {:?}", l.camera_latency_ns(), l.latency_estimate());
+    assert_eq!(c.det_time_future, 0, "no frame refused as from the future");
+    assert!(l.supervisor().active().is_some(), "calibrated: {:?}", l.needs());
+    let e = l.latency_estimate().expect("estimated");
+    assert!((e.latency_ns - 50 * MS as i64).abs() < MS as i64, "{e:?}");
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+}

@@ -42,8 +42,6 @@ const TICK_NS: u64 = 5_000_000;
 /// kernel receive time, detections the time the recorder got them): entries are held this
 /// long before they are fed, in time order.
 const REORDER_NS: u64 = 1_000_000_000;
-/// Detections may lead the clock by this much (as in the service).
-const MAX_FUTURE_NS: u64 = 50_000_000;
 /// No estimation takes longer, even unoptimised.
 const JOB_WAIT: Duration = Duration::from_secs(600);
 
@@ -342,7 +340,7 @@ pub fn scripted_loop(
         config.can.joints.len(),
         n,
         ScriptedEncoders::new(&config.can)?,
-        ScriptedDetections::new(DetectionValidator::new(&sizes, MAX_FUTURE_NS)),
+        ScriptedDetections::new(DetectionValidator::new(&sizes, config.alignment.max_future_ns())),
         CollectingModelSink::default(),
     ))
 }
