@@ -224,7 +224,7 @@ pub fn estimate<T: AsRef<[(u64, f64)]>>(
     } else {
         0.0
     };
-    let sigma_ns = sigma_curvature.max(sandwich);
+    let sigma_ns = sigma_curvature.max(sandwich).max(jitter_sigma(&seen, o.pixel_sigma_px));
     if sigma_ns > o.max_sigma_ns {
         return Err(not_observable(sigma_ns));
     }
@@ -234,6 +234,40 @@ pub fn estimate<T: AsRef<[(u64, f64)]>>(
         rms_px: (sr2 / m).sqrt(),
         observations_used: p.observations.len(),
     })
+}
+
+/// The latency's σ when each capture instant's stamp has an error of its own (jitter: a
+/// host stamping frames as they arrive), as a variance component: instant `k`'s own latency
+/// `δ_k = −Σ ∂r/∂L·r / Σ|∂r/∂L|²` scatters by `σ_j² + σ_px²/Σ|∂r/∂L|²`; `σ_j²` is what the
+/// robust scatter of the fastest half of the instants (where the detection noise matters
+/// least) holds beyond their noise, and the latency, a weighted mean of the instants, then
+/// has `1/Σ 1/(σ_j² + σ_px²/Σ|∂r/∂L|²)`. Without jitter `σ_j` is about 0 and this is the
+/// curvature's σ; with 1 ms of jitter the curvature and block scatter were 2.8× too small
+/// (the Huber weights take a jittered fast frame for an outlier).
+fn jitter_sigma(seen: &[&Term], pixel_sigma_px: f64) -> f64 {
+    let mut instants = std::collections::BTreeMap::<u64, (f64, f64)>::new();
+    for t in seen {
+        let (num, den) = instants.entry(t.capture_ns).or_default();
+        *num -= t.dr.dot(&t.r);
+        *den += t.dr.norm_squared();
+    }
+    let mut k: Vec<(f64, f64)> =
+        instants.values().filter(|(_, d)| *d > 0.0).map(|&(n, d)| (n / d, d)).collect();
+    if k.len() < 8 {
+        return 0.0;
+    }
+    k.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let fast = &k[..k.len() / 2];
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let centre = median(fast.iter().map(|f| f.0).collect());
+    let mad = 1.4826 * median(fast.iter().map(|f| (f.0 - centre).abs()).collect());
+    let noise = median(fast.iter().map(|f| pixel_sigma_px * pixel_sigma_px / f.1).collect());
+    let jitter2 = (mad * mad - noise).max(0.0);
+    let precision: f64 = k.iter().map(|&(_, d)| 1.0 / (jitter2 + pixel_sigma_px * pixel_sigma_px / d)).sum();
+    1.0 / precision.sqrt()
 }
 
 /// One detection's residual (predicted − observed, px) and its derivative by the latency

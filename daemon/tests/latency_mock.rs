@@ -10,6 +10,7 @@ use common::{config_in, grip_scenario, rig, temp_state, MS, START_NS};
 use daemon::persist::{Slot, StateDir};
 use daemon::simulate::{mock_loop, MockLoop, Pace, Player};
 use daemon::supervisor::Event;
+use sim::imperfections::{Imperfections, StampErrors};
 use sim::publish::{RobotScenario, Timing};
 
 /// A formed sample with its capture time.
@@ -184,9 +185,11 @@ struct Seeded {
     cameras: Vec<calib::camera::Camera>,
 }
 
-fn seeded(seed: u64, late_ns: i64) -> Seeded {
+fn seeded(seed: u64, late_ns: i64, stamps: Option<StampErrors>) -> Seeded {
     let (scenario, cameras, _) = grip_scenario(seed, 0);
-    let scenario = scenario.with_stamp_offset(late_ns);
+    let scenario = scenario
+        .with_stamp_offset(late_ns)
+        .with_imperfections(Imperfections { stamps, ..Imperfections::none() });
     let config = config_in(
         &temp_state(&format!("latency-seed{seed}-{late_ns}")),
         "[alignment]\nestimate_latency = true\n[calibration]\narc_samples = 10",
@@ -217,6 +220,19 @@ fn seeded(seed: u64, late_ns: i64) -> Seeded {
 /// normalised by their σ.
 #[test]
 fn stamp_errors_of_10_to_50_ms_over_twenty_seeds() {
+    twenty_seeds(None);
+}
+
+/// [`stamp_errors_of_10_to_50_ms_over_twenty_seeds`] with each capture instant's stamp off by
+/// a further 1 ms (σ, host-side stamping of USB cameras, docs/simulator.md) and 2 % of the
+/// frames lost, in both runs: the latency's σ must count the jitter too
+/// (`calib::latency::jitter_sigma`; without it the normalised error RMS was 2.78).
+#[test]
+fn stamp_errors_of_10_to_50_ms_with_1_ms_of_jitter_over_twenty_seeds() {
+    twenty_seeds(Some(StampErrors { jitter_ns: 1.0e6, drop_rate: 0.02 }));
+}
+
+fn twenty_seeds(stamps: Option<StampErrors>) {
     use calib::pipeline::{CameraPrior, Options};
     use rand::SeedableRng;
     use sim::experiments::{oracle_full_prior, Errors};
@@ -225,8 +241,8 @@ fn stamp_errors_of_10_to_50_ms_over_twenty_seeds() {
     let (mut nees_first, mut nees_last, mut ratios_px, mut ratios_mm) = (vec![], vec![], vec![], vec![]);
     for k in 0..20u64 {
         let late = (10 + 40 * k as i64 / 19) * MS as i64;
-        let wrong = seeded(100 + k, late);
-        let right = seeded(100 + k, 0);
+        let wrong = seeded(100 + k, late, stamps);
+        let right = seeded(100 + k, 0, stamps);
         let test = rig.random(&mut rand_chacha::ChaCha8Rng::seed_from_u64(1000 + k), 100);
         let oracle = oracle_full_prior(&rig.robot, &right.cameras, &right.model1_samples, &opts);
         let (ours, best) = (Errors::of(&wrong.model1, &test), Errors::of(&oracle, &test));
@@ -278,8 +294,8 @@ fn stamp_errors_of_10_to_50_ms_over_twenty_seeds() {
 #[test]
 fn cameras_stamping_50_ms_late_with_jitter_are_not_refused_as_from_the_future() {
     let (scenario, cameras, _) = grip_scenario(119, 0);
-    let jitter = sim::imperfections::StampErrors { jitter_ns: 1.0e6, drop_rate: 0.02 };
-    let messy = sim::imperfections::Imperfections { stamps: Some(jitter), ..Default::default() };
+    let jitter = StampErrors { jitter_ns: 1.0e6, drop_rate: 0.02 };
+    let messy = Imperfections { stamps: Some(jitter), ..Imperfections::none() };
     let scenario = scenario.with_stamp_offset(50 * MS as i64).with_imperfections(messy);
     let extra = "[alignment]\nestimate_latency = true\n[calibration]\narc_samples = 10";
     let config = config_in(&temp_state("latency-jitter-50"), extra);
