@@ -19,8 +19,8 @@ use drivers::ipc::{
 use nalgebra::{Matrix3, Vector3};
 use recording::json::{state_name, status_json};
 use shm_types::{
-    service_names, CalibrationNeeds, CommandKind, CommandRequest, CommandStatus, DaemonStatus, ModelSnapshot,
-    NextPose, PredictionReply, PredictionRequest, PredictionStatus, ToolRequest, ToolStatus,
+    model_flags, service_names, CalibrationNeeds, CommandKind, CommandRequest, CommandStatus, DaemonStatus,
+    ModelSnapshot, NextPose, PredictionReply, PredictionRequest, PredictionStatus, ToolRequest, ToolStatus,
 };
 
 /// Where the daemon's iceoryx2 services live.
@@ -206,6 +206,11 @@ pub fn model(a: ModelArgs) -> Result<()> {
         );
     }
     outln!("tool_mm {:.3} {:.3} {:.3}", m.tool_mm[0], m.tool_mm[1], m.tool_mm[2]);
+    if m.flags & model_flags::EXTENDED != 0 {
+        outln!(
+            "and each joint's backlash or compliance, which the snapshot does not carry: see the daemon's state_dir/active.json"
+        );
+    }
     Ok(())
 }
 
@@ -213,6 +218,13 @@ pub fn model(a: ModelArgs) -> Result<()> {
 /// (0 where it publishes none: pinned parameters, the cameras' poses, or a model without a
 /// covariance). The file is checked by the same parser that reads `--model` files.
 pub(crate) fn published_model_file(m: &ModelSnapshot) -> Result<String> {
+    if m.flags & model_flags::EXTENDED != 0 {
+        bail!(
+            "model {} has parameters the published snapshot does not carry (backlash or compliance); \
+             its model file is the daemon's state_dir/active.json (predictions over ecoself/predict use all of it)",
+            m.model_version
+        );
+    }
     let (nj, nc) = (m.n_joints as usize, m.n_cameras as usize);
     if nj > m.joints.len() || nc > m.cameras.len() {
         bail!("the published model claims {nj} joints and {nc} cameras, more than a snapshot holds");

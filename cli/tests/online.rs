@@ -150,6 +150,12 @@ fn a_tools_mass_makes_the_running_daemon_predict_the_arm_bent_under_it() {
     assert!(ok && text.contains("model 5"), "{text}");
     let (ok, text) = d.cli(&["predict", "--q", "0.1,-0.2,0.3,0.4"]);
     assert!(ok && text.contains(&predicted(&sagging, 5, &q)), "{text}");
+    // The published snapshot carries the geometric model and says so; its model file is not
+    // printed in part.
+    let (ok, text) = d.cli(&["model"]);
+    assert!(ok && text.contains("backlash or compliance, which the snapshot does not carry"), "{text}");
+    let (ok, text) = d.cli(&["model", "--json"]);
+    assert!(!ok && text.contains("model 5 has parameters the published snapshot does not carry"), "{text}");
     let (ok, text) = d.cli(&["tool", "--mass", "0.4", "--version", "4"]);
     assert!(!ok && text.contains("refused: --version 4 is not the active model 5"), "{text}");
     let (ok, text) = d.cli(&["tool", "--mass=-1"]);

@@ -43,6 +43,10 @@ pub fn snapshot(m: &Versioned, realtime_ns: u64) -> Result<ModelSnapshot, Snapsh
     s.parent_version = m.parent;
     s.created_realtime_ns = realtime_ns;
     s.flags = model_flags::FITTED | if nc > 0 { model_flags::CAMERAS_REFINED } else { 0 };
+    let chain = &m.calibration.model.chain;
+    if !chain.backlash.is_empty() || !chain.compliance.is_empty() {
+        s.flags |= model_flags::EXTENDED;
+    }
     if let Some(f) = m.fitted {
         s.samples_fitted = f.count as u64;
         s.samples_first_ns = f.first_ns;
@@ -184,6 +188,14 @@ mod tests {
         let want = v.calibration.model.predict_point(&[0.1, 0.2, 0.3]);
         assert_eq!(r.xyz_mm, <[f64; 3]>::from(want));
         assert_eq!(r.model_version, 9);
+        assert_eq!(s.flags & model_flags::EXTENDED, 0, "a geometric model is all there");
+        // A model with backlash: the snapshot says it does not carry all of it.
+        let mut extended = v.clone();
+        extended.calibration.model.chain.backlash = vec![0.01; 3];
+        let dim = extended.calibration.model.dim();
+        extended.calibration.covariance = None;
+        extended.calibration.pinned = vec![false; dim];
+        assert_ne!(snapshot(&extended, 5).unwrap().flags & model_flags::EXTENDED, 0);
     }
 
     #[test]

@@ -55,6 +55,9 @@
 #define ECOSELF_MODEL_FLAG_FITTED (1u << 0)
 #define ECOSELF_MODEL_FLAG_CAMERAS_REFINED (1u << 1)
 #define ECOSELF_MODEL_FLAG_DRIFT_SUSPECTED (1u << 2)
+/* the model has parameters the snapshot does not carry (backlash, compliance): use the
+   prediction service, or the model file active.json */
+#define ECOSELF_MODEL_FLAG_EXTENDED (1u << 3)
 
 /* ecoself_prediction_reply.status */
 enum ecoself_prediction_status {

@@ -23,6 +23,11 @@ pub mod model_flags {
     pub const CAMERAS_REFINED: u32 = 1 << 1;
     /// The monitor currently sees residuals inconsistent with this model.
     pub const DRIFT_SUSPECTED: u32 = 1 << 2;
+    /// The model has parameters this snapshot does not carry (each joint's backlash or
+    /// compliance, the masses it bends under): its joints and tool point alone do not
+    /// predict the arm. The prediction service answers with the whole model; the model file
+    /// (`active.json`) holds it.
+    pub const EXTENDED: u32 = 1 << 3;
 }
 
 /// DH and encoder parameters of one revolute joint (or their standard deviations).

@@ -232,6 +232,7 @@ fn constants() -> (IntConstants, StrConstants) {
         ("ECOSELF_MODEL_FLAG_FITTED", u64::from(model_flags::FITTED)),
         ("ECOSELF_MODEL_FLAG_CAMERAS_REFINED", u64::from(model_flags::CAMERAS_REFINED)),
         ("ECOSELF_MODEL_FLAG_DRIFT_SUSPECTED", u64::from(model_flags::DRIFT_SUSPECTED)),
+        ("ECOSELF_MODEL_FLAG_EXTENDED", u64::from(model_flags::EXTENDED)),
         ("ECOSELF_PREDICTION_OK", PredictionStatus::Ok as u64),
         ("ECOSELF_PREDICTION_NO_MODEL", PredictionStatus::NoModel as u64),
         ("ECOSELF_PREDICTION_WRONG_JOINT_COUNT", PredictionStatus::WrongJointCount as u64),

@@ -125,9 +125,14 @@ pub fn run(a: BridgeArgs) -> Result<()> {
             Err(e) => return Err(e.into()),
         };
         if let Some(m) = changed.filter(|m| m.model_version != model_version) {
-            let text = crate::online::published_model_file(&m)?;
-            held.lock().unwrap_or_else(|p| p.into_inner()).add_model(m.model_version, text.clone());
-            put(&model_pub, text)?;
+            // A model the snapshot does not carry whole is announced, not published in part.
+            match crate::online::published_model_file(&m) {
+                Ok(text) => {
+                    held.lock().unwrap_or_else(|p| p.into_inner()).add_model(m.model_version, text.clone());
+                    put(&model_pub, text)?;
+                }
+                Err(e) => eprintln!("ecoself: warning: model not bridged: {e}"),
+            }
             put(&events_pub, events.message(model_event(&m)))?;
             model_version = m.model_version;
             model_created_ms = Some(m.created_realtime_ns / 1_000_000);

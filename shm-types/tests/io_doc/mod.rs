@@ -64,6 +64,7 @@ fn code_tables() -> BTreeMap<&'static str, Vec<(u32, String)>> {
         (model_flags::FITTED, "FITTED"),
         (model_flags::CAMERAS_REFINED, "CAMERAS_REFINED"),
         (model_flags::DRIFT_SUSPECTED, "DRIFT_SUSPECTED"),
+        (model_flags::EXTENDED, "EXTENDED"),
     ];
     BTreeMap::from([
         ("PredictionStatus", codes!(PredictionStatus)),
