@@ -636,7 +636,8 @@ impl Supervisor {
     /// adaptation the grip sets off learns only the tool's geometry (the mass itself the few
     /// poses of an adaptation cannot tell from a longer tool: `sim/tests/extended_model.rs`).
     /// As after a rollback the monitor starts afresh and an adaptation in flight is
-    /// dropped: it started from the model without the mass. `expected` (0: any) is the
+    /// dropped, and so is a candidate held for approval: both start from the model without
+    /// the mass. `expected` (0: any) is the
     /// active version the client means; `now_ns` (the samples' clock) when the robot took or
     /// left the tool: no adaptation trains on the samples before it. Nothing changes unless
     /// the state directory did.
@@ -653,11 +654,18 @@ impl Supervisor {
         loads.tool_mass = mass_kg;
         let version = cx.last_version + 1;
         let weighed = Versioned { version, parent: s.active.version, ..weighed };
-        let changes = [(Slot::Previous, Some(s.active.write())), (Slot::Active, Some(weighed.write()))];
+        let mut changes =
+            vec![(Slot::Previous, Some(s.active.write())), (Slot::Active, Some(weighed.write()))];
+        // A candidate held for approval was adapted without the mass: approved, it would
+        // predict the arm unbent; it goes.
+        if cx.candidate.is_some() {
+            changes.push((Slot::Candidate, None));
+        }
         if let Err(e) = cx.store.commit(&changes) {
             cx.persist_failed("the tool mass", &e);
             return Err(e.into());
         }
+        cx.candidate = None;
         cx.last_version = version;
         cx.changed_at_ns = now_ns;
         cx.events.push(Event::Activated { version });

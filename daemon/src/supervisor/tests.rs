@@ -546,6 +546,13 @@ fn a_tool_mass_makes_the_active_model_bend_under_it_as_a_new_version_once_writte
         (State::Monitoring, [3, 2, 0]),
         "the late candidate is dropped"
     );
+    // A candidate held for approval (adapted without the mass) goes with it.
+    let mut held = Bench::new("tool-mass-held", FEW, true);
+    held.adapting(&a, &t);
+    held.answer(fitted(t.clone()));
+    assert_eq!((held.sup.state(), held.versions()), (State::Adapting, [1, 0, 2]), "a candidate waits");
+    assert_eq!(held.sup.set_tool_mass(0, 0.4, 0).unwrap(), 3);
+    assert_eq!((held.versions(), held.on_disk()), ([3, 1, 0], [3, 1, 0]), "the candidate dropped");
     let mut stiff = Bench::new("tool-mass-stiff", FEW, false);
     stiff.calibrated(&robot(20.0));
     assert!(matches!(stiff.sup.set_tool_mass(0, 0.4, 0), Err(ToolError::NoCompliance)));
