@@ -8,6 +8,7 @@
 
 mod common;
 
+use calib::kinematics::Loads;
 use calib::model::Model;
 use calib::pipeline::{CameraPrior, Options};
 use calib::samples::Sample;
@@ -15,8 +16,15 @@ use common::{config_in, grip_scenario, rig, temp_state, START_NS};
 use daemon::simulate::{mock_loop, Pace, Player};
 use daemon::supervisor::Event;
 use rand::SeedableRng;
-use sim::experiments::{oracle_full_prior_from, Errors};
+use sim::experiments::{oracle_full_prior_from, Errors, HeavyTool, HEAVY_TOOL_KG, HEAVY_TOOL_POSES};
 use sim::imperfections::{Backlash, Imperfections};
+
+/// `loads` as the daemon's `[calibration]` keys.
+fn masses_toml(loads: &Loads) -> String {
+    let masses: Vec<String> = loads.link_masses.iter().map(f64::to_string).collect();
+    let [x, y, z] = [loads.down.x, loads.down.y, loads.down.z];
+    format!("link_masses_kg = [{}]\ngravity_down = [{x}, {y}, {z}]", masses.join(", "))
+}
 
 /// Model 1 of one run and the samples it was fitted on.
 fn model1(tag: &str, seed: u64, imperfections: &Imperfections, calibration: &str) -> (Model, Vec<Sample>) {
@@ -48,10 +56,7 @@ fn configured_with_backlash_and_masses_the_daemon_learns_both_as_well_as_the_ora
         ..Imperfections::none()
     };
     let loads = compliance.loads(&rig.robot.chain);
-    let [x, y, z] = [loads.down.x, loads.down.y, loads.down.z];
-    let masses: Vec<String> = loads.link_masses.iter().map(f64::to_string).collect();
-    let extended =
-        format!("backlash = true\nlink_masses_kg = [{}]\ngravity_down = [{x}, {y}, {z}]", masses.join(", "));
+    let extended = format!("backlash = true\n{}", masses_toml(&loads));
     let opts = Options {
         camera_prior: Some(CameraPrior::Chessboard),
         backlash: true,
@@ -100,9 +105,10 @@ struct Gripped {
     training: Vec<Sample>,
 }
 
-/// The gripped tool (kg) and the poses the adaptation trains on (issue 14: ≤ 10).
-const HEAVY_KG: f64 = 0.4;
-const TOOL_POSES: usize = 10;
+/// The gripped tool (kg) and the poses the adaptation trains on (issue 14: ≤ 10), as in
+/// `sim::experiments::heavy_tool`.
+const HEAVY_KG: f64 = HEAVY_TOOL_KG;
+const TOOL_POSES: usize = HEAVY_TOOL_POSES;
 
 fn gripped(tag: &str, seed: u64, sagging: &Imperfections, masses: &str, tell: Option<f64>) -> Gripped {
     use sim::publish::RobotScenario;
@@ -154,27 +160,8 @@ fn gripped(tag: &str, seed: u64, sagging: &Imperfections, masses: &str, tell: Op
 /// its true compliances and the true cameras, as `sim::experiments::heavy_tool`'s.
 #[test]
 fn told_a_heavy_tools_mass_the_daemon_adapts_from_ten_poses_as_well_as_the_oracle() {
-    let rig = rig();
-    let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
-    let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
-    let loads = compliance.loads(&rig.robot.chain);
-    let [x, y, z] = [loads.down.x, loads.down.y, loads.down.z];
-    let masses: Vec<String> = loads.link_masses.iter().map(f64::to_string).collect();
-    let masses = format!("link_masses_kg = [{}]\ngravity_down = [{x}, {y}, {z}]", masses.join(", "));
-    let tooled = rig.robot.with_tool(sim::robots::tool_offset(100.0));
-    let heavy = Imperfections {
-        compliance: Some(sim::imperfections::Compliance { tool_mass: HEAVY_KG, ..compliance }),
-        ..Imperfections::none()
-    };
-    let heavy_loads = heavy.compliance.as_ref().map(|c| c.loads(&tooled.chain));
-    let truth =
-        Model { chain: heavy.true_chain(&tooled.chain, false, heavy_loads), cameras: rig.cameras.clone() };
-    let opts = Options {
-        camera_prior: Some(CameraPrior::Chessboard),
-        compliance: Some(loads),
-        ..Options::default()
-    };
-    let tooled_rig = sim::sampling::Rig { robot: tooled, ..rig.clone() };
+    let HeavyTool { rig, sagging, tooled, heavy, truth, opts } = HeavyTool::nico();
+    let masses = masses_toml(opts.compliance.as_ref().expect("the arm's masses"));
     let (mut ours, mut oracle, mut untold) = (Errors::default(), Errors::default(), Errors::default());
     let mut before = Errors::default();
     for seed in 0..3u64 {
@@ -184,7 +171,7 @@ fn told_a_heavy_tools_mass_the_daemon_adapts_from_ten_poses_as_well_as_the_oracl
         let best = calib::pipeline::adapt(&truth, told.before.covariance.as_ref(), &told.training, &opts)
             .expect("the oracle adapts");
         let rng = |k: u64| rand_chacha::ChaCha8Rng::seed_from_u64(k + seed);
-        let test = tooled_rig.sampler(&heavy).random(&mut rng(3000), 100);
+        let test = tooled.sampler(&heavy).random(&mut rng(3000), 100);
         // Model 1 on the arm without the tool: the 3D error the adaptation inherits.
         let bare = rig.sampler(&sagging).random(&mut rng(5000), 100);
         let first = Errors::of(&told.before.model, &bare);

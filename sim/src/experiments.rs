@@ -477,28 +477,48 @@ pub const HEAVY_TOOL_KG: f64 = 0.4;
 /// The poses [`heavy_tool`] adapts from (issue 14: ≤ 10).
 pub const HEAVY_TOOL_POSES: usize = 10;
 
+/// The heavy-tool experiment's arms, for [`heavy_tool`] and the daemon's end-to-end test of
+/// the same: the Nico arm with servo-class sag alone, and with the [`HEAVY_TOOL_KG`] tool
+/// 100 mm out.
+pub struct HeavyTool {
+    pub rig: Rig,
+    pub sagging: Imperfections,
+    /// The arm holding the tool, and its imperfections then (the sag under the tool too).
+    pub tooled: Rig,
+    pub heavy: Imperfections,
+    /// The true tooled arm with its true compliances and masses, and the true cameras:
+    /// where the oracle adaptation starts.
+    pub truth: Model,
+    /// The extended model's options: the arm's masses, the chessboard-grade camera prior.
+    pub opts: Options,
+}
+
+impl HeavyTool {
+    pub fn nico() -> HeavyTool {
+        let rig = Rig::nico_stereo(Noise::realistic());
+        let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
+        let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
+        let opts = Options {
+            camera_prior: Some(pipeline::CameraPrior::Chessboard),
+            compliance: Some(compliance.loads(&rig.robot.chain)),
+            ..Options::default()
+        };
+        let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
+        let heavy = Imperfections {
+            compliance: Some(Compliance { tool_mass: HEAVY_TOOL_KG, ..compliance }),
+            ..Imperfections::none()
+        };
+        let loads = heavy.compliance.as_ref().map(|c| c.loads(&tooled.robot.chain));
+        let truth = Model {
+            chain: heavy.true_chain(&tooled.robot.chain, false, loads),
+            cameras: tooled.cameras.clone(),
+        };
+        HeavyTool { rig, sagging, tooled, heavy, truth, opts }
+    }
+}
+
 pub fn heavy_tool(scale: Scale) -> HeavyToolRun {
-    let rig = Rig::nico_stereo(Noise::realistic());
-    let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
-    let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
-    let opts = Options {
-        camera_prior: Some(pipeline::CameraPrior::Chessboard),
-        compliance: Some(compliance.loads(&rig.robot.chain)),
-        ..Options::default()
-    };
-    let tooled = Rig { robot: rig.robot.with_tool(tool_offset(100.0)), ..rig.clone() };
-    let heavy = Imperfections {
-        compliance: Some(Compliance { tool_mass: HEAVY_TOOL_KG, ..compliance }),
-        ..Imperfections::none()
-    };
-    let truth = Model {
-        chain: heavy.true_chain(
-            &tooled.robot.chain,
-            false,
-            heavy.compliance.as_ref().map(|c| c.loads(&tooled.robot.chain)),
-        ),
-        cameras: tooled.cameras.clone(),
-    };
+    let HeavyTool { rig, sagging, tooled, heavy, truth, opts } = HeavyTool::nico();
     let mut run = HeavyToolRun {
         before: Errors::default(),
         weighed: Comparison::default(),
