@@ -76,8 +76,8 @@ impl Needs {
     }
 
     /// The pose a controller should drive next to fill these needs soonest: home first, then
-    /// the first short arc, at the one of `per_arc` evenly spread targets in that joint's
-    /// `range` farthest from every reading already on the arc (`visited[j]`), then anywhere.
+    /// the first short arc, at the one of its [`arc_targets`] farthest from every reading
+    /// already on the arc (`visited[j]`), then anywhere.
     pub fn next_pose(
         &self,
         home: Option<&[f64]>,
@@ -92,9 +92,8 @@ impl Needs {
             let (lo, hi) = ranges[joint];
             let seen = visited.get(joint).map_or(&[][..], Vec::as_slice);
             let clearance = |a: f64| seen.iter().map(|v| (v - a).abs()).fold(f64::INFINITY, f64::min);
-            let steps = per_arc.max(2) - 1;
-            let target = (0..=steps)
-                .map(|k| lo + (hi - lo) * k as f64 / steps as f64)
+            let target = arc_targets(lo, hi, home[joint], per_arc)
+                .into_iter()
                 .max_by(|a, b| clearance(*a).total_cmp(&clearance(*b)))
                 .expect("at least two targets");
             let mut q = home.to_vec();
@@ -105,6 +104,24 @@ impl Needs {
             return Pose::Anywhere;
         }
         Pose::Nothing
+    }
+}
+
+/// At least `per_arc` targets evenly spread over `[lo, hi]`, none at `home`: `per_arc` of
+/// them, or `per_arc + 1` with the one near home left out. Why: a target at home is home, a
+/// sample there is tagged `Home`, not on the arc, and the arc would ask for it for ever
+/// (an odd `per_arc` over a range centred on home did: the middle target).
+fn arc_targets(lo: f64, hi: f64, home: f64, per_arc: usize) -> Vec<f64> {
+    let grid = |n: usize| -> Vec<f64> {
+        let spacing = (hi - lo) / (n - 1) as f64;
+        (0..n).map(|k| lo + spacing * k as f64).filter(|t| (t - home).abs() >= spacing / 4.0).collect()
+    };
+    let n = per_arc.max(2);
+    let targets = grid(n);
+    if targets.len() == n {
+        targets
+    } else {
+        grid(n + 1)
     }
 }
 
@@ -131,6 +148,32 @@ pub enum Pose {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_arc_never_asks_for_home_so_an_odd_count_over_a_centred_range_fills() {
+        // Five targets over a range centred on home: the middle one would be home.
+        let (home, ranges) = (vec![0.5, 0.0], vec![(0.0, 1.0), (-1.0, 1.0)]);
+        let mut tagger = ArcTagger::new(Some(home.clone()), 1e-3);
+        let mut visited: Vec<Vec<f64>> = vec![Vec::new(); 2];
+        let mut tags = vec![Tag::Home];
+        for _ in 0..5 {
+            let needs = Needs::of(tags.iter(), 2, 5, 0);
+            let Pose::Arc { joint: 0, q } = needs.next_pose(Some(&home), &visited, &ranges, 5) else {
+                panic!("joint 0's arc first")
+            };
+            tags.push(tagger.tag(&q));
+            visited[0].push(q[0]);
+        }
+        assert_eq!(&tags[1..], &[Tag::Arc(0); 5], "{visited:?}");
+        let mut distinct = visited[0].clone();
+        distinct.sort_by(f64::total_cmp);
+        distinct.dedup();
+        assert_eq!(distinct.len(), 5, "five poses, not one twice: {visited:?}");
+        assert_eq!(Needs::of(tags.iter(), 2, 5, 0).arcs, vec![(1, 5)]);
+        // Where no target is at home, the grid is `per_arc` wide, ends included.
+        assert_eq!(arc_targets(0.0, 1.0, 0.3, 3), vec![0.0, 0.5, 1.0]);
+        assert_eq!(arc_targets(0.0, 1.0, 0.5, 3), vec![0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0]);
+    }
 
     #[test]
     fn tags_follow_which_joints_left_home() {
