@@ -85,6 +85,68 @@ pub fn next_pose(
 /// Between refits, so a run of proposals spreads out instead of repeating the pose the last
 /// fit was least sure of. `false` (nothing changed) when no camera sees it.
 pub fn add_pose(model: &Model, covariance: &mut DMatrix<f64>, q: &[f64], pixel_sigma: f64) -> bool {
+    let Some(j) = seen_pixel_jacobian(model, q) else { return false };
+    let sj = &*covariance * j.transpose();
+    let Some(inverse) = innovation(&j, &sj, pixel_sigma).cholesky().map(|c| c.inverse()) else {
+        return false;
+    };
+    *covariance -= &sj * inverse * sj.transpose();
+    true
+}
+
+/// The candidate (index into `candidates`) whose sample would most shrink the model's 3D
+/// uncertainty over `reference` poses (A-optimal: the largest drop of `Σ_ref tr Σ_point`),
+/// `None` when no candidate is seen by every camera or there is no covariance.
+///
+/// Why beside [`next_pose`]: with the cameras' focal lengths only roughly known, most of a
+/// first model's 3D error is depth that its pixels barely show, so the candidate whose own
+/// pixels are least certain is not the one that teaches the most about where the arm is.
+/// The drop is exact to first order: with `A = Σ_ref Jpᵀ Jp` over the chain's parameters,
+/// adding a sample with pixel Jacobian `J` takes `tr(S⁻¹ J Σ A Σ Jᵀ)` from `tr(A Σ)`, with
+/// `S = σ²I + J Σ Jᵀ`; `Σ A Σ` is formed once, so a candidate costs two products of a
+/// few rows with Σ.
+pub fn next_pose_for_points(
+    model: &Model,
+    covariance: Option<&DMatrix<f64>>,
+    candidates: &[Vec<f64>],
+    reference: &[Vec<f64>],
+    pixel_sigma: f64,
+) -> Option<usize> {
+    let sigma = covariance?;
+    let cdim = model.chain.dim();
+    let mut a = DMatrix::zeros(cdim, cdim);
+    let mut jp = vec![0.0; 3 * cdim];
+    for q in reference {
+        model.chain.kinematics().end_effector_jacobian(q, &mut jp);
+        let j = DMatrix::from_column_slice(3, cdim, &jp);
+        a += j.transpose() * j;
+    }
+    let chain_rows = sigma.rows(0, cdim);
+    let g = chain_rows.transpose() * a * chain_rows;
+    let mut best: Option<(usize, f64)> = None;
+    for (i, q) in candidates.iter().enumerate() {
+        // As [`next_pose`]: a sample that triangulates, seen by every camera.
+        let Some(j) = seen_pixel_jacobian(model, q).filter(|j| j.nrows() == 2 * model.cameras.len()) else {
+            continue;
+        };
+        let sj = sigma * j.transpose();
+        let Some(s) = innovation(&j, &sj, pixel_sigma).cholesky() else { continue };
+        let drop = (s.solve(&(&j * &g * j.transpose()))).trace();
+        if best.is_none_or(|b| drop > b.1) {
+            best = Some((i, drop));
+        }
+    }
+    best.map(|b| b.0)
+}
+
+/// `σ²I + J Σ Jᵀ` from `J` and `Σ Jᵀ`: the covariance of a new sample's pixel residuals.
+fn innovation(j: &DMatrix<f64>, sj: &DMatrix<f64>, pixel_sigma: f64) -> DMatrix<f64> {
+    j * sj + DMatrix::identity(j.nrows(), j.nrows()) * (pixel_sigma * pixel_sigma)
+}
+
+/// The pixel Jacobian over the whole model at readings `q` of the cameras predicted to see
+/// the end-effector, two rows each; `None` when none does.
+fn seen_pixel_jacobian(model: &Model, q: &[f64]) -> Option<DMatrix<f64>> {
     let cdim = model.chain.dim();
     let mut jp = vec![0.0; 3 * cdim];
     let point = model.chain.kinematics().end_effector_jacobian(q, &mut jp);
@@ -103,17 +165,13 @@ pub fn add_pose(model: &Model, covariance: &mut DMatrix<f64>, q: &[f64], pixel_s
         })
         .collect();
     if rows.is_empty() {
-        return false;
+        return None;
     }
     let mut j = DMatrix::zeros(2 * rows.len(), model.dim());
     for (i, r) in rows.iter().enumerate() {
         j.rows_mut(2 * i, 2).copy_from(r);
     }
-    let sj = &*covariance * j.transpose();
-    let innovation = &j * &sj + DMatrix::identity(j.nrows(), j.nrows()) * (pixel_sigma * pixel_sigma);
-    let Some(inverse) = innovation.cholesky().map(|c| c.inverse()) else { return false };
-    *covariance -= &sj * inverse * sj.transpose();
-    true
+    Some(j)
 }
 
 /// The model's own pixel uncertainty over the workspace: the RMS over `poses` seen by every
@@ -252,6 +310,35 @@ mod tests {
     }
 
     #[test]
+    fn the_pose_for_points_is_the_one_whose_update_most_shrinks_the_3d_uncertainty() {
+        let (m, c) = uncertain();
+        let candidates = halton(&[(-0.3, 0.9), (-0.8, 0.4), (-0.2, 1.2)], 60, 0);
+        let reference = halton(&[(-0.3, 0.9), (-0.8, 0.4), (-0.2, 1.2)], 30, 500);
+        // By brute force, independent of the closed form: each candidate taken in by
+        // `add_pose`, then the points' covariances by `predict`.
+        let spread = |cov: &DMatrix<f64>| -> f64 {
+            reference.iter().map(|q| predict(&m, Some(cov), q).point_covariance.trace()).sum()
+        };
+        let after: Vec<Option<f64>> = candidates
+            .iter()
+            .map(|q| {
+                let seen = m.predict_pixels(q).iter().all(|p| p.is_some());
+                let mut updated = c.clone();
+                (seen && add_pose(&m, &mut updated, q, 0.5)).then(|| spread(&updated))
+            })
+            .collect();
+        let best =
+            next_pose_for_points(&m, Some(&c), &candidates, &reference, 0.5).expect("a candidate in view");
+        let least = after.iter().flatten().fold(f64::INFINITY, |a, &b| a.min(b));
+        assert!(after[best].is_some_and(|b| b <= least * (1.0 + 1e-9)), "{best}: {after:?}");
+        assert!(least < spread(&c));
+        // Not necessarily the pixels' choice: that one's update leaves at least as much.
+        let by_pixels = next_pose(&m, Some(&c), &candidates, 0.5).unwrap();
+        assert!(after[by_pixels].unwrap() >= least);
+        assert_eq!(next_pose_for_points(&m, None, &candidates, &reference, 0.5), None);
+    }
+
+    #[test]
     fn the_change_between_models_is_the_rms_pixel_shift_per_axis() {
         let (m, _) = uncertain();
         let poses = halton(&[(-0.3, 0.9), (-0.8, 0.4), (-0.2, 1.2)], 50, 0);
@@ -279,6 +366,7 @@ mod tests {
         m.chain.base.translation.z = -10_000.0;
         let candidates = halton(&[(-0.3, 0.9), (-0.8, 0.4), (-0.2, 1.2)], 50, 0);
         assert_eq!(next_pose(&m, Some(&c), &candidates, 0.5), None);
+        assert_eq!(next_pose_for_points(&m, Some(&c), &candidates, &candidates, 0.5), None);
         assert_eq!(workspace_sigma(&m, &c, &candidates), None);
     }
 }

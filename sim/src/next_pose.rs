@@ -9,8 +9,8 @@
 use crate::camera_quality::{given_cameras, Quality};
 use crate::experiments::{oracle_full_prior, Errors};
 use crate::robots::Robot;
-use crate::sampling::{Noise, Rig};
-use calib::design::{add_pose, halton, next_pose, workspace_sigma};
+use crate::sampling::{Dataset, Noise, Rig};
+use calib::design::{add_pose, halton, next_pose, next_pose_for_points, workspace_sigma};
 use calib::pipeline::{self, CameraPrior, Options};
 use calib::samples::Tag;
 use rand::SeedableRng;
@@ -30,6 +30,8 @@ pub struct PolicyRun {
     pub counts: Vec<usize>,
     pub random: Vec<Errors>,
     pub proposed: Vec<Errors>,
+    /// Proposed for the 3D prediction ([`Aim::Points`]).
+    pub proposed_3d: Vec<Errors>,
     /// Per pose count, each seed's `calib::design::workspace_sigma` of the random and the
     /// proposed calibration over the test poses (px).
     pub random_sigma: Vec<Vec<f64>>,
@@ -55,6 +57,7 @@ pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
         counts: counts.to_vec(),
         random: vec![Errors::default(); counts.len()],
         proposed: vec![Errors::default(); counts.len()],
+        proposed_3d: vec![Errors::default(); counts.len()],
         random_sigma: vec![Vec::new(); counts.len()],
         proposed_sigma: vec![Vec::new(); counts.len()],
         ..PolicyRun::default()
@@ -69,48 +72,22 @@ pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
         oracle_data.extend(random.samples.iter().cloned());
         out.oracle_200.add(&oracle_full_prior(robot, &cams, &oracle_data, &opts), &test);
 
-        // Proposed: refit every few poses, take the most informative candidate the rig sees.
-        let mut proposed = arcs.clone();
-        let mut candidates = halton(&robot.limits, CANDIDATES, seed as usize * CANDIDATES);
-        let (mut fit, mut fitted_on) = (None, None);
-        while proposed.len() < arcs.len() + most {
-            let due = fitted_on.is_none_or(|k| proposed.len() >= k + REFIT_EVERY || fit.is_none());
-            if due && fitted_on != Some(proposed.len()) {
-                fit = pipeline::calibrate(&proposed.samples, n, Some(&cams), &opts).ok();
-                fitted_on = Some(proposed.len());
-            }
-            let pick = fit.as_ref().and_then(|f: &pipeline::Calibration| {
-                let readings: Vec<Vec<f64>> = candidates.iter().map(|a| robot.readings(a)).collect();
-                next_pose(&f.model, f.covariance.as_ref(), &readings, PIXEL_SIGMA)
-            });
-            // Without a model (the arcs alone did not calibrate) or a candidate in view: a
-            // random pose, as a controller would drive.
-            let a = match pick {
-                Some(i) => candidates.swap_remove(i),
-                None => robot.limits.iter().map(|&(lo, hi)| rand::Rng::gen_range(&mut rng, lo..hi)).collect(),
-            };
-            if let Some((s, x)) = rig.observe(&mut rng, Tag::Random, &a) {
-                // Until the next refit, the fit's covariance learns of the pose as the fit will.
-                if let Some(pipeline::Calibration { model, covariance: Some(c), .. }) = fit.as_mut() {
-                    add_pose(model, c, &s.q, PIXEL_SIGMA);
-                }
-                out.proposed_angles.push(a);
-                proposed.samples.push(s);
-                proposed.truth.push(x);
-                // A perfect arm: the marker is the end-effector.
-                proposed.marker.push(x);
-            }
-        }
+        let proposed =
+            propose(&rig, &mut rng, &arcs, &cams, seed, most, Aim::Pixels, &mut out.proposed_angles);
+        let proposed_3d =
+            propose(&rig, &mut rng, &arcs, &cams, seed, most, Aim::Points, &mut out.proposed_angles);
         let fit = |extra: &[calib::samples::Sample]| {
             let data: Vec<_> = arcs.samples.iter().chain(extra).cloned().collect();
             pipeline::calibrate(&data, n, Some(&cams), &opts)
         };
         for (k, &count) in counts.iter().enumerate() {
-            // A seed counts at a pose count only where both policies calibrated.
-            match (fit(&random.samples[..count]), fit(&proposed.samples[arcs.len()..arcs.len() + count])) {
-                (Ok(r), Ok(p)) => {
+            // A seed counts at a pose count only where every policy calibrated.
+            let after = |d: &Dataset| d.samples[arcs.len()..arcs.len() + count].to_vec();
+            match (fit(&random.samples[..count]), fit(&after(&proposed)), fit(&after(&proposed_3d))) {
+                (Ok(r), Ok(p), Ok(p3)) => {
                     out.random[k].add(&r.model, &test);
                     out.proposed[k].add(&p.model, &test);
+                    out.proposed_3d[k].add(&p3.model, &test);
                     let poses: Vec<Vec<f64>> = test.samples.iter().map(|s| s.q.clone()).collect();
                     let sigma = |c: &pipeline::Calibration| {
                         c.covariance
@@ -121,8 +98,10 @@ pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
                     out.random_sigma[k].push(sigma(&r));
                     out.proposed_sigma[k].push(sigma(&p));
                 }
-                (r, p) => {
-                    for (policy, e) in [("random", r.err()), ("proposed", p.err())] {
+                (r, p, p3) => {
+                    for (policy, e) in
+                        [("random", r.err()), ("proposed", p.err()), ("a-optimal 3D", p3.err())]
+                    {
                         if let Some(e) = e {
                             out.refused.push((seed, count, format!("{policy}: {e}")));
                         }
@@ -132,4 +111,74 @@ pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
         }
     }
     out
+}
+
+/// What a run of proposals makes more certain.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Aim {
+    /// The candidates' own pixels: `calib::design::next_pose` (greedy D-optimal).
+    Pixels,
+    /// The end-effector's 3D position over the workspace: `calib::design::next_pose_for_points`
+    /// (A-optimal) over [`REFERENCE`] Halton poses within the limits.
+    Points,
+}
+
+/// Reference poses the 3D criterion averages over.
+pub const REFERENCE: usize = 100;
+
+/// The arcs and `most` poses after them, each proposed for `aim` from the model of a
+/// calibration refitted every [`REFIT_EVERY`] poses (its covariance taking in each new pose
+/// in between); a random pose where there is no model or no candidate in view, as a
+/// controller would drive. Appends every pose driven, in DH angles, to `angles`.
+#[allow(clippy::too_many_arguments)]
+fn propose(
+    rig: &Rig,
+    rng: &mut ChaCha8Rng,
+    arcs: &Dataset,
+    cams: &[calib::camera::Camera],
+    seed: u64,
+    most: usize,
+    aim: Aim,
+    angles: &mut Vec<Vec<f64>>,
+) -> Dataset {
+    let robot = &rig.robot;
+    let n = robot.chain.joint_count();
+    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let mut proposed = arcs.clone();
+    let mut candidates = halton(&robot.limits, CANDIDATES, seed as usize * CANDIDATES);
+    // Apart from every seed's candidates.
+    let reference: Vec<Vec<f64>> =
+        halton(&robot.limits, REFERENCE, 1 << 30).iter().map(|a| robot.readings(a)).collect();
+    let (mut fit, mut fitted_on) = (None, None);
+    while proposed.len() < arcs.len() + most {
+        let due = fitted_on.is_none_or(|k| proposed.len() >= k + REFIT_EVERY || fit.is_none());
+        if due && fitted_on != Some(proposed.len()) {
+            fit = pipeline::calibrate(&proposed.samples, n, Some(cams), &opts).ok();
+            fitted_on = Some(proposed.len());
+        }
+        let pick = fit.as_ref().and_then(|f: &pipeline::Calibration| {
+            let readings: Vec<Vec<f64>> = candidates.iter().map(|a| robot.readings(a)).collect();
+            let c = f.covariance.as_ref();
+            match aim {
+                Aim::Pixels => next_pose(&f.model, c, &readings, PIXEL_SIGMA),
+                Aim::Points => next_pose_for_points(&f.model, c, &readings, &reference, PIXEL_SIGMA),
+            }
+        });
+        let a = match pick {
+            Some(i) => candidates.swap_remove(i),
+            None => robot.limits.iter().map(|&(lo, hi)| rand::Rng::gen_range(rng, lo..hi)).collect(),
+        };
+        if let Some((s, x)) = rig.observe(rng, Tag::Random, &a) {
+            // Until the next refit, the fit's covariance learns of the pose as the fit will.
+            if let Some(pipeline::Calibration { model, covariance: Some(c), .. }) = fit.as_mut() {
+                add_pose(model, c, &s.q, PIXEL_SIGMA);
+            }
+            angles.push(a);
+            proposed.samples.push(s);
+            proposed.truth.push(x);
+            // A perfect arm: the marker is the end-effector.
+            proposed.marker.push(x);
+        }
+    }
+    proposed
 }

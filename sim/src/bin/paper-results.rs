@@ -331,12 +331,12 @@ fn heavy_tool(w: &mut String, scale: Scale) {
 /// Issue 14, item 2: proposed next poses against random ones, error against pose count.
 fn next_poses(w: &mut String, seeds: u64, out: &std::path::Path) {
     use sim::camera_quality::robots;
-    use sim::next_pose::{run, CANDIDATES, REFIT_EVERY};
+    use sim::next_pose::{run, CANDIDATES, REFERENCE, REFIT_EVERY};
     let counts = [10, 20, 30, 40, 60];
     writeln!(w, "## Proposed next poses against random ones\n").unwrap();
-    writeln!(w, "After the CPA arcs (10 poses per joint), each further pose is either random within the joint limits or the one `calib::design::next_pose` proposes among {CANDIDATES} Halton candidates within the same limits: the greedy D-optimal choice, the candidate whose predicted pixels the current model is least sure of (largest Σ over cameras of ln det(I + Σ_px/σ²)), with the model and covariance of a calibration on the data so far, refitted every {REFIT_EVERY} poses and in between updated for each new pose as the fit would be (`calib::design::add_pose`; `sim::next_pose`). Both are calibrated from scratch at each pose count with the default options on typical Zhang cameras (`camera_quality`), realistic noise, and compared on the same 100 held-out poses, {seeds} seeds; the *oracle* is the same problem started from the true arm on the arcs and 200 random poses. A seed either policy could not calibrate at a count counts for neither there (listed with the policy that could not: r random, p proposed; the data could not separate two parameters, e.g. the Nico arm's joint3.d and joint2.r). No proposed pose lies outside the limits (`sim/tests/next_pose.rs`).\n").unwrap();
-    writeln!(w, "| robot | poses after the arcs | random 2D (px) | proposed 2D (px) | random 3D (mm) | proposed 3D (mm) | proposed / oracle (px, mm) | refused seeds |").unwrap();
-    writeln!(w, "|---|---|---|---|---|---|---|---|").unwrap();
+    writeln!(w, "After the CPA arcs (10 poses per joint), each further pose is either random within the joint limits or the one `calib::design::next_pose` proposes among {CANDIDATES} Halton candidates within the same limits: the greedy D-optimal choice, the candidate whose predicted pixels the current model is least sure of (largest Σ over cameras of ln det(I + Σ_px/σ²)), with the model and covariance of a calibration on the data so far, refitted every {REFIT_EVERY} poses and in between updated for each new pose as the fit would be (`calib::design::add_pose`; `sim::next_pose`). Both are calibrated from scratch at each pose count with the default options on typical Zhang cameras (`camera_quality`), realistic noise, and compared on the same 100 held-out poses, {seeds} seeds; the *oracle* is the same problem started from the true arm on the arcs and 200 random poses. A seed either policy could not calibrate at a count counts for neither there (listed with the policy that could not: r random, p proposed; the data could not separate two parameters, e.g. the Nico arm's joint3.d and joint2.r). The *for 3D* columns propose instead for the 3D prediction: `calib::design::next_pose_for_points`, the A-optimal choice, the candidate whose sample would most shrink the end-effector's 3D covariance summed over {REFERENCE} Halton poses of the workspace (its policy letter a). No proposed pose lies outside the limits (`sim/tests/next_pose.rs`).\n").unwrap();
+    writeln!(w, "| robot | poses after the arcs | random 2D (px) | proposed 2D (px) | random 3D (mm) | proposed 3D (mm) | proposed / oracle (px, mm) | for 3D: 2D (px) | for 3D: 3D (mm) | refused seeds |").unwrap();
+    writeln!(w, "|---|---|---|---|---|---|---|---|---|---|").unwrap();
     let mut series = Vec::new();
     for robot in robots() {
         let r = run(&robot, seeds, &counts);
@@ -346,7 +346,7 @@ fn next_poses(w: &mut String, seeds: u64, out: &std::path::Path) {
             (format!("{}, proposed", robot.name), Vec::new()),
         ];
         for (k, &count) in counts.iter().enumerate() {
-            let (rp, pp) = (&r.random[k], &r.proposed[k]);
+            let (rp, pp, ap) = (&r.random[k], &r.proposed[k], &r.proposed_3d[k]);
             // "seed (policies)": r random, p proposed.
             let mut refused: Vec<String> = Vec::new();
             for (seed, _, why) in r.refused.iter().filter(|x| x.1 == count) {
@@ -360,7 +360,7 @@ fn next_poses(w: &mut String, seeds: u64, out: &std::path::Path) {
             }
             writeln!(
                 w,
-                "| {} ({} joints) | {count} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3}, {:.3} | {} |",
+                "| {} ({} joints) | {count} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3}, {:.3} | {:.3} | {:.3} | {} |",
                 robot.name,
                 robot.chain.joint_count(),
                 rp.px().mean,
@@ -369,6 +369,8 @@ fn next_poses(w: &mut String, seeds: u64, out: &std::path::Path) {
                 pp.mm().mean,
                 pp.px().mean / opx,
                 pp.mm().mean / omm,
+                ap.px().mean,
+                ap.mm().mean,
                 if refused.is_empty() { "—".into() } else { refused.join(", ") }
             )
             .unwrap();
@@ -377,14 +379,14 @@ fn next_poses(w: &mut String, seeds: u64, out: &std::path::Path) {
         }
         writeln!(
             w,
-            "| {} ({} joints) | oracle on 200 random | | {opx:.3} | | {omm:.3} | | |",
+            "| {} ({} joints) | oracle on 200 random | | {opx:.3} | | {omm:.3} | | | | |",
             robot.name,
             robot.chain.joint_count()
         )
         .unwrap();
         series.extend(curves);
     }
-    writeln!(w, "\nThe proposals choose for the pixels, and it shows there first: at every count the proposed poses predict held-out pixels better than as many random ones, and reach the oracle on 200 random poses within a few per cent well before 60. In 3D they help on the Nico arm, whose proposed poses come within the oracle's 3D error from 40 on, but not on the random arms, where as many random poses do as well or better and both stay behind the oracle on 200 poses: with typical cameras most of the 3D error is the given focal length's, which a pose-by-pose pixel criterion does not target (an A-optimal criterion on the 3D prediction would be the next thing to try). The Nico arm's refused seeds are its CPA through a 60 mm baseline leaving joint3.d and joint2.r indistinguishable with 10 poses per arc; 100 random poses resolve them (the camera-quality table above has none).\n").unwrap();
+    writeln!(w, "\nThe proposals choose for the pixels, and it shows there first: at every count the proposed poses predict held-out pixels better than as many random ones, and reach the oracle on 200 random poses within a few per cent well before 60. In 3D they help on the Nico arm, whose proposed poses come within the oracle's 3D error from 40 on, but not on the random arms, where as many random poses do as well or better and both stay behind the oracle on 200 poses: with typical cameras most of the 3D error is the given focal length's, which a pose-by-pose pixel criterion does not target . Proposing for the 3D prediction instead (A-optimal, the *for 3D* columns) targets it: on the random arms it brings the 3D error by 60 poses to or near the oracle's on 200 random poses, where the pixels' proposals stay well behind, for a few per cent more in pixels; on the Nico arm it does worse in 3D than the pixels' proposals, its error there being the seeds whose arcs leave joint3.d and joint2.r nearly indistinguishable, which neither criterion's covariance sees well. So the daemon keeps proposing for the pixels, which its target is in; the 3D criterion is the library's for a caller whose use is 3D. The Nico arm's refused seeds are its CPA through a 60 mm baseline leaving joint3.d and joint2.r indistinguishable with 10 poses per arc; 100 random poses resolve them (the camera-quality table above has none).\n").unwrap();
     writeln!(w, "![error vs poses, proposed and random](results/next-pose.svg)\n").unwrap();
     std::fs::write(
         out.join("results/next-pose.svg"),
