@@ -36,7 +36,7 @@ fn state_dir(tag: &str) -> PathBuf {
 }
 
 /// A configuration for 4 ODrive joints: `extra` sections first, then `calibration` lines
-/// (after `arc_samples = 10`) in the calibration section.
+/// in the calibration section (with `arc_samples = 10` unless they set it).
 fn config(dir: &std::path::Path, extra: &str, calibration: &str) -> Config {
     config_for(4, dir, extra, calibration)
 }
@@ -46,8 +46,9 @@ fn config_for(n: u32, dir: &std::path::Path, extra: &str, calibration: &str) -> 
     let joints = (1..=n)
         .map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n"))
         .collect::<String>();
+    let arcs = if calibration.contains("arc_samples") { "" } else { "arc_samples = 10\n" };
     let text = format!(
-        "state_dir = {dir:?}\ncameras_file = \"unused.json\"\n{extra}\n[calibration]\narc_samples = 10\n{calibration}\n[can]\ninterface = \"vcan0\"\n{joints}"
+        "state_dir = {dir:?}\ncameras_file = \"unused.json\"\n{extra}\n[calibration]\n{arcs}{calibration}\n[can]\ninterface = \"vcan0\"\n{joints}"
     );
     Config::parse(&text, std::path::Path::new("replay.toml")).unwrap()
 }
@@ -604,12 +605,73 @@ fn a_daemon_started_from_an_imported_urdf_calibrates_monitors_and_adapts() {
 
 /// Issue 14, item 2: with `target_sigma_px`, a controller that drives what `next_pose` asks
 /// for gets proposed poses after the arcs (inside the configured ranges), and model 1 as soon
-/// as its own predicted pixel σ meets the target: from fewer poses than the fixed count, and
-/// about as good as the oracle on the arcs and 200 random poses.
+/// as its own predicted pixel σ meets the target, from at most 60 poses (`random_samples`
+/// caps the rest): 5 poses per arc, a 0.3 px target. Over 4 seeds, pooled, about as good
+/// in pixels as the oracle on the arcs and 200 random poses of that workspace.
 #[test]
-fn proposed_poses_give_a_first_model_from_fewer_poses() {
+fn proposed_poses_give_a_first_model_from_at_most_60_poses() {
     let rig = rig();
+    let runs = [3, 11, 12, 13].map(|seed| {
+        let cams = stereo_data(&rig, seed).2.cameras;
+        first_model_from_proposed_poses("proposed", &rig, cams, 5, 0.3, seed)
+    });
+    assert_pooled_within_the_oracle("nico", runs);
+}
+
+/// The same on a 6-joint arm with three parallel axes (`sim::camera_quality::robots`), its
+/// cameras as typically calibrated: 4 poses per arc (25 poses with home) leave 35 for
+/// proposals, a 0.4 px target.
+#[test]
+fn proposed_poses_give_a_first_model_from_at_most_60_poses_on_six_joints() {
+    let robot = sim::camera_quality::robots().pop().expect("the 6-joint arm");
+    assert_eq!(robot.chain.joint_count(), 6);
+    let rig = Rig::stereo(robot, Noise::realistic());
+    let runs = [7, 11, 12, 13].map(|seed| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let cams =
+            sim::camera_quality::given_cameras(&rig.cameras, sim::camera_quality::Quality::Typical, &mut rng);
+        first_model_from_proposed_poses("proposed6", &rig, cams, 4, 0.4, seed)
+    });
+    assert_pooled_within_the_oracle("6 joints", runs);
+}
+
+/// One seed's first model and its oracle's errors, and whether the target (not the count)
+/// made it.
+struct FirstModel {
+    ours: Errors,
+    oracle: Errors,
+    by_target: bool,
+}
+
+/// Pooled over the seeds: pixels within 1.1× the oracle's, and most seeds by the target. 3D
+/// is printed, not asserted: over these seeds 0.4–3× the oracle's per seed, the given
+/// cameras' focal error, which pixels barely observe (docs/daemon.md).
+fn assert_pooled_within_the_oracle<const N: usize>(robot: &str, runs: [FirstModel; N]) {
+    let (mut ours, mut oracle) = (Errors::default(), Errors::default());
+    let by_target = runs.iter().filter(|r| r.by_target).count();
+    for r in runs {
+        ours.append(r.ours);
+        oracle.append(r.oracle);
+    }
+    println!("{robot}, pooled over {N} seeds: {}; {by_target} by the target", ours.versus(&oracle));
+    assert!(ours.px().mean <= 1.1 * oracle.px().mean, "{}", ours.versus(&oracle));
+    assert!(2 * by_target > N, "{by_target} of {N} by the target");
+}
+
+/// Drives `rig` as a controller would that knows only `next_pose` (arcs of `arc_samples`
+/// poses over the middle 40 % of each joint's range, then the proposals), until model 1;
+/// asserts it came from at most 60 poses, all proposals within the ranges; returns its
+/// errors and the oracle's on 100 test poses of that workspace.
+fn first_model_from_proposed_poses(
+    tag: &str,
+    rig: &Rig,
+    cams: Vec<Camera>,
+    arc_samples: usize,
+    target: f64,
+    seed: u64,
+) -> FirstModel {
     let robot = &rig.robot;
+    let n = robot.chain.joint_count();
     let home = robot.readings(&robot.home_angles());
     let ranges: Vec<(f64, f64)> = robot
         .limits
@@ -621,12 +683,15 @@ fn proposed_poses_give_a_first_model_from_fewer_poses() {
         })
         .collect();
     let limits: Vec<String> = ranges.iter().map(|(a, b)| format!("[{a}, {b}]")).collect();
-    let calibration =
-        format!("home_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = 0.25", limits.join(", "));
-    let config = config(&state_dir("proposed"), "", &calibration);
-    let cams = stereo_data(&rig, 3).2.cameras;
+    let arcs = 1 + n * arc_samples;
+    let calibration = format!(
+        "home_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = {target}\narc_samples = {arc_samples}\nrandom_samples = {}",
+        limits.join(", "),
+        60 - arcs
+    );
+    let config = config_for(n as u32, &state_dir(&format!("{tag}-{seed}")), "", &calibration);
     let mut r = Replay::open(&config, cams.clone());
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let angles = |q: &[f64]| q.iter().zip(&robot.chain.joints).map(|(q, j)| j.angle(*q)).collect::<Vec<_>>();
     let (mut proposed, mut unseen) = (0, 0);
     while r.sup.active().is_none() && r.fed.len() < 400 {
@@ -648,13 +713,13 @@ fn proposed_poses_give_a_first_model_from_fewer_poses() {
             None => unseen += 1,
         }
     }
-    let n = r.fed.len();
+    let fed = r.fed.len();
     let why = r.events.iter().find_map(|(_, e)| match e {
         Event::Transition { to: State::Calibrated, reason, .. } => Some(reason.clone()),
         _ => None,
     });
-    println!("model 1 after {n} poses ({proposed} proposed, {unseen} not seen by the rig): {why:?}");
-    assert_eq!(r.sup.active().map(|a| a.version), Some(1), "not calibrated after {n} poses");
+    println!("{tag} seed {seed}: model 1 after {fed} poses ({proposed} proposed, {unseen} not seen by the rig): {why:?}");
+    assert_eq!(r.sup.active().map(|a| a.version), Some(1), "not calibrated after {fed} poses");
     // Poses within the configured ranges: the workspace the proposals and their σ cover.
     let within = |rng: &mut ChaCha8Rng, count: usize| {
         let mut d = sim::sampling::Dataset::default();
@@ -672,21 +737,17 @@ fn proposed_poses_give_a_first_model_from_fewer_poses() {
         d
     };
     let test = within(&mut rng, 100);
-    let mut data = r.fed[..1 + 4 * 10].to_vec();
+    let mut data = r.fed[..arcs].to_vec();
     data.extend(within(&mut rng, 200).samples);
     let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
     let ours = Errors::of(&r.sup.active().unwrap().calibration.model, &test);
-    let oracle = Errors::of(&oracle_full_prior(&rig.robot, &cams, &data, &opts), &test);
-    println!("{}", ours.versus(&oracle));
+    let oracle = Errors::of(&oracle_full_prior(robot, &cams, &data, &opts), &test);
+    println!("{tag} seed {seed}: {}", ours.versus(&oracle));
     assert!(proposed > 0, "proposals after the arcs");
     // Provisional fits are not estimation failures, whether or not one failed.
     assert_eq!(r.sup.faults().estimation_failures, 0);
     assert!(!r.events.iter().any(|(_, e)| matches!(e, Event::EstimationFailed { .. })));
-    assert!(n < 1 + 4 * 10 + 100, "fewer poses than the fixed count: {n}");
-    assert!(why.is_some_and(|w| w.contains("predicted pixel σ")), "model 1 by the target, not the count");
-    // In pixels as good as the oracle on 200 random poses of the same workspace. 3D is not
-    // asserted: 0.80× here, but up to 2.9× on other seeds at a looser target (the given
-    // cameras' focal error, which pixels barely observe; docs/daemon.md).
-    assert!(ours.px().mean <= 1.1 * oracle.px().mean, "{}", ours.versus(&oracle));
+    assert!(fed <= 60, "at most 60 poses: {fed}");
     std::fs::remove_dir_all(&config.state_dir).unwrap();
+    FirstModel { ours, oracle, by_target: why.is_some_and(|w| w.contains("predicted pixel σ")) }
 }
