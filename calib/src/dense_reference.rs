@@ -281,9 +281,7 @@ fn data(seed: u64) -> Data {
         .map(|q| {
             let noise = Vector3::new(lcg(&mut s), lcg(&mut s), lcg(&mut s)) * 0.4;
             PointObservation {
-                q: q.clone(),
-                approach: Vec::new(),
-                torque: Vec::new(),
+                reading: Reading::unapproached(q.clone()),
                 point: truth.predict_point(q) + noise,
             }
         })

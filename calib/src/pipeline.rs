@@ -385,18 +385,10 @@ fn calibrate_once(
         compliance.iter().for_each(|&i| pinned_3d[i] = true);
     }
 
-    let point_data: Vec<PointObservation> = samples
+    let point_data: Vec<PointObservation> = points
         .iter()
-        .zip(&points)
         .zip(&readings)
-        .filter_map(|((s, p), r)| {
-            p.map(|point| PointObservation {
-                q: s.q.clone(),
-                approach: r.approach.clone(),
-                torque: Vec::new(),
-                point,
-            })
-        })
+        .filter_map(|(p, r)| p.map(|point| PointObservation { reading: r.clone(), point }))
         .collect();
     let cdim = model.chain.dim();
     opts.progress.stage("3D refinement");
@@ -585,14 +577,7 @@ pub fn adapt(
     let tracked: Vec<PointObservation> = samples
         .iter()
         .zip(&readings)
-        .filter_map(|(s, r)| {
-            s.point.map(|point| PointObservation {
-                q: s.q.clone(),
-                approach: r.approach.clone(),
-                torque: Vec::new(),
-                point,
-            })
-        })
+        .filter_map(|(s, r)| s.point.map(|point| PointObservation { reading: r.clone(), point }))
         .collect();
     let names = model.parameter_names();
     let mut stages = Vec::new();

@@ -11,13 +11,8 @@ use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Point2, SMatrix, Vector2, V
 /// One 3D observation: motor readings and the measured end-effector (mm).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PointObservation {
-    pub q: Vec<f64>,
-    /// The side each joint approached `q` from (`kinematics::Approach`; empty: unknown), for
-    /// a chain that models backlash.
-    pub approach: Vec<i8>,
-    /// The gravity torque on each joint there (N·m; empty: none), for a chain that models
-    /// compliance: data to the refinement, filled from the chain it starts from.
-    pub torque: Vec<f64>,
+    /// Where the arm was, as a pixel observation's.
+    pub reading: Reading,
     pub point: Vector3<f64>,
 }
 
@@ -36,6 +31,11 @@ impl Reading {
     /// Readings whose approach is not known.
     pub fn unapproached(q: Vec<f64>) -> Reading {
         Reading { q, ..Reading::default() }
+    }
+
+    /// These readings with the gravity torques of `chain` (none without compliance).
+    pub fn loaded(&self, chain: &Chain) -> Reading {
+        Reading { torque: chain.gravity_torques(&self.q, &self.approach), ..self.clone() }
     }
 
     fn state(&self) -> JointState<'_> {
@@ -57,10 +57,7 @@ pub fn loaded<'a>(chain: &Chain, readings: &'a [Reading]) -> std::borrow::Cow<'a
 
 /// `readings` with the gravity torques of `chain` (none without compliance).
 pub fn torques_of(chain: &Chain, readings: &[Reading]) -> Vec<Reading> {
-    readings
-        .iter()
-        .map(|r| Reading { torque: chain.gravity_torques(&r.q, &r.approach), ..r.clone() })
-        .collect()
+    readings.iter().map(|r| r.loaded(chain)).collect()
 }
 
 /// [`loaded`] for 3D observations.
@@ -68,14 +65,13 @@ pub fn loaded_points<'a>(
     chain: &Chain,
     data: &'a [PointObservation],
 ) -> std::borrow::Cow<'a, [PointObservation]> {
-    if chain.compliance.is_empty() {
+    if chain.compliance.is_empty() || data.iter().all(|o| !o.reading.torque.is_empty()) {
         return data.into();
     }
-    let with = |o: &PointObservation| PointObservation {
-        torque: chain.gravity_torques(&o.q, &o.approach),
-        ..o.clone()
-    };
-    data.iter().map(with).collect::<Vec<_>>().into()
+    data.iter()
+        .map(|o| PointObservation { reading: o.reading.loaded(chain), point: o.point })
+        .collect::<Vec<_>>()
+        .into()
 }
 
 /// End-effector positions against measured 3D points.
@@ -99,12 +95,12 @@ impl Problem for PointProblem<'_> {
         let mut kinematics = self.chain.kinematics();
         for obs in self.data {
             let (e, columns, jacobian) = if jacobian {
-                let state = JointState { approach: &obs.approach, torque: &obs.torque };
-                let e = kinematics.end_effector_jacobian_in(&obs.q, state, &mut j) - obs.point;
+                let state = obs.reading.state();
+                let e = kinematics.end_effector_jacobian_in(&obs.reading.q, state, &mut j) - obs.point;
                 (e, &columns[..], &j[..])
             } else {
-                let state = JointState { approach: &obs.approach, torque: &obs.torque };
-                (kinematics.end_effector_in(&obs.q, state) - obs.point, &[][..], &[][..])
+                let state = obs.reading.state();
+                (kinematics.end_effector_in(&obs.reading.q, state) - obs.point, &[][..], &[][..])
             };
             visitor(Block { residuals: e.as_slice(), columns, jacobian, robust: true });
         }
@@ -422,15 +418,8 @@ pub(crate) mod tests {
         let data = pixels_of(&q);
         let p = ImageProblem { model: model.clone(), readings: &q, data: &data };
         check_jacobian(&p, &|i| model.parameter_name(i));
-        let points: Vec<PointObservation> = q
-            .iter()
-            .map(|r| PointObservation {
-                q: r.q.clone(),
-                approach: r.approach.clone(),
-                torque: r.torque.clone(),
-                point: Vector3::zeros(),
-            })
-            .collect();
+        let points: Vec<PointObservation> =
+            q.iter().map(|r| PointObservation { reading: r.clone(), point: Vector3::zeros() }).collect();
         let p = PointProblem { chain: model.chain.clone(), data: &points };
         check_jacobian(&p, &|i| model.chain.parameter_name(i));
     }
@@ -449,12 +438,7 @@ pub(crate) mod tests {
         let model = fixture();
         let data: Vec<PointObservation> = readings()
             .into_iter()
-            .map(|r| PointObservation {
-                q: r.q,
-                approach: r.approach,
-                torque: r.torque,
-                point: Vector3::new(1.0, 2.0, 400.0),
-            })
+            .map(|reading| PointObservation { reading, point: Vector3::new(1.0, 2.0, 400.0) })
             .collect();
         let p = PointProblem { chain: model.chain.clone(), data: &data };
         check_jacobian(&p, &|i| model.chain.parameter_name(i));

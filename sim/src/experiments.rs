@@ -10,7 +10,7 @@ use calib::camera::Camera;
 use calib::kinematics::Chain;
 use calib::model::Model;
 use calib::pipeline::{self, Calibration, Options};
-use calib::refine::PointObservation;
+use calib::refine::{PointObservation, Reading};
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -140,7 +140,10 @@ fn points(data: &[calib::samples::Sample], cams: Option<&[Camera]>) -> Vec<Point
         .zip(pipeline::measured_points(data, cams))
         .zip(calib::samples::approach_from_order(data))
         .filter_map(|((s, p), approach)| {
-            p.map(|point| PointObservation { q: s.q.clone(), approach, torque: Vec::new(), point })
+            p.map(|point| PointObservation {
+                reading: Reading { q: s.q.clone(), approach, torque: Vec::new() },
+                point,
+            })
         })
         .collect()
 }

@@ -206,7 +206,7 @@ fn a_heavy_tool_bends_the_adapted_arm_as_its_mass_says() {
 /// the axes well enough that this equals the oracle started at the true compliances.
 #[test]
 fn a_tracker_alone_learns_the_sag_as_well_as_its_oracle() {
-    use calib::refine::PointObservation;
+    use calib::refine::{PointObservation, Reading};
     use sim::sampling::Visibility;
     let rig = Rig { visibility: Visibility::Tracker, ..Rig::nico_stereo(Noise::realistic()) };
     let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
@@ -230,7 +230,7 @@ fn a_tracker_alone_learns_the_sag_as_well_as_its_oracle() {
             .zip(&points)
             .filter_map(|(s, p)| {
                 let point = (*p)?;
-                Some(PointObservation { q: s.q.clone(), approach: Vec::new(), torque: Vec::new(), point })
+                Some(PointObservation { reading: Reading::unapproached(s.q.clone()), point })
             })
             .collect();
         let pins = truth.gauge_pins(opts.cpa.parallel_tolerance);

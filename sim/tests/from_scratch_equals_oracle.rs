@@ -66,9 +66,7 @@ fn random_robots_with_tracker_match_the_oracle() {
                 .samples
                 .iter()
                 .map(|s| calib::refine::PointObservation {
-                    q: s.q.clone(),
-                    approach: Vec::new(),
-                    torque: Vec::new(),
+                    reading: calib::refine::Reading::unapproached(s.q.clone()),
                     point: s.point.unwrap(),
                 })
                 .collect();
