@@ -191,7 +191,12 @@ fn seeded(seed: u64, late_ns: i64, stamps: Option<StampErrors>) -> Seeded {
         .with_stamp_offset(late_ns)
         .with_imperfections(Imperfections { stamps, ..Imperfections::none() });
     let config = config_in(
-        &temp_state(&format!("latency-seed{seed}-{late_ns}")),
+        // Named for the stamps too: the tests with and without jitter run the same seeds and
+        // lateness in parallel, and one's state directory must not be the other's.
+        &temp_state(&format!(
+            "latency-seed{seed}-{late_ns}-{}",
+            if stamps.is_some() { "jittered" } else { "exact" }
+        )),
         "[alignment]\nestimate_latency = true\n[calibration]\narc_samples = 10",
     );
     let mut l = mock_loop(&config, cameras.clone()).unwrap();
