@@ -5,7 +5,10 @@
 
 A controller started after the daemon receives the current model at once (the model service
 keeps a history of one). Output: the snapshot's fields (lists for arrays, only the valid
-joints and cameras), plus "sizes": ctypes sizeof of every payload, for layout checks.
+joints and cameras), plus "extended": whether the flag EXTENDED is set (the model also
+learnt backlash or compliance, which the snapshot does not carry: predict with the
+prediction service, not from these joints; docs/io.md), and "sizes": ctypes sizeof of every
+payload, for layout checks.
 """
 
 import argparse
@@ -66,6 +69,7 @@ def main() -> int:
     out["joints"] = out["joints"][: model.n_joints]
     out["joints_sigma"] = out["joints_sigma"][: model.n_joints]
     out["cameras"] = out["cameras"][: model.n_cameras]
+    out["extended"] = bool(model.flags & shm.MODEL_FLAG_EXTENDED)
     out["sizes"] = {p.type_name(): ctypes.sizeof(p) for p in shm.PAYLOADS}
     print(json.dumps(out))
     return 0

@@ -1,6 +1,7 @@
 //! A Python controller using iceoryx2's own Python package (shm-types/python/read_model.py)
 //! joins after the daemon published its model, receives it at once, and reads every field
-//! the same as Rust wrote it; its ctypes mirror has the Rust sizes for every payload. Another
+//! the same as Rust wrote it; its ctypes mirror has the Rust sizes for every payload, and it
+//! tells an extended model (flag EXTENDED) from the daemon's own snapshots. Another
 //! (shm-types/python/predict.py) asks the prediction service the way docs/io.md says, with
 //! the "requested" and "answered" events, and a third (shm-types/python/tool.py) reports the
 //! tool's mass to a tool server the same way.
@@ -73,35 +74,7 @@ fn a_python_controller_reads_the_published_model() {
     model.tool_mm = [1.0, 0.0, 88.5];
     model.fit.camera_rms_px = [0.25, 0.5, f64::NAN, f64::NAN];
     {
-        let node = IpcNode::new(&config, "daemon").unwrap();
-        let publisher = ModelPublisher::new(&node).unwrap();
-        publisher.publish(&model).unwrap();
-
-        let mut child = Command::new(&python)
-            .arg(workspace().join("shm-types/python/read_model.py"))
-            .args([
-                "--root",
-                config.root_path.to_str().unwrap(),
-                "--prefix",
-                &config.prefix,
-                "--timeout",
-                "20",
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("starting python");
-        // Tick like the daemon loop does, so the late subscriber is connected and gets history.
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while child.try_wait().unwrap().is_none() {
-            assert!(Instant::now() < deadline, "python reader hung");
-            publisher.tick().unwrap();
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let out = child.wait_with_output().unwrap();
-        assert!(out.status.success(), "read_model.py failed: {}", String::from_utf8_lossy(&out.stderr));
-        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
-
+        let v = read_published(&python, &config, &model);
         assert_eq!(v["model_version"], 17);
         assert_eq!(v["parent_version"], 16);
         assert_eq!(v["flags"], 3);
@@ -128,6 +101,61 @@ fn a_python_controller_reads_the_published_model() {
     }
     let left = discard_isolated(&config);
     assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+/// Publishes `model` on `config`'s model service and returns what read_model.py printed.
+fn read_published(python: &std::path::Path, config: &IpcConfig, model: &ModelSnapshot) -> Value {
+    let node = IpcNode::new(config, "daemon").unwrap();
+    let publisher = ModelPublisher::new(&node).unwrap();
+    publisher.publish(model).unwrap();
+    let mut child = Command::new(python)
+        .arg(workspace().join("shm-types/python/read_model.py"))
+        .args(["--root", config.root_path.to_str().unwrap(), "--prefix", &config.prefix, "--timeout", "20"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting python");
+    // Tick like the daemon loop does, so the late subscriber is connected and gets history.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while child.try_wait().unwrap().is_none() {
+        assert!(Instant::now() < deadline, "python reader hung");
+        publisher.tick().unwrap();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "read_model.py failed: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// docs/io.md: a model that learnt backlash or compliance is published with the flag
+/// EXTENDED, and a controller must then not predict from the snapshot's joints. The
+/// snapshots here are the daemon's own (`daemon::snapshot`) of the Nico arm's model, as is
+/// and with backlash; read_model.py decodes the bit by the documented constant.
+#[test]
+fn a_python_controller_sees_that_a_published_model_is_extended() {
+    use calib::model::Model;
+    use calib::pipeline::Calibration;
+    use daemon::versioned::Versioned;
+    let python = python();
+    let rig = sim::sampling::Rig::nico_stereo(sim::sampling::Noise::realistic());
+    let versioned = |backlash: Vec<f64>| {
+        let mut chain = rig.robot.chain.clone();
+        chain.backlash = backlash;
+        let model = Model { chain, cameras: rig.cameras.clone() };
+        let pinned = vec![false; model.dim()];
+        let calibration = Calibration { model, stages: Vec::new(), covariance: None, pinned };
+        Versioned { calibration, stages: Vec::new(), version: 3, parent: 2, fitted: None }
+    };
+    for (backlash, extended) in [(Vec::new(), false), (vec![0.005; 4], true)] {
+        let config = isolated_ipc(if extended { "pyext" } else { "pygeo" });
+        let snapshot = daemon::snapshot::snapshot(&versioned(backlash), 1).unwrap();
+        let v = read_published(&python, &config, &snapshot);
+        assert_eq!(v["model_version"], 3);
+        assert_eq!(v["extended"], extended, "{v}");
+        assert_eq!(v["flags"].as_u64().unwrap() & u64::from(model_flags::EXTENDED) != 0, extended);
+        let left = discard_isolated(&config);
+        assert!(left.is_empty(), "left behind: {left:?}");
+    }
 }
 
 /// The end-effector at (q0 + q1, q0 − q1, 7) mm, model version 5.
