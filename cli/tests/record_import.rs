@@ -70,6 +70,9 @@ const REALTIME_START_US: u64 = 1_765_800_000_123_456;
 const MONOTONIC_START_NS: u64 = 4_321_000_000_000;
 const OFFSET_NS: i64 = (REALTIME_START_US * 1000 - MONOTONIC_START_NS) as i64;
 const SECONDS: u64 = 8;
+/// Skipped lines `ecoself record` names on stderr before it only counts them
+/// (`record::Skipped::SHOWN`).
+const SHOWN_SKIPPED: usize = 10;
 
 fn config() -> CanConfig {
     let mut joints: Vec<JointSource> = (1..=4)
@@ -258,14 +261,31 @@ fn a_log_printed_by_can_utils_itself_imports_to_the_same_frames() {
     let (secs, micros) = first[1..first.find(')').unwrap()].split_once('.').unwrap();
     let start_ns = secs.parse::<i64>().unwrap() * 1_000_000_000 + micros.parse::<i64>().unwrap() * 1000;
     let offset = start_ns - MONOTONIC_START_NS as i64;
+    // asc2log dates the log by the clock when it cannot read the ASC header's date, and then
+    // prints a stamp that falls on a whole second as `(S.1000000)`, seven digits, one second
+    // short (seen in a CI run: 8 such lines of 48,003). That is no candump stamp: the
+    // import must skip each such line, name it and count it, and keep every other frame.
+    let misprinted: Vec<u64> = text
+        .lines()
+        .filter_map(|l| {
+            l.strip_prefix('(')?.split_once(".1000000)").map(|(secs, _)| secs.parse::<u64>().unwrap())
+        })
+        .map(|secs| ((secs as i64 + 1) * 1_000_000_000 - offset) as u64)
+        .collect();
+    println!("{} lines misprinted by asc2log", misprinted.len());
     let (a, b) = (d.join("python-can.mcap"), d.join("can-utils.mcap"));
     ok(record(&log, &csv, &a, &[]), "record of python-can's log");
-    ok(
-        record(&printed, &csv, &b, &["--realtime-minus-monotonic-ns", &offset.to_string()]),
-        "record of asc2log's",
+    let imported = record(&printed, &csv, &b, &["--realtime-minus-monotonic-ns", &offset.to_string()]);
+    let warnings = String::from_utf8_lossy(&imported.stderr).matches("(skipped)").count();
+    ok(imported, "record of asc2log's");
+    assert_eq!(
+        warnings,
+        misprinted.len().min(SHOWN_SKIPPED),
+        "each misprinted line named (at most {SHOWN_SKIPPED})"
     );
     let (a, b) = (can_frames(&a), can_frames(&b));
-    assert_eq!(a.len(), b.len());
+    let a: Vec<_> = a.into_iter().filter(|f| !misprinted.contains(&f.2)).collect();
+    assert_eq!(a.len(), b.len(), "every frame but the {} misprinted", misprinted.len());
     for (x, y) in a.iter().zip(&b) {
         assert_eq!((x.0, x.2), (y.0, y.2), "{x:?} against {y:?}");
         // The ASC format keeps no error frame data: only its id survives.
