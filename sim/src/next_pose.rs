@@ -52,7 +52,7 @@ pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
     let rig = Rig::stereo(robot.clone(), Noise::realistic());
     let n = robot.chain.joint_count();
     let most = counts.iter().copied().max().unwrap_or(0);
-    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let opts = options();
     let mut out = PolicyRun {
         counts: counts.to_vec(),
         random: vec![Errors::default(); counts.len()],
@@ -113,6 +113,12 @@ pub fn run(robot: &Robot, seeds: u64, counts: &[usize]) -> PolicyRun {
     out
 }
 
+/// Every calibration's options here: the defaults, the chessboard prior with its scale from
+/// the data.
+fn options() -> Options {
+    Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() }
+}
+
 /// What a run of proposals makes more certain.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Aim {
@@ -143,7 +149,7 @@ fn propose(
 ) -> Dataset {
     let robot = &rig.robot;
     let n = robot.chain.joint_count();
-    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    let opts = options();
     let mut proposed = arcs.clone();
     let mut candidates = halton(&robot.limits, CANDIDATES, seed as usize * CANDIDATES);
     // Apart from every seed's candidates.
