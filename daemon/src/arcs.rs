@@ -107,8 +107,9 @@ impl Needs {
     }
 }
 
-/// At least `per_arc` targets evenly spread over `[lo, hi]`, none at `home`: `per_arc` of
-/// them, or `per_arc + 1` with the one near home left out. Why: a target at home is home, a
+/// At least `per_arc` targets evenly spread over `[lo, hi]`, none within a quarter spacing
+/// of `home`: the `per_arc` of the grid, or where one of those is near home the grid of
+/// `per_arc + 1` without any near home (at most one is). Why: a target at home is home, a
 /// sample there is tagged `Home`, not on the arc, and the arc would ask for it for ever
 /// (an odd `per_arc` over a range centred on home did: the middle target).
 fn arc_targets(lo: f64, hi: f64, home: f64, per_arc: usize) -> Vec<f64> {
