@@ -292,7 +292,7 @@ fn data(seed: u64) -> Data {
         for (c, p) in truth.predict_pixels(q).into_iter().enumerate() {
             let p = p.expect("the fixture sees every reading");
             let noise = Vector2::new(lcg(&mut s), lcg(&mut s)) * 0.5;
-            pixels.push(PixelObservation { sample: k, camera: c, pixel: p + noise });
+            pixels.push(PixelObservation { sample: k, camera: c, pixel: p + noise, weight: 1.0 });
         }
     }
     pixels[11].pixel.y += 30.0;

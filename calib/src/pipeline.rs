@@ -1113,21 +1113,34 @@ fn why_no_points(samples: &[Sample], cameras: Option<&[Camera]>) -> String {
     }
 }
 
-/// Every sample's readings and every (sample, camera) pixel.
+/// Every sample's readings and every (sample, camera) pixel, weighted by the data set's
+/// typical pixel σ (the median of those the samples give, [`Sample::pixel_sigma`]) over its
+/// own: a typical pixel weighs 1, so the robust loss and the noise estimates stay in its
+/// pixels, and one whose pose's frames disagreed counts for less. Pixels of a sample
+/// without σ weigh 1, as do all where none gives one.
 pub fn pixel_observations(samples: &[Sample]) -> (Vec<Reading>, Vec<PixelObservation>) {
     let readings = samples
         .iter()
         .zip(approach_from_order(samples))
         .map(|(s, approach)| Reading { q: s.q.clone(), approach, torque: Vec::new() })
         .collect();
+    let sigma = |s: &Sample, c: usize| s.pixel_sigma.get(c).copied().filter(|v| *v > 0.0 && v.is_finite());
+    let seen = samples
+        .iter()
+        .flat_map(|s| (0..s.pixels.len()).filter(|&c| s.pixels[c].is_some()).map(move |c| (s, c)));
+    let known: Vec<f64> = seen.filter_map(|(s, c)| sigma(s, c)).collect();
+    let typical = (!known.is_empty()).then(|| crate::stats::median(known));
     let data = samples
         .iter()
         .enumerate()
         .flat_map(|(k, s)| {
-            s.pixels
-                .iter()
-                .enumerate()
-                .filter_map(move |(c, p)| p.map(|pixel| PixelObservation { sample: k, camera: c, pixel }))
+            s.pixels.iter().enumerate().filter_map(move |(c, p)| {
+                let weight = match (typical, sigma(s, c)) {
+                    (Some(t), Some(own)) => t / own,
+                    _ => 1.0,
+                };
+                p.map(|pixel| PixelObservation { sample: k, camera: c, pixel, weight })
+            })
         })
         .collect();
     (readings, data)

@@ -117,6 +117,11 @@ pub struct PixelObservation {
     pub sample: usize,
     pub camera: usize,
     pub pixel: Point2<f64>,
+    /// The pixel's residual and its rows of the Jacobian are multiplied by this: the data
+    /// set's typical pixel σ over this one's (`pipeline::pixel_observations`), so a typical
+    /// pixel weighs 1 and the robust loss and the noise estimates stay in its pixels, while
+    /// a pose whose frames disagreed (the arm still moving) counts for less.
+    pub weight: f64,
 }
 
 /// A world point's pixel in one camera with its derivatives: the two rows of the full
@@ -202,15 +207,16 @@ impl Problem for ImageProblem<'_> {
                 visitor(Block { residuals: e.as_slice(), columns: &[], jacobian: &[], robust: true });
                 continue;
             };
-            let e = p.pixel - obs.pixel;
+            let e = (p.pixel - obs.pixel) * obs.weight;
             if !jacobian {
                 visitor(Block { residuals: e.as_slice(), columns: &[], jacobian: &[], robust: true });
                 continue;
             }
+            let d_point = p.d_point * obs.weight;
             for (out, d) in j.as_mut_slice()[..2 * cdim].chunks_exact_mut(2).zip(chain_j.chunks_exact(3)) {
-                out.copy_from_slice((p.d_point * Vector3::new(d[0], d[1], d[2])).as_slice());
+                out.copy_from_slice((d_point * Vector3::new(d[0], d[1], d[2])).as_slice());
             }
-            j.fixed_view_mut::<2, CAMERA_DIM>(0, cdim).copy_from(&p.d_camera);
+            j.fixed_view_mut::<2, CAMERA_DIM>(0, cdim).copy_from(&(p.d_camera * obs.weight));
             let o = self.model.camera_offset(obs.camera);
             for (k, c) in columns[cdim..].iter_mut().enumerate() {
                 *c = o + k;
@@ -407,6 +413,8 @@ pub(crate) mod tests {
                     sample: s,
                     camera: c,
                     pixel: Point2::new(300.0 + s as f64, 200.0),
+                    // Weights other than 1, so the check covers them.
+                    weight: 0.5 + 0.25 * c as f64 + 0.1 * s as f64,
                 })
             })
             .collect()

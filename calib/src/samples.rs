@@ -25,6 +25,11 @@ pub struct Sample {
     /// encoder stream showed it; empty where it is not known (a file without the columns),
     /// and then [`approach_from_order`] infers it from the samples' order.
     pub approach: Vec<i8>,
+    /// One per camera where the sample's source knows it: the σ (px) of its pixel, as the
+    /// daemon's poses give it (one frame's σ, more where the pose's frames disagreed, see
+    /// `daemon::poses`); empty where not known, and then the pixels of such samples weigh
+    /// alike. Entries of cameras that did not see the sample are not used.
+    pub pixel_sigma: Vec<f64>,
 }
 
 impl Sample {

@@ -98,18 +98,21 @@ pub fn predict_approached(
 }
 
 /// Squared Mahalanobis norm of the pixel residuals of one sample and its degrees of
-/// freedom, against `pixel_sigma` (px) of detection noise plus the prediction's own
+/// freedom, against its pixels' σ (px; `sigma`, one per camera, as `Sample::pixel_sigma`;
+/// `pixel_sigma` where it has none) of detection noise plus the prediction's own
 /// covariance. `None` when no camera both predicts and sees the end-effector.
 pub fn pixel_chi2(
     prediction: &Prediction,
     observed: &[Option<Point2<f64>>],
+    sigma: &[f64],
     pixel_sigma: f64,
 ) -> Option<(f64, usize)> {
     let mut chi2 = 0.0;
     let mut dof = 0;
-    for (pred, seen) in prediction.pixels.iter().zip(observed) {
+    for (c, (pred, seen)) in prediction.pixels.iter().zip(observed).enumerate() {
         if let (Some(p), Some(o)) = (pred, seen) {
-            let s = p.covariance + Matrix2::identity() * pixel_sigma * pixel_sigma;
+            let sigma = sigma.get(c).copied().unwrap_or(pixel_sigma);
+            let s = p.covariance + Matrix2::identity() * sigma * sigma;
             let r = o - p.pixel;
             chi2 += (r.transpose() * s.try_inverse()? * r)[(0, 0)];
             dof += 2;
@@ -153,7 +156,7 @@ mod tests {
                 let pixel = cam.project(&point).filter(|p| cam.in_image(p))?;
                 let covariance = match covariance {
                     Some(c) => {
-                        let data = [PixelObservation { sample: 0, camera: k, pixel }];
+                        let data = [PixelObservation { sample: 0, camera: k, pixel, weight: 1.0 }];
                         let problem = ImageProblem { model: model.clone(), readings: &readings, data: &data };
                         let (_, j) = crate::lm::dense_jacobian(&problem);
                         let m = &j * c * j.transpose();
@@ -376,10 +379,13 @@ mod tests {
         let model = fixture();
         let pred = predict(&model, None, &[0.1, 0.2, 0.3]);
         let p = pred.pixels[0].unwrap().pixel;
-        let (chi2, dof) =
-            pixel_chi2(&pred, &[Some(p + nalgebra::Vector2::new(3.0, 4.0)), None], 1.0).unwrap();
+        let seen = [Some(p + nalgebra::Vector2::new(3.0, 4.0)), None];
+        let (chi2, dof) = pixel_chi2(&pred, &seen, &[], 1.0).unwrap();
         assert_eq!(dof, 2);
         assert!((chi2 - 25.0).abs() < 1e-9);
-        assert!(pixel_chi2(&pred, &[None, None], 1.0).is_none());
+        assert!(pixel_chi2(&pred, &[None, None], &[], 1.0).is_none());
+        // The sample's own σ where it has one.
+        let (chi2, _) = pixel_chi2(&pred, &seen, &[2.5, 9.0], 1.0).unwrap();
+        assert!((chi2 - 4.0).abs() < 1e-9, "{chi2}");
     }
 }

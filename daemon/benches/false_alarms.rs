@@ -64,6 +64,7 @@ fn run(rig: &Rig, seed: u64, per_pose: usize, samples: usize) -> (usize, Vec<usi
                 q: s.q,
                 pixels: s.pixels,
                 approach: s.approach,
+                pixel_sigma: Vec::new(),
             });
             if sup.estimating() {
                 sup.wait_estimator(std::time::Duration::from_secs(120));

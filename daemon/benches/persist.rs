@@ -21,6 +21,7 @@ fn sample(i: u64) -> Sample {
         point: None,
         pixels: vec![Some(Point2::new(320.0 + x % 97.0, 240.0 - x % 89.0)); 2],
         approach: Vec::new(),
+        pixel_sigma: vec![0.5; 2],
     }
 }
 

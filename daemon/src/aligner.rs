@@ -35,6 +35,9 @@ pub struct Aligned {
     pub pixels: Vec<Option<Point2<f64>>>,
     /// Per joint the side its reading was approached from (`crate::approach`).
     pub approach: Vec<i8>,
+    /// Per camera the σ (px) of its pixel, once `crate::poses` has made a pose of frames;
+    /// empty for a frame (one frame's σ, `calibration.pixel_sigma_px`).
+    pub pixel_sigma: Vec<f64>,
 }
 
 /// Why detections did not become a sample.
@@ -277,7 +280,13 @@ impl Aligner {
                 Ok(q) => {
                     let g = self.pending.pop_front().expect("front exists");
                     self.counters.samples += 1;
-                    out.push(Aligned { time_ns: t, q, pixels: g.pixels, approach: self.sides.at(t) });
+                    out.push(Aligned {
+                        time_ns: t,
+                        q,
+                        pixels: g.pixels,
+                        approach: self.sides.at(t),
+                        pixel_sigma: Vec::new(),
+                    });
                 }
                 Err(Refusal::NotYet) if self.newest_detection_ns < t + GIVE_UP_NS => return,
                 Err(r) => {
@@ -410,7 +419,7 @@ mod tests {
     fn a_rest_held_for_an_unsettled_latency_is_still_one_pose_a_second() {
         let config = AlignmentConfig { estimate_latency: true, ..AlignmentConfig::default() };
         let mut a = Aligner::new(config, 2, 2);
-        let mut poses = crate::poses::PoseGrouper::new(1e-3);
+        let mut poses = crate::poses::PoseGrouper::new(1e-3, 0.5);
         let (mut frames, mut samples) = (Vec::new(), Vec::new());
         let (end, tick) = (14_000 * MS, 5 * MS);
         let mut k = 1u64;

@@ -167,7 +167,14 @@ mod tests {
     use super::*;
 
     fn sample(tag: Tag, q: f64) -> Sample {
-        Sample { tag, q: vec![q, 0.0], point: None, pixels: vec![], approach: Vec::new() }
+        Sample {
+            tag,
+            q: vec![q, 0.0],
+            point: None,
+            pixels: vec![],
+            approach: Vec::new(),
+            pixel_sigma: Vec::new(),
+        }
     }
 
     #[test]

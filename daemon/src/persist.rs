@@ -56,9 +56,9 @@ impl Slot {
 const BUFFER_FILE: &str = "buffer.json";
 const JOURNAL_FILE: &str = "buffer.journal";
 const BUFFER_FORMAT: &str = "ecoself-buffer";
-/// The version written; 2 added each entry's `approach`. Version 1 files are read (their
-/// samples' sides unknown).
-const BUFFER_FORMAT_VERSION: u32 = 2;
+/// The version written; 2 added each entry's `approach`, 3 its `pixel_sigma`. Older files
+/// are read (their samples' sides and pixel σ unknown).
+const BUFFER_FORMAT_VERSION: u32 = 3;
 
 /// A persistence failure, naming the file.
 #[derive(Debug, thiserror::Error)]
@@ -141,6 +141,10 @@ impl Shape {
         }
         if !s.approach.is_empty() && s.approach.len() != self.joints {
             return Err(format!("{place}.approach: {} sides for {} joints", s.approach.len(), self.joints));
+        }
+        if !s.pixel_sigma.is_empty() && s.pixel_sigma.len() != self.images.len() {
+            let n = s.pixel_sigma.len();
+            return Err(format!("{place}.pixel_sigma: {n} for {} cameras", self.images.len()));
         }
         match s.tag {
             Tag::Arc(j) if j >= self.joints => {
@@ -474,6 +478,9 @@ struct EntryJson {
     /// version 1, and where no side is known.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     approach: Vec<i8>,
+    /// Per camera the σ of its pixel (px, > 0); absent before version 3, and where not known.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pixel_sigma: Vec<f64>,
 }
 
 impl From<&Entry> for EntryJson {
@@ -490,6 +497,7 @@ impl From<&Entry> for EntryJson {
             q: e.sample.q.clone(),
             pixels: e.sample.pixels.iter().map(|p| p.map(|p| [p.x, p.y])).collect(),
             approach: e.sample.approach.clone(),
+            pixel_sigma: e.sample.pixel_sigma.clone(),
         }
     }
 }
@@ -564,7 +572,11 @@ fn entry(e: EntryJson, shape: Option<&Shape>, place: &str) -> Result<Entry, Stri
     if let Some(k) = e.approach.iter().position(|s| !(-1..=1).contains(s)) {
         return Err(format!("{place}.approach[{k}]: a side is 1, -1 or 0, got {}", e.approach[k]));
     }
-    let sample = Sample { tag, q: e.q, point: None, pixels, approach: e.approach };
+    if let Some(k) = e.pixel_sigma.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(format!("{place}.pixel_sigma[{k}]: a σ is finite and > 0, got {}", e.pixel_sigma[k]));
+    }
+    let sample =
+        Sample { tag, q: e.q, point: None, pixels, approach: e.approach, pixel_sigma: e.pixel_sigma };
     if let Some(shape) = shape {
         shape.check_sample(place, &sample)?;
     }
@@ -658,6 +670,8 @@ mod tests {
                     pixels: vec![Some(Point2::new(1.5, 2.25)), None],
                     // Sides known, partly known, and not at all (a version 1 entry).
                     approach: [vec![1, -1], vec![0, 1], Vec::new()][i].clone(),
+                    // σ known, and not (a version 2 entry).
+                    pixel_sigma: [vec![0.5, 0.75], Vec::new(), vec![0.25, 0.5]][i].clone(),
                 },
             })
             .collect();
@@ -669,7 +683,7 @@ mod tests {
     }
 
     #[test]
-    fn a_version_1_buffer_is_read_with_its_sides_unknown_and_a_bad_side_is_refused_by_place() {
+    fn older_buffers_are_read_with_sides_and_sigma_unknown_and_a_bad_side_or_sigma_is_refused_by_place() {
         let shape = Shape { joints: 2, images: vec![(640, 480)] };
         let entry = |approach: &str| {
             format!(r#"{{"seq":4,"time_ns":9,"tag":"random","q":[0.1,0.2],"pixels":[[1.0,2.0]]{approach}}}"#)
@@ -683,10 +697,18 @@ mod tests {
         assert!(v1[0].sample.approach.is_empty());
         let (v2, _) = parse_buffer(&file(2, &entry(r#","approach":[-1,1]"#)), Some(&shape)).unwrap();
         assert_eq!(v2[0].sample.approach, [-1, 1]);
+        assert!(v2[0].sample.pixel_sigma.is_empty());
+        let (v3, _) = parse_buffer(&file(3, &entry(r#","pixel_sigma":[0.75]"#)), Some(&shape)).unwrap();
+        assert_eq!(v3[0].sample.pixel_sigma, [0.75]);
         for (text, says) in [
             (file(2, &entry(r#","approach":[2,1]"#)), "entries[0].approach[0]: a side is 1, -1 or 0, got 2"),
             (file(2, &entry(r#","approach":[1]"#)), "entries[0].approach: 1 sides for 2 joints"),
-            (file(3, &entry("")), "version 1 to 2"),
+            (
+                file(3, &entry(r#","pixel_sigma":[0.0]"#)),
+                "entries[0].pixel_sigma[0]: a σ is finite and > 0, got 0",
+            ),
+            (file(3, &entry(r#","pixel_sigma":[0.5,0.5]"#)), "entries[0].pixel_sigma: 2 for 1 cameras"),
+            (file(4, &entry("")), "version 1 to 3"),
         ] {
             let e = parse_buffer(&text, Some(&shape)).expect_err(says);
             assert!(e.contains(says), "`{e}` should say `{says}`");
@@ -705,6 +727,7 @@ mod tests {
             point: None,
             pixels: vec![Some(Point2::new(i as f64, 2.0)), None],
             approach: Vec::new(),
+            pixel_sigma: Vec::new(),
         };
         for i in 0..4 {
             b.push(i, sample(i));

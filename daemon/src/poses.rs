@@ -3,7 +3,15 @@
 //! a long rest several times over, and let a budget of 6 held-out samples be one pose seen
 //! six times. So consecutive frames whose readings stay within `still_tolerance_rad` of the
 //! pose's anchor are one sample: the mean readings and, per camera, the mean pixel of the
-//! frames that saw it. The anchor follows the newest frame for the pose's first
+//! frames that saw it with its σ. That σ is `σ_f² + max(0, s² − σ_f²)/n` under the root,
+//! `σ_f` one frame's (`calibration.pixel_sigma_px`), `s²` the frames' scatter (per axis)
+//! and `n` their count: the frames of a rest see one marker in one light, so their mean
+//! keeps the detector's error of one frame and a long rest is not trusted more than a short
+//! one, while frames that disagree beyond one frame's noise (the arm still moving, a
+//! detection caught mid-move) make the mean as uncertain as their excess scatter says, and
+//! the fits weigh it down. Scatter within one frame's σ changes nothing: estimated from two
+//! or three frames it is itself noise, and weights drawn from it would only add noise to the
+//! fits. The anchor follows the newest frame for the pose's first
 //! [`SETTLE_NS`], then stays, so a slow creep ends the pose: an arm coming to rest still
 //! moves under the aligner's speed limit (0.05 rad/s is 0.8 mrad a frame at 60 Hz), so its
 //! first frames may lie beyond the tolerance from the rest, and measured from the first
@@ -39,8 +47,9 @@ struct Open {
     frames: u32,
     time_sum: u128,
     q_sum: Vec<f64>,
-    /// Per camera: the sum of its pixels and how many frames saw it.
-    pixel_sum: Vec<(Vector2<f64>, u32)>,
+    /// Per camera: the sums of its pixels and of their squared norms, and how many frames
+    /// saw it.
+    pixel_sum: Vec<(Vector2<f64>, f64, u32)>,
     /// The sides the joints rest on; a frame on other sides is another pose.
     approach: Vec<i8>,
 }
@@ -54,7 +63,7 @@ impl Open {
             frames: 0,
             time_sum: 0,
             q_sum: vec![0.0; a.q.len()],
-            pixel_sum: vec![(Vector2::zeros(), 0); a.pixels.len()],
+            pixel_sum: vec![(Vector2::zeros(), 0.0, 0); a.pixels.len()],
             approach: a.approach.clone(),
         };
         open.add(a);
@@ -71,9 +80,10 @@ impl Open {
         for (s, q) in self.q_sum.iter_mut().zip(&a.q) {
             *s += q;
         }
-        for ((sum, n), p) in self.pixel_sum.iter_mut().zip(&a.pixels) {
+        for ((sum, squares, n), p) in self.pixel_sum.iter_mut().zip(&a.pixels) {
             if let Some(p) = p {
                 *sum += p.coords;
+                *squares += p.coords.norm_squared();
                 *n += 1;
             }
         }
@@ -86,8 +96,20 @@ impl Open {
             && a.q.iter().zip(&self.anchor_q).all(|(q, f)| (q - f).abs() <= tolerance)
     }
 
-    fn sample(self) -> Aligned {
+    /// The pose: its frames' means, and per camera its pixel's σ (see the module's
+    /// documentation; `frame_sigma` where a camera saw one frame, or none).
+    fn sample(self, frame_sigma: f64) -> Aligned {
         let n = f64::from(self.frames);
+        let sigma = |&(sum, squares, seen): &(Vector2<f64>, f64, u32)| {
+            if seen < 2 {
+                return frame_sigma;
+            }
+            let k = f64::from(seen);
+            // Per axis: the scatter about the mean, unbiased, over the two axes.
+            let scatter = ((squares - sum.norm_squared() / k) / (2.0 * (k - 1.0))).max(0.0);
+            let excess = (scatter - frame_sigma * frame_sigma).max(0.0);
+            (frame_sigma * frame_sigma + excess / k).sqrt()
+        };
         Aligned {
             // The middle of the rest: the frames' mean time (on the encoders' clock).
             time_ns: (self.time_sum / u128::from(self.frames)) as u64,
@@ -95,8 +117,9 @@ impl Open {
             pixels: self
                 .pixel_sum
                 .iter()
-                .map(|&(sum, seen)| (seen > 0).then(|| Point2::from(sum / f64::from(seen))))
+                .map(|&(sum, _, seen)| (seen > 0).then(|| Point2::from(sum / f64::from(seen))))
                 .collect(),
+            pixel_sigma: self.pixel_sum.iter().map(sigma).collect(),
             approach: self.approach,
         }
     }
@@ -106,13 +129,15 @@ impl Open {
 #[derive(Debug)]
 pub struct PoseGrouper {
     tolerance_rad: f64,
+    frame_sigma_px: f64,
     open: Option<Open>,
 }
 
 impl PoseGrouper {
-    /// Frames whose readings are all within `tolerance_rad` of a pose's anchor are that pose.
-    pub fn new(tolerance_rad: f64) -> Self {
-        Self { tolerance_rad, open: None }
+    /// Frames whose readings are all within `tolerance_rad` of a pose's anchor are that pose;
+    /// a frame's pixel has σ `frame_sigma_px`.
+    pub fn new(tolerance_rad: f64, frame_sigma_px: f64) -> Self {
+        Self { tolerance_rad, frame_sigma_px, open: None }
     }
 
     /// Takes one aligned frame; appends to `out` the pose it ends, if any.
@@ -120,7 +145,8 @@ impl PoseGrouper {
         match &mut self.open {
             Some(open) if open.takes(&a, self.tolerance_rad) => open.add(&a),
             _ => {
-                out.extend(self.open.replace(Open::new(&a)).map(Open::sample));
+                let frame_sigma = self.frame_sigma_px;
+                out.extend(self.open.replace(Open::new(&a)).map(|o| o.sample(frame_sigma)));
             }
         }
     }
@@ -130,13 +156,13 @@ impl PoseGrouper {
     /// `Aligner::decided_until_ns`) and formed none of them into it.
     pub fn close_stale(&mut self, decided_until_ns: u64, out: &mut Vec<Aligned>) {
         if self.open.as_ref().is_some_and(|o| decided_until_ns > o.last_ns + CLOSE_AFTER_NS) {
-            out.extend(self.open.take().map(Open::sample));
+            self.close(out);
         }
     }
 
     /// Ends the open pose whatever its age: at shutdown, so a pose seen is never lost.
     pub fn close(&mut self, out: &mut Vec<Aligned>) {
-        out.extend(self.open.take().map(Open::sample));
+        out.extend(self.open.take().map(|o| o.sample(self.frame_sigma_px)));
     }
 }
 
@@ -145,6 +171,7 @@ mod tests {
     use super::*;
 
     const MS: u64 = 1_000_000;
+    const SIGMA: f64 = 0.5;
 
     fn frame(t_ms: u64, q: &[f64], pixels: &[Option<(f64, f64)>]) -> Aligned {
         Aligned {
@@ -152,12 +179,13 @@ mod tests {
             q: q.to_vec(),
             pixels: pixels.iter().map(|p| p.map(|(x, y)| Point2::new(x, y))).collect(),
             approach: vec![1; q.len()],
+            pixel_sigma: Vec::new(),
         }
     }
 
     #[test]
     fn the_frames_of_one_rest_are_one_sample_with_mean_readings_and_pixels() {
-        let mut g = PoseGrouper::new(1e-3);
+        let mut g = PoseGrouper::new(1e-3, SIGMA);
         let mut out = Vec::new();
         g.add(frame(0, &[0.1, 0.2], &[Some((10.0, 20.0)), Some((30.0, 40.0))]), &mut out);
         g.add(frame(17, &[0.1004, 0.2], &[Some((12.0, 22.0)), None]), &mut out);
@@ -170,11 +198,51 @@ mod tests {
         assert_eq!(p.time_ns, 17 * MS);
         assert!((p.q[0] - 0.1004).abs() < 1e-12 && (p.q[1] - 0.2002).abs() < 1e-12, "{:?}", p.q);
         assert_eq!(p.pixels, vec![Some(Point2::new(12.0, 20.0)), Some(Point2::new(31.0, 42.0))]);
+        // Camera 0: squared deviations 4 + 4 + 8 over 2 axes × 2 degrees of freedom, less
+        // one frame's σ², a third of it for the mean; camera 1: 5 + 5 over 2 × 1, a half.
+        let excess = |scatter: f64, n: f64| (SIGMA * SIGMA + (scatter - SIGMA * SIGMA) / n).sqrt();
+        let expected = [excess(16.0 / 4.0, 3.0), excess(10.0 / 2.0, 2.0)];
+        assert!(
+            p.pixel_sigma.iter().zip(expected).all(|(s, e)| (s - e).abs() < 1e-12),
+            "{:?}",
+            p.pixel_sigma
+        );
+    }
+
+    #[test]
+    fn a_still_marker_keeps_one_frames_sigma_and_a_frame_caught_mid_move_raises_it() {
+        let mut g = PoseGrouper::new(1e-3, SIGMA);
+        let mut out = Vec::new();
+        // 30 frames of one still marker: their mean is no surer than a frame (same marker,
+        // same light), in camera 0; camera 1 saw one frame of them.
+        for k in 0..30 {
+            let one = (k == 0).then_some((5.0, 5.0));
+            g.add(frame(17 * k, &[0.2], &[Some((100.0, 50.0)), one]), &mut out);
+        }
+        // Frames that scatter less than one frame's σ (0.28 px per axis): still one frame's.
+        for (k, u) in [100.0, 100.4, 99.6].iter().enumerate() {
+            g.add(frame(700 + 17 * k as u64, &[0.3], &[Some((*u, 50.0)), Some((*u, 7.0))]), &mut out);
+        }
+        // Three frames, one of them 15 px off in camera 0: its σ rises to the mean's error
+        // (5 px) in size; camera 1 is still.
+        for (k, u) in [100.0, 100.0, 115.0].iter().enumerate() {
+            g.add(frame(1000 + 17 * k as u64, &[0.4], &[Some((*u, 50.0)), Some((7.0, 7.0))]), &mut out);
+        }
+        g.close(&mut out);
+        assert_eq!(out.len(), 3);
+        assert_eq!(out[0].pixel_sigma, vec![SIGMA, SIGMA]);
+        assert_eq!(out[1].pixel_sigma, vec![SIGMA, SIGMA]);
+        assert_eq!(out[2].pixel_sigma[1], SIGMA);
+        let (sigma, error) = (out[2].pixel_sigma[0], out[2].pixels[0].unwrap().x - 100.0);
+        assert!(
+            (error - 5.0).abs() < 1e-12 && sigma > 0.6 * error && sigma < error,
+            "σ {sigma} for an error of {error}"
+        );
     }
 
     #[test]
     fn an_arm_settling_into_a_rest_is_one_pose() {
-        let mut g = PoseGrouper::new(1e-3);
+        let mut g = PoseGrouper::new(1e-3, SIGMA);
         let mut out = Vec::new();
         // Settling at 0.8 mrad a frame (under the aligner's 0.05 rad/s at 60 Hz), then still:
         // the rest is 2.4 mrad from the first frame, beyond the tolerance.
@@ -187,7 +255,7 @@ mod tests {
 
     #[test]
     fn after_settling_a_pose_is_measured_from_its_anchor_so_a_slow_creep_ends_it() {
-        let mut g = PoseGrouper::new(1e-3);
+        let mut g = PoseGrouper::new(1e-3, SIGMA);
         let mut out = Vec::new();
         // 0.4 mrad per frame: the anchor follows for the first 100 ms (frames 0-5, the last at
         // 85 ms and 2.0 mrad), and frame 8 (3.2 mrad) is the first beyond the tolerance of it.
@@ -200,7 +268,7 @@ mod tests {
 
     #[test]
     fn a_pose_ends_when_the_cameras_go_on_without_it_or_after_its_longest_span() {
-        let mut g = PoseGrouper::new(1e-3);
+        let mut g = PoseGrouper::new(1e-3, SIGMA);
         let mut out = Vec::new();
         g.add(frame(0, &[0.0], &[Some((1.0, 1.0))]), &mut out);
         g.close_stale(CLOSE_AFTER_NS / MS * MS, &mut out);
@@ -221,7 +289,7 @@ mod tests {
 
     #[test]
     fn a_frame_on_other_sides_is_another_pose_and_a_pose_keeps_its_sides() {
-        let mut g = PoseGrouper::new(1e-3);
+        let mut g = PoseGrouper::new(1e-3, SIGMA);
         let mut out = Vec::new();
         g.add(frame(0, &[0.0, 0.0], &[Some((1.0, 1.0))]), &mut out);
         let reversed = Aligned { approach: vec![1, -1], ..frame(17, &[0.0, 0.0], &[Some((1.0, 1.0))]) };
@@ -236,7 +304,7 @@ mod tests {
 
     #[test]
     fn a_camera_that_saw_no_frame_of_the_pose_saw_nothing() {
-        let mut g = PoseGrouper::new(1e-3);
+        let mut g = PoseGrouper::new(1e-3, SIGMA);
         let mut out = Vec::new();
         g.add(frame(0, &[0.0], &[Some((1.0, 1.0)), None]), &mut out);
         g.add(frame(17, &[0.0], &[Some((3.0, 1.0)), None]), &mut out);

@@ -65,7 +65,8 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
             });
         // Without a tracker nobody takes the aligner's moving frames: it must not keep them.
         let alignment = AlignmentConfig { estimate_latency: latency.is_some(), ..alignment };
-        let poses = PoseGrouper::new(supervisor.config().calibration.still_tolerance_rad);
+        let calibration = &supervisor.config().calibration;
+        let poses = PoseGrouper::new(calibration.still_tolerance_rad, calibration.pixel_sigma_px);
         Self {
             supervisor,
             aligner: Aligner::new(alignment, joints, cameras),

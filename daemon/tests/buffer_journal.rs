@@ -39,6 +39,9 @@ fn documented(e: &Entry) -> Value {
     if !e.sample.approach.is_empty() {
         v["approach"] = json!(e.sample.approach);
     }
+    if !e.sample.pixel_sigma.is_empty() {
+        v["pixel_sigma"] = json!(e.sample.pixel_sigma);
+    }
     v
 }
 
@@ -61,13 +64,15 @@ fn entry(seq: u64) -> Entry {
     Entry {
         seq,
         time_ns: 1_000_000_000 + seq * 16_666_667,
-        // Sides known on most entries, none on every fifth (as a version 1 file's).
+        // Sides known on most entries, none on every fifth (as a version 1 file's); σ on all
+        // but every third (as a version 2 file's).
         sample: Sample {
             tag,
             q,
             point: None,
             pixels,
             approach: if seq.is_multiple_of(5) { Vec::new() } else { vec![1, -1, 0, 1] },
+            pixel_sigma: if seq.is_multiple_of(3) { Vec::new() } else { vec![0.5, 0.5 + seq as f64 / 64.0] },
         },
     }
 }
@@ -87,6 +92,13 @@ fn python_replays_the_daemons_buffer_and_the_daemon_loads_pythons() {
     let text = std::fs::read_to_string(&journal).unwrap();
     std::fs::write(&journal, &text[..text.len() - 9]).unwrap();
 
+    let written: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("buffer.json")).unwrap()).unwrap();
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/daemon.md")).unwrap();
+    let stated = format!(r#""format": "ecoself-buffer", "format_version": {}"#, written["format_version"]);
+    assert!(doc.contains(&stated), "docs/daemon.md states the version written: {stated}");
+
     let (ours, torn) = loaded(&state);
     assert!(torn > 0, "the torn line is seen");
     let seqs: Vec<u64> =
@@ -104,5 +116,8 @@ fn python_replays_the_daemons_buffer_and_the_daemon_loads_pythons() {
     assert_eq!(ours["next_seq"], 12);
     assert_eq!(ours["entries"][3]["approach"], json!([-1, 0, 1, 1]), "Python's sides read back");
     assert_eq!(ours["entries"][0].get("approach"), None, "entry 5 has none");
+    assert_eq!(ours["entries"][3]["pixel_sigma"], json!([0.75, 0.75]), "Python's σ read back");
+    assert_eq!(ours["entries"][1].get("pixel_sigma"), None, "entry 6 has none");
+    assert_eq!(ours["entries"][2]["pixel_sigma"], json!([0.5, 0.5 + 7.0 / 64.0]), "entry 7's kept");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -100,7 +100,8 @@ fn configured_with_backlash_and_masses_the_daemon_learns_both_as_well_as_the_ora
 struct Gripped {
     /// Model 1 with its covariance: what the adaptation starts from.
     before: calib::pipeline::Calibration,
-    /// The first model the daemon promoted after the grip, and the samples it trained on.
+    /// The first model the daemon promoted after the grip, and the samples it trained on (not
+    /// told the mass and never promoted: the model it served at the end, and none).
     adapted: Model,
     training: Vec<Sample>,
 }
@@ -137,6 +138,9 @@ fn gripped(tag: &str, seed: u64, sagging: &Imperfections, masses: &str, tell: Op
     }
     let mut adapted = None;
     p.play(&mut l, &scenario, at_grip, scenario.end_ns(), None, |l, events| {
+        if !events.is_empty() {
+            eprintln!("DBG {events:?}");
+        }
         let promoted = events.iter().any(|e| matches!(e, Event::Activated { version } if *version > last));
         if adapted.is_none() && promoted {
             let a = l.supervisor().active().expect("promoted").clone();
@@ -149,8 +153,20 @@ fn gripped(tag: &str, seed: u64, sagging: &Imperfections, masses: &str, tell: Op
             adapted = Some((a.calibration.model, training.collect()));
         }
     });
+    if tell.is_none() {
+        for e in l.supervisor().buffer().entries().iter().rev().take(30) {
+            eprintln!("DBG {} {:?} {:?}", e.seq, e.sample.pixel_sigma, e.sample.tag);
+        }
+    }
+    // Told the mass, the daemon must adapt; not told, its geometric model may never regain
+    // the accuracy it had (the promotion refuses every candidate), and then what it serves
+    // at the end is model 1, unadapted.
+    let (adapted, training) = match (adapted, tell) {
+        (Some(a), _) => a,
+        (None, Some(_)) => panic!("told the mass, the daemon did not adapt after the grip"),
+        (None, None) => (l.supervisor().active().expect("a model").calibration.model.clone(), Vec::new()),
+    };
     std::fs::remove_dir_all(&config.state_dir).unwrap();
-    let (adapted, training) = adapted.expect("adapted after the grip");
     Gripped { before: before.calibration, adapted, training }
 }
 

@@ -79,6 +79,7 @@ impl Replay {
             q: s.q.clone(),
             pixels: s.pixels.clone(),
             approach: s.approach.clone(),
+            pixel_sigma: s.pixel_sigma.clone(),
         });
         if self.sup.estimating() {
             self.sup.wait_estimator(Duration::from_secs(120));

@@ -205,7 +205,7 @@ impl Sampler<'_> {
         // times the gear's sign.
         let approach =
             sides.iter().zip(&rig.robot.chain.joints).map(|(s, j)| (s * j.gear.signum()) as i8).collect();
-        Some((Sample { tag, q, point, pixels, approach }, x, seen))
+        Some((Sample { tag, q, point, pixels, approach, pixel_sigma: Vec::new() }, x, seen))
     }
 
     /// [`Rig::cpa`] with this sampler's arm.

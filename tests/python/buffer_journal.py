@@ -18,11 +18,14 @@ TAGS = ("home", "random")
 
 def check_entry(e, place):
     keys = {"seq", "time_ns", "tag", "q", "pixels"}
-    if set(e) - {"approach"} != keys:
+    if set(e) - {"approach", "pixel_sigma"} != keys:
         raise ValueError(f"{place}: keys {sorted(e)}")
     approach = e.get("approach", [])
     if approach and (len(approach) != len(e["q"]) or any(s not in (1, -1, 0) for s in approach)):
         raise ValueError(f"{place}: approach {approach!r}")
+    sigma = e.get("pixel_sigma", [])
+    if sigma and (len(sigma) != len(e["pixels"]) or not all(0 < s < float("inf") for s in sigma)):
+        raise ValueError(f"{place}: pixel_sigma {sigma!r}")
     tag = e["tag"]
     if tag not in TAGS and not (tag.startswith("arc") and tag[3:].isdigit()):
         raise ValueError(f"{place}: tag {tag!r}")
@@ -38,8 +41,8 @@ def read(directory):
     if os.path.exists(path):
         with open(path, encoding="utf-8") as f:
             doc = json.load(f)
-        if doc.get("format") != "ecoself-buffer" or doc.get("format_version") not in (1, 2):
-            raise ValueError("not an ecoself-buffer version 1 or 2 file")
+        if doc.get("format") != "ecoself-buffer" or doc.get("format_version") not in (1, 2, 3):
+            raise ValueError("not an ecoself-buffer version 1 to 3 file")
         entries = [check_entry(e, f"entries[{i}]") for i, e in enumerate(doc["entries"])]
         next_seq = doc["next_seq"]
     path = os.path.join(directory, "buffer.journal")
@@ -73,7 +76,7 @@ def write(directory):
     snapshot = {
         "entries": [dict(reversed(list(e.items()))) for e in entries],
         "next_seq": buffer["next_seq"],
-        "format_version": 2,
+        "format_version": 3,
         "format": "ecoself-buffer",
     }
     with open(os.path.join(directory, "buffer.json"), "w", encoding="utf-8") as f:
@@ -86,6 +89,7 @@ def write(directory):
         "q": [v + 0.125 for v in last["q"]],
         "pixels": [None] + [[320.5, 240.25]] * (len(last["pixels"]) - 1),
         "approach": [-1, 0] + [1] * (len(last["q"]) - 2),
+        "pixel_sigma": [0.75] * len(last["pixels"]),
     }
     changes = [
         {"added": entries[0]},

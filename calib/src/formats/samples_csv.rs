@@ -190,7 +190,7 @@ pub fn parse(text: &str) -> Result<SamplesFile, CsvError> {
                 other => Err(err(line, Some(header[c]), format!("`{other}` is not -1, 0 or 1"))),
             })
             .collect::<Result<Vec<i8>, _>>()?;
-        samples.push(Sample { tag, q, point, pixels, approach });
+        samples.push(Sample { tag, q, point, pixels, approach, pixel_sigma: Vec::new() });
         numbers.push(line);
     }
     Ok(SamplesFile { joints, cameras: lay.uv.len(), samples, lines: numbers })
@@ -280,6 +280,7 @@ mod tests {
                 point: Some(Vector3::new(1.0, 2.0, 3.5)),
                 pixels: vec![Some(Point2::new(10.25, 20.5)), None],
                 approach: Vec::new(),
+                pixel_sigma: Vec::new(),
             },
             Sample {
                 tag: Tag::Arc(1),
@@ -287,6 +288,7 @@ mod tests {
                 point: None,
                 pixels: vec![None, Some(Point2::new(1.0 / 3.0, 2.0))],
                 approach: Vec::new(),
+                pixel_sigma: Vec::new(),
             },
         ];
         let back = parse(&write(&samples, 2, 2)).unwrap();

@@ -492,7 +492,14 @@ impl Supervisor {
             Lifecycle::Serving(_) => Tag::Random,
             _ => cx.tagger.tag(&a.q),
         };
-        let sample = Sample { tag, q: a.q, point: None, pixels: a.pixels, approach: a.approach };
+        let sample = Sample {
+            tag,
+            q: a.q,
+            point: None,
+            pixels: a.pixels,
+            approach: a.approach,
+            pixel_sigma: a.pixel_sigma,
+        };
         let seq = cx.buffer.push(a.time_ns, sample.clone());
         cx.samples_total += 1;
         match &mut self.life {
@@ -831,9 +838,12 @@ impl Context {
                 s.residuals.push_back((p.pixel - o).norm());
             }
         }
-        let Some((chi2, dof)) =
-            pixel_chi2(&prediction, &sample.pixels, self.config.calibration.pixel_sigma_px)
-        else {
+        let Some((chi2, dof)) = pixel_chi2(
+            &prediction,
+            &sample.pixels,
+            &sample.pixel_sigma,
+            self.config.calibration.pixel_sigma_px,
+        ) else {
             return;
         };
         if let Some(alarm) = self.detector.observe(seq, &sample.q, chi2, dof) {

@@ -170,7 +170,13 @@ impl Bench {
     fn sample(&mut self, model: &Model, q: Vec<f64>) {
         self.time_ns += 10_000_000;
         let pixels = model.predict_pixels(&q);
-        self.sup.on_sample(Aligned { time_ns: self.time_ns, q, pixels, approach: Vec::new() });
+        self.sup.on_sample(Aligned {
+            time_ns: self.time_ns,
+            q,
+            pixels,
+            approach: Vec::new(),
+            pixel_sigma: Vec::new(),
+        });
     }
 
     /// `n` poses of `model`, each seen by both cameras.
