@@ -54,6 +54,9 @@ pub struct AlignCounters {
     pub no_encoder_data: u64,
     /// Frames without the end-effector marker.
     pub no_marker: u64,
+    /// Camera frames left out of their pose as outliers (`crate::poses::OUTLIER_SIGMAS`);
+    /// counted by the pose stage, reported here beside the aligner's refusals.
+    pub outlier_frames: u64,
 }
 
 struct Group {

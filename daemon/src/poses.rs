@@ -11,7 +11,10 @@
 //! detection caught mid-move) make the mean as uncertain as their excess scatter says, and
 //! the fits weigh it down. Scatter within one frame's σ changes nothing: estimated from two
 //! or three frames it is itself noise, and weights drawn from it would only add noise to the
-//! fits. The anchor follows the newest frame for the pose's first
+//! fits. Before that, of three or more frames a camera saw, those farther than
+//! [`OUTLIER_SIGMAS`] single-frame σ from their median are left out (and counted): a
+//! detector's occasional wrong detection would otherwise move the pose's mean by its error
+//! over the frame count. The anchor follows the newest frame for the pose's first
 //! [`SETTLE_NS`], then stays, so a slow creep ends the pose: an arm coming to rest still
 //! moves under the aligner's speed limit (0.05 rad/s is 0.8 mrad a frame at 60 Hz), so its
 //! first frames may lie beyond the tolerance from the rest, and measured from the first
@@ -47,9 +50,8 @@ struct Open {
     frames: u32,
     time_sum: u128,
     q_sum: Vec<f64>,
-    /// Per camera: the sums of its pixels and of their squared norms, and how many frames
-    /// saw it.
-    pixel_sum: Vec<(Vector2<f64>, f64, u32)>,
+    /// Per camera: the pixels of the frames that saw it.
+    pixels: Vec<Vec<Vector2<f64>>>,
     /// The sides the joints rest on; a frame on other sides is another pose.
     approach: Vec<i8>,
 }
@@ -63,7 +65,7 @@ impl Open {
             frames: 0,
             time_sum: 0,
             q_sum: vec![0.0; a.q.len()],
-            pixel_sum: vec![(Vector2::zeros(), 0.0, 0); a.pixels.len()],
+            pixels: vec![Vec::new(); a.pixels.len()],
             approach: a.approach.clone(),
         };
         open.add(a);
@@ -80,11 +82,9 @@ impl Open {
         for (s, q) in self.q_sum.iter_mut().zip(&a.q) {
             *s += q;
         }
-        for ((sum, squares, n), p) in self.pixel_sum.iter_mut().zip(&a.pixels) {
+        for (seen, p) in self.pixels.iter_mut().zip(&a.pixels) {
             if let Some(p) = p {
-                *sum += p.coords;
-                *squares += p.coords.norm_squared();
-                *n += 1;
+                seen.push(p.coords);
             }
         }
     }
@@ -96,33 +96,70 @@ impl Open {
             && a.q.iter().zip(&self.anchor_q).all(|(q, f)| (q - f).abs() <= tolerance)
     }
 
-    /// The pose: its frames' means, and per camera its pixel's σ (see the module's
-    /// documentation; `frame_sigma` where a camera saw one frame, or none).
-    fn sample(self, frame_sigma: f64) -> Aligned {
+    /// The pose: its frames' means, and per camera its pixel with its σ (see the module's
+    /// documentation); with the number of frames left out as outliers.
+    fn sample(self, frame_sigma: f64) -> (Aligned, usize) {
         let n = f64::from(self.frames);
-        let sigma = |&(sum, squares, seen): &(Vector2<f64>, f64, u32)| {
-            if seen < 2 {
-                return frame_sigma;
-            }
-            let k = f64::from(seen);
-            // Per axis: the scatter about the mean, unbiased, over the two axes.
-            let scatter = ((squares - sum.norm_squared() / k) / (2.0 * (k - 1.0))).max(0.0);
-            let excess = (scatter - frame_sigma * frame_sigma).max(0.0);
-            (frame_sigma * frame_sigma + excess / k).sqrt()
-        };
-        Aligned {
+        let mut outliers = 0;
+        let (pixels, pixel_sigma) = self
+            .pixels
+            .into_iter()
+            .map(|mut seen| {
+                outliers += drop_outliers(&mut seen, OUTLIER_SIGMAS * frame_sigma);
+                mean_and_sigma(&seen, frame_sigma)
+            })
+            .unzip();
+        let pose = Aligned {
             // The middle of the rest: the frames' mean time (on the encoders' clock).
             time_ns: (self.time_sum / u128::from(self.frames)) as u64,
             q: self.q_sum.iter().map(|s| s / n).collect(),
-            pixels: self
-                .pixel_sum
-                .iter()
-                .map(|&(sum, _, seen)| (seen > 0).then(|| Point2::from(sum / f64::from(seen))))
-                .collect(),
-            pixel_sigma: self.pixel_sum.iter().map(sigma).collect(),
+            pixels,
+            pixel_sigma,
             approach: self.approach,
-        }
+        };
+        (pose, outliers)
     }
+}
+
+/// A frame this many single-frame σ from the median of three or more is an outlier.
+pub const OUTLIER_SIGMAS: f64 = 6.0;
+
+/// Leaves out of `seen` (one camera's frames of a pose) those farther than `bound` (px) from
+/// their median, per axis, when there are three or more and most stay: a detector's occasional
+/// wrong detection (1 % of frames at 25 px in `Noise::realistic`) or a frame caught mid-move,
+/// which the mean would carry. Two frames that disagree cannot say which is wrong; their
+/// scatter then raises the σ instead. Returns how many were left out.
+fn drop_outliers(seen: &mut Vec<Vector2<f64>>, bound: f64) -> usize {
+    if seen.len() < 3 {
+        return 0;
+    }
+    let median = |axis: usize| calib::stats::median(seen.iter().map(|p| p[axis]).collect());
+    let m = Vector2::new(median(0), median(1));
+    let keep = |p: &Vector2<f64>| (p - m).abs().max() <= bound;
+    let kept = seen.iter().filter(|p| keep(p)).count();
+    if kept * 2 <= seen.len() {
+        return 0;
+    }
+    let before = seen.len();
+    seen.retain(keep);
+    before - seen.len()
+}
+
+/// One camera's pixel from its frames of a pose, and its σ: `frame_sigma` from fewer than
+/// two, more where they scatter beyond it (the module's documentation).
+fn mean_and_sigma(seen: &[Vector2<f64>], frame_sigma: f64) -> (Option<Point2<f64>>, f64) {
+    if seen.is_empty() {
+        return (None, frame_sigma);
+    }
+    let k = seen.len() as f64;
+    let mean = seen.iter().sum::<Vector2<f64>>() / k;
+    if seen.len() < 2 {
+        return (Some(Point2::from(mean)), frame_sigma);
+    }
+    // Per axis: the scatter about the mean, unbiased, over the two axes.
+    let scatter = seen.iter().map(|p| (p - mean).norm_squared()).sum::<f64>() / (2.0 * (k - 1.0));
+    let excess = (scatter - frame_sigma * frame_sigma).max(0.0);
+    (Some(Point2::from(mean)), (frame_sigma * frame_sigma + excess / k).sqrt())
 }
 
 /// Groups aligned frames into poses (see the module's documentation).
@@ -131,23 +168,35 @@ pub struct PoseGrouper {
     tolerance_rad: f64,
     frame_sigma_px: f64,
     open: Option<Open>,
+    outlier_frames: u64,
 }
 
 impl PoseGrouper {
     /// Frames whose readings are all within `tolerance_rad` of a pose's anchor are that pose;
     /// a frame's pixel has σ `frame_sigma_px`.
     pub fn new(tolerance_rad: f64, frame_sigma_px: f64) -> Self {
-        Self { tolerance_rad, frame_sigma_px, open: None }
+        Self { tolerance_rad, frame_sigma_px, open: None, outlier_frames: 0 }
+    }
+
+    /// Camera frames left out of their poses as outliers ([`OUTLIER_SIGMAS`]) so far.
+    pub fn outlier_frames(&self) -> u64 {
+        self.outlier_frames
+    }
+
+    /// Ends the open pose, if any, into `out`.
+    fn end(&mut self, next: Option<Open>, out: &mut Vec<Aligned>) {
+        if let Some(open) = std::mem::replace(&mut self.open, next) {
+            let (pose, outliers) = open.sample(self.frame_sigma_px);
+            self.outlier_frames += outliers as u64;
+            out.push(pose);
+        }
     }
 
     /// Takes one aligned frame; appends to `out` the pose it ends, if any.
     pub fn add(&mut self, a: Aligned, out: &mut Vec<Aligned>) {
         match &mut self.open {
             Some(open) if open.takes(&a, self.tolerance_rad) => open.add(&a),
-            _ => {
-                let frame_sigma = self.frame_sigma_px;
-                out.extend(self.open.replace(Open::new(&a)).map(|o| o.sample(frame_sigma)));
-            }
+            _ => self.end(Some(Open::new(&a)), out),
         }
     }
 
@@ -162,7 +211,7 @@ impl PoseGrouper {
 
     /// Ends the open pose whatever its age: at shutdown, so a pose seen is never lost.
     pub fn close(&mut self, out: &mut Vec<Aligned>) {
-        out.extend(self.open.take().map(|o| o.sample(self.frame_sigma_px)));
+        self.end(None, out);
     }
 }
 
@@ -210,7 +259,7 @@ mod tests {
     }
 
     #[test]
-    fn a_still_marker_keeps_one_frames_sigma_and_a_frame_caught_mid_move_raises_it() {
+    fn a_still_marker_keeps_one_frames_sigma_and_two_frames_that_disagree_raise_it() {
         let mut g = PoseGrouper::new(1e-3, SIGMA);
         let mut out = Vec::new();
         // 30 frames of one still marker: their mean is no surer than a frame (same marker,
@@ -223,9 +272,10 @@ mod tests {
         for (k, u) in [100.0, 100.4, 99.6].iter().enumerate() {
             g.add(frame(700 + 17 * k as u64, &[0.3], &[Some((*u, 50.0)), Some((*u, 7.0))]), &mut out);
         }
-        // Three frames, one of them 15 px off in camera 0: its σ rises to the mean's error
-        // (5 px) in size; camera 1 is still.
-        for (k, u) in [100.0, 100.0, 115.0].iter().enumerate() {
+        // Two frames 10 px apart in camera 0 (one caught mid-move, or a wrong detection):
+        // which is right cannot be told, so the σ rises to the mean's error (5 px) in size;
+        // camera 1 is still.
+        for (k, u) in [100.0, 110.0].iter().enumerate() {
             g.add(frame(1000 + 17 * k as u64, &[0.4], &[Some((*u, 50.0)), Some((7.0, 7.0))]), &mut out);
         }
         g.close(&mut out);
@@ -238,6 +288,28 @@ mod tests {
             (error - 5.0).abs() < 1e-12 && sigma > 0.6 * error && sigma < error,
             "σ {sigma} for an error of {error}"
         );
+        assert_eq!(g.outlier_frames(), 0);
+    }
+
+    #[test]
+    fn a_wrong_detection_among_three_or_more_frames_is_left_out_and_counted() {
+        let mut g = PoseGrouper::new(1e-3, SIGMA);
+        let mut out = Vec::new();
+        // Camera 0: one frame of four 25 px off (a detector's wrong detection); camera 1:
+        // three frames spread evenly over 10 px, none the majority's odd one out, all kept.
+        let frames =
+            [((100.0, 50.0), 20.0), ((100.5, 50.0), 25.0), ((125.0, 50.0), 30.0), ((99.5, 50.0), 25.0)];
+        for (k, (p, u1)) in frames.iter().enumerate() {
+            let second = (k < 3).then_some((*u1, 7.0));
+            g.add(frame(17 * k as u64, &[0.2], &[Some(*p), second]), &mut out);
+        }
+        g.close(&mut out);
+        let p = &out[0];
+        assert_eq!(p.pixels[0], Some(Point2::new(100.0, 50.0)), "the mean of the three that agree");
+        assert_eq!(p.pixel_sigma[0], SIGMA, "they agree within one frame's σ");
+        assert_eq!(p.pixels[1], Some(Point2::new(25.0, 7.0)));
+        assert!(p.pixel_sigma[1] > 2.0, "the spread ones raise the σ: {}", p.pixel_sigma[1]);
+        assert_eq!(g.outlier_frames(), 1);
     }
 
     #[test]

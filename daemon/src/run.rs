@@ -106,7 +106,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
     }
 
     pub fn align_counters(&self) -> AlignCounters {
-        self.aligner.counters()
+        AlignCounters { outlier_frames: self.poses.outlier_frames(), ..self.aligner.counters() }
     }
 
     /// The camera-to-encoder latency the aligner uses (ns): configured or estimated.

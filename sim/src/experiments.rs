@@ -499,8 +499,8 @@ pub struct HeavyTool {
 impl HeavyTool {
     pub fn nico() -> HeavyTool {
         let rig = Rig::nico_stereo(Noise::realistic());
-        let compliance = Imperfections::realistic().compliance.expect("realistic compliance");
-        let sagging = Imperfections { compliance: Some(compliance.clone()), ..Imperfections::none() };
+        let sagging = Imperfections::sagging();
+        let compliance = sagging.compliance.clone().expect("realistic compliance");
         let opts = Options {
             camera_prior: Some(pipeline::CameraPrior::Chessboard),
             compliance: Some(compliance.loads(&rig.robot.chain)),

@@ -123,6 +123,12 @@ impl Imperfections {
         }
     }
 
+    /// [`Imperfections::realistic`]'s compliance alone: the Nico arm sagging under its links
+    /// and a held tool's mass, rigid otherwise.
+    pub fn sagging() -> Imperfections {
+        Imperfections { compliance: Imperfections::realistic().compliance, ..Imperfections::none() }
+    }
+
     /// Every effect at a plausible size for the simulated Nico arm (4 joints, world frame =
     /// camera 1 with y pointing down). Values and their sources: `docs/simulator.md`.
     pub fn realistic() -> Imperfections {

@@ -45,6 +45,7 @@ fn grip() -> NicoGrip {
         tool_poses: 0,
         tool_mm: 100.0,
         knock_deg: 0.0,
+        tool_kg: 0.0,
         rest_ms: 100,
         move_ms: 40,
         start_ns: 0,

@@ -414,6 +414,7 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
         tool_poses: 80,
         tool_mm: 100.0,
         knock_deg: 0.0,
+        tool_kg: 0.0,
         // 100 ms rests: with the 60 ms speed window a camera at 60 Hz gives 2–3 samples a
         // pose. Longer rests give more samples of fewer poses, and 20 samples of 5 poses
         // adapt to a tool up to 1.4× worse than the same adaptation from the truth.
@@ -829,6 +830,7 @@ fn records_a_live_run_that_the_host_replays() {
         tool_poses: 60,
         tool_mm: 100.0,
         knock_deg: 0.0,
+        tool_kg: 0.0,
         rest_ms: 100,
         move_ms: 40,
         start_ns: 0,
@@ -937,6 +939,7 @@ fn the_recorder_keeps_every_frame_of_six_joints_at_1_khz_and_two_cameras_at_60_h
         tool_poses: 10,
         tool_mm: 100.0,
         knock_deg: 0.0,
+        tool_kg: 0.0,
         rest_ms: 60,
         move_ms: 40,
         start_ns: monotonic_ns() + 1_000_000_000,
@@ -998,6 +1001,7 @@ fn fixtures() -> [(&'static str, NicoGrip, bool); 3] {
         tool_poses: 0,
         tool_mm: 0.0,
         knock_deg: 0.0,
+        tool_kg: 0.0,
         rest_ms: 100,
         move_ms: 40,
         start_ns: 0,

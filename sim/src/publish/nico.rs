@@ -6,6 +6,7 @@ use clap::Args;
 
 use super::{RobotScenario, Timing};
 use crate::cameras::knocked;
+use crate::imperfections::Imperfections;
 use crate::robots::tool_offset;
 use crate::sampling::{Noise, Rig};
 
@@ -31,6 +32,11 @@ pub struct NicoGrip {
     /// vertical axis, around its centre: a camera knocked out of place (0: it stays).
     #[arg(long, default_value_t = 0.0)]
     pub knock_deg: f64,
+    /// The gripped tool's mass, kg: above 0 the arm sags as a servo-driven arm does
+    /// (`Imperfections::sagging`, before the grip too) and the tool weighs
+    /// this from the grip on (0: a rigid arm and a weightless tool).
+    #[arg(long, default_value_t = 0.0)]
+    pub tool_kg: f64,
     /// Rest at each pose, ms.
     #[arg(long, default_value_t = 60)]
     pub rest_ms: u64,
@@ -59,6 +65,9 @@ impl NicoGrip {
             tool_offset(self.tool_mm),
             self.start_ns,
         );
+        if self.tool_kg > 0.0 {
+            s = s.with_imperfections(Imperfections::sagging()).with_tool_mass(self.tool_kg);
+        }
         if self.knock_deg != 0.0 {
             let camera = &Self::rig().cameras[1];
             s = s.with_camera_moved_from(grip, 1, knocked(camera, self.knock_deg.to_radians()));
@@ -75,6 +84,7 @@ impl NicoGrip {
             ("--tool-poses", self.tool_poses.to_string()),
             ("--tool-mm", self.tool_mm.to_string()),
             ("--knock-deg", self.knock_deg.to_string()),
+            ("--tool-kg", self.tool_kg.to_string()),
             ("--rest-ms", self.rest_ms.to_string()),
             ("--move-ms", self.move_ms.to_string()),
             ("--start-ns", self.start_ns.to_string()),
@@ -105,6 +115,7 @@ mod tests {
             tool_poses: 13,
             tool_mm: 87.5,
             knock_deg: 0.4,
+            tool_kg: 0.25,
             rest_ms: 120,
             move_ms: 40,
             start_ns: 123_456_789,
