@@ -8,7 +8,8 @@
 //! grip alarmed within the CUSUM's delay of 5 poses and adapted on at most 30 samples, the
 //! adapted model within 1.2× of the oracle, and 10,000 samples of an unchanged robot without
 //! a false alarm; while the bus goes down and up, the camera process dies and returns, and a
-//! flood of malformed detections is counted.
+//! flood of malformed detections is counted. On the sagging arm, told a heavy tool's mass at
+//! the grip, the adaptation from at most 10 poses within 1.2× of the oracle.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -28,14 +29,15 @@ use daemon::config::Config;
 use daemon::persist::StateDir;
 use daemon::service::{run, ServiceError, Startup};
 use drivers::clock::monotonic_ns;
-use drivers::ipc::{DetectionPublisher, IpcConfig, IpcNode, LatestSubscriber, ModelWatcher};
+use drivers::ipc::{DetectionPublisher, IpcConfig, IpcNode, LatestSubscriber, ModelWatcher, ToolClient};
 use drivers::mock::{discard_isolated, isolated_ipc};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shm_types::{
     service_names, CalibrationNeeds, CameraDetections, DaemonState, DaemonStatus, Marker, ModelSnapshot,
+    ToolRequest, ToolStatus,
 };
-use sim::experiments::{oracle_full_prior, Errors};
+use sim::experiments::{oracle_full_prior, Errors, HeavyTool, HEAVY_TOOL_KG, HEAVY_TOOL_POSES};
 use sim::publish::{
     CanPublisher, DetectionStream, NicoGrip, Protocol, Recording, RobotScenario, Schedule, Timing,
 };
@@ -124,6 +126,18 @@ impl Bench {
     /// the thread returns the number of frames sent.
     fn play_can(&self, scenario: Arc<RobotScenario>) -> JoinHandle<u64> {
         self.play_can_at(scenario, 1000.0)
+    }
+
+    /// Plays `grip` from 5 s from now (the camera process takes a second or two to publish
+    /// under the emulated CPU, and the arm rests at home for only 100 ms): CAN at `rate_hz`
+    /// and the camera process. Returns the scenario, its first pose with the tool, the CAN
+    /// publisher and the camera process.
+    fn play(&self, grip: &mut NicoGrip, rate_hz: f64) -> (Arc<RobotScenario>, usize, JoinHandle<u64>, Child) {
+        grip.start_ns = monotonic_ns() + 5_000_000_000;
+        let (scenario, grip_pose) = grip.scenario();
+        let scenario = Arc::new(scenario);
+        let can = self.play_can_at(scenario.clone(), rate_hz);
+        (scenario, grip_pose, can, cameras_process(grip, &self.ipc))
     }
 
     /// [`Bench::play_can`] at `rate_hz` frames per joint per second.
@@ -271,9 +285,15 @@ fn cameras_process(grip: &NicoGrip, ipc: &IpcConfig) -> Child {
 /// sample's pose instead depends on the daemon being up before the arm leaves home), and
 /// `extra` sections.
 fn from_scratch(grip: &NicoGrip, extra: &str) -> String {
+    from_scratch_on(grip, 40, extra)
+}
+
+/// [`from_scratch`] on `random` random samples; the `[calibration]` section comes last, so
+/// lines after it are of that section.
+fn from_scratch_on(grip: &NicoGrip, random: usize, extra: &str) -> String {
     let mut home = vec![0.0; JOINTS];
     sim::publish::Scenario::joints_at(&grip.scenario().0, grip.start_ns, &mut home);
-    format!("{extra}\n[calibration]\narc_samples = 10\nrandom_samples = 40\nhome_q = {home:?}")
+    format!("{extra}\n[calibration]\narc_samples = 10\nrandom_samples = {random}\nhome_q = {home:?}")
 }
 
 /// Detections the daemon's validator refuses (unknown camera, NaN, wrong format version).
@@ -437,13 +457,7 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
     );
     let mut obs = Observer::new(&bench.ipc);
     obs.ready();
-    // The camera process, started below, takes a second or two to publish under the
-    // emulated CPU, and the arm rests at home for only 100 ms.
-    grip.start_ns = monotonic_ns() + 5_000_000_000;
-    let (scenario, grip_pose) = grip.scenario();
-    let scenario = Arc::new(scenario);
-    let can = bench.play_can(scenario.clone());
-    let mut camera = cameras_process(&grip, &bench.ipc);
+    let (scenario, grip_pose, can, mut camera) = bench.play(&mut grip, 1000.0);
 
     // 1. From scratch, within 1.2× of the oracle (LM from the truth under the same camera
     //    prior) on exactly the samples the daemon fitted, read back from its state directory.
@@ -679,6 +693,133 @@ fn calibrates_within_the_oracle_survives_faults_and_adapts_to_a_tool_within_the_
     first.assert_within_oracle(&cameras, 1.2);
 }
 
+/// Issue 14: a heavy tool (0.4 kg 100 mm out: about 10 mm of sag at the tool) gripped by the
+/// sagging arm, the daemon configured with the arm's link masses and told the tool's mass by
+/// the controller as it grips (`ecoself/tool`, over iceoryx2 from another node): the
+/// adaptation trains on at most 10 poses, all captured after the grip, and predicts the
+/// tooled arm within 1.2× of the oracle in pixels (the same adaptation on the same samples
+/// started at the true tooled arm, its true compliances and the true cameras). The same as
+/// `daemon/tests/extended_model.rs` (mock drivers, virtual time), here with the real drivers
+/// in real time under the emulated CPU.
+#[test]
+fn told_a_heavy_tools_mass_at_the_grip_it_adapts_from_ten_poses_within_the_oracle() {
+    let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
+    let HeavyTool { rig, tooled, heavy, truth, opts, .. } = HeavyTool::nico();
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let cameras = sim::cameras::chessboard_calibration(&rig.cameras, &mut rng).cameras;
+    let mut grip = NicoGrip {
+        seed: 8,
+        per_joint: 20,
+        // Model 1 needs 200 (below) and 10–30 s of the emulated CPU to fit; the grip comes
+        // at the 531st pose, 74 s in.
+        random: 450,
+        tool_poses: 60,
+        tool_mm: 100.0,
+        knock_deg: 0.0,
+        tool_kg: HEAVY_TOOL_KG,
+        rest_ms: 100,
+        move_ms: 40,
+        start_ns: 0,
+    };
+    let loads = opts.compliance.as_ref().expect("the arm's masses");
+    let down = [loads.down.x, loads.down.y, loads.down.z];
+    let masses = format!("link_masses_kg = {:?}\ngravity_down = {down:?}", loads.link_masses);
+    let promotion = format!("[promotion]\ntrain_samples = {HEAVY_TOOL_POSES}\nholdout_samples = 4");
+    let config = format!(
+        "{}\n{masses}",
+        from_scratch_on(&grip, 200, &format!("[buffer]\npersist_every = 25\n{promotion}"))
+    );
+    let bench = Bench::start("vcand4", &cameras, None, &config);
+    let mut obs = Observer::new(&bench.ipc);
+    obs.ready();
+    let (scenario, grip_pose, can, mut camera) = bench.play(&mut grip, 1000.0);
+    // Model 1 on 200 random poses, not `from_scratch`'s 40: the adaptation keeps what 10
+    // poses cannot correct, and from 40 it was 0.99–1.27× the oracle over 8 VM runs (1.74×
+    // once, before a pose left out a wrong detection), from 200 1.00–1.08× over 6. The
+    // controller, a node of its own, tells the mass during the move to the first pose with
+    // the tool.
+    let controller = IpcNode::new(&bench.ipc, "controller").unwrap();
+    let tool = ToolClient::new(&controller).unwrap();
+    let tell_ns = scenario.arrival_ns(grip_pose) - grip.move_ms * 1_000_000 / 2;
+    let v1 = obs.model(1, Duration::from_nanos(tell_ns.saturating_sub(monotonic_ns())));
+    assert!(v1.is_some(), "no model before the grip: {:?}", obs.status());
+    std::thread::sleep(Duration::from_nanos(tell_ns.saturating_sub(monotonic_ns())));
+    let reply = tool
+        .request(&ToolRequest::new(1, 0, HEAVY_TOOL_KG), Duration::from_secs(15))
+        .unwrap()
+        .expect("the daemon answers the tool request");
+    assert_eq!(reply.status, ToolStatus::Ok as u32, "{reply:?}");
+    let told = reply.active_model_version;
+    println!("told the mass: model {told}, answered in {:.2} s", (monotonic_ns() - tell_ns) as f64 * 1e-9);
+
+    // The daemon may run seconds behind the cameras under the emulated CPU.
+    let remaining =
+        Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns())) + Duration::from_secs(10);
+    let adapted = obs.model(told + 1, remaining).expect("adapted after the grip");
+    let used = bench.buffer_reaching(adapted.samples_last_ns);
+    let used = between(&used, adapted.samples_first_ns, adapted.samples_last_ns);
+    assert_eq!(used.len() as u64, adapted.samples_fitted, "the fitted samples are on disk");
+    let poses = scenario.poses_seen(used.iter().map(|e| e.time_ns));
+    println!(
+        "model {} (parent {}) adapted on {} samples, scenario poses {poses:?}",
+        adapted.model_version,
+        adapted.parent_version,
+        used.len()
+    );
+    assert!(used.len() <= HEAVY_TOOL_POSES, "trained on {} samples", used.len());
+    assert!(used.iter().all(|e| e.time_ns >= tell_ns), "trained on samples from before the grip");
+
+    let state = bench.state().load();
+    let active = state.active.expect("active.json");
+    assert_eq!(active.version, adapted.model_version, "the adapted model is still the active one");
+    let parent = state.previous.expect("previous.json").calibration;
+    let oracle = pipeline::adapt(&truth, parent.covariance.as_ref(), &samples(&used), &opts).unwrap();
+    let test = tooled.sampler(&heavy).random(&mut rng, 100);
+    let (ours, best) = (Errors::of(&active.calibration.model, &test), Errors::of(&oracle.model, &test));
+    // For diagnosis: the training samples against the true tooled arm (detection noise
+    // alone, unless readings were paired with the wrong frames).
+    let data = sim::sampling::Dataset {
+        samples: samples(&used),
+        truth: used.iter().map(|e| truth.predict_point(&e.sample.q)).collect(),
+        marker: Vec::new(),
+    };
+    println!("training samples against the truth: {} px", Errors::of(&truth, &data).px());
+    for e in &used {
+        let (k, _) = scenario.pose_at(e.time_ns);
+        let mut rest = vec![0.0; JOINTS];
+        sim::publish::Scenario::joints_at(&*scenario, scenario.arrival_ns(k) + 50_000_000, &mut rest);
+        let dq = e.sample.q.iter().zip(&rest).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let predicted = truth.predict_pixels(&e.sample.q);
+        let px: Vec<String> = predicted
+            .iter()
+            .zip(&e.sample.pixels)
+            .map(|(p, o)| match (p, o) {
+                (Some(p), Some(o)) => format!("{:.2}", (p - o).norm()),
+                _ => "-".into(),
+            })
+            .collect();
+        println!(
+            "training pose {k} at +{:.1} ms of its arrival: readings {:.3} mrad from the rest, pixels {px:?} px off, σ {:?}",
+            (e.time_ns as f64 - scenario.arrival_ns(k) as f64) * 1e-6,
+            dq * 1e3,
+            e.sample.pixel_sigma
+        );
+    }
+    println!(
+        "heavy tool: adapted {}; against the marker {:.3} mm, oracle {:.3} mm",
+        ours.versus(&best),
+        ours.marker_mm().mean,
+        best.marker_mm().mean
+    );
+    assert!(ours.px().mean <= 1.2 * best.px().mean, "{} vs {}", ours.px(), best.px());
+
+    drop((tool, controller));
+    let _ = camera.kill();
+    camera.wait().unwrap();
+    drop(obs);
+    bench.stop(can);
+}
+
 #[test]
 fn no_false_alarm_in_six_hundred_poses_of_an_unchanged_robot() {
     let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
@@ -861,14 +1002,10 @@ fn records_a_live_run_that_the_host_replays() {
     let plain = drivers::clock::realtime_ns() as i128 - monotonic_ns() as i128;
     println!("clock offset {offset_ns} ns; two plain reads gave {plain} ns ({} ns off)", plain - offset_ns);
     std::thread::sleep(Duration::from_millis(500));
-    grip.start_ns = monotonic_ns() + 5_000_000_000;
-    let (scenario, grip_pose) = grip.scenario();
-    let scenario = Arc::new(scenario);
     // 200 Hz per joint, as the fixtures: the recorder's full-rate load has its own test
     // below, and at 1 kHz the emulated CPU, shared with candump and the recorder, starved the
     // daemon (its socket dropped frames and the first calibration took minutes).
-    let can = bench.play_can_at(scenario.clone(), 200.0);
-    let mut camera = cameras_process(&grip, &bench.ipc);
+    let (scenario, grip_pose, can, mut camera) = bench.play(&mut grip, 200.0);
     // The whole scenario, the grip and what the daemon makes of it included, is recorded.
     std::thread::sleep(Duration::from_nanos(scenario.end_ns().saturating_sub(monotonic_ns())));
     let sent = {
