@@ -14,8 +14,11 @@ use shm_types::CameraDetections;
 use sim::publish::{RobotScenario, Scenario};
 
 use crate::config::Config;
-use crate::replay::{scripted_loop, LoopError, ScriptedLoop};
-use crate::supervisor::Event;
+use crate::estimator::{Estimator, Job, Outcome};
+use crate::persist::PersistError;
+use crate::replay::{scripted_loop, scripted_loop_with, LoopError, ScriptedLoop};
+use crate::supervisor::{Event, Parts};
+use crate::worker::Done;
 
 const MS: u64 = 1_000_000;
 /// Camera frame period (60 Hz).
@@ -25,6 +28,51 @@ pub type MockLoop = ScriptedLoop;
 /// The loop on the scripted drivers for `config`, resuming from its state directory.
 pub fn mock_loop(config: &Config, cameras: Vec<Camera>) -> Result<MockLoop, LoopError> {
     scripted_loop(config, cameras, None)
+}
+
+/// [`mock_loop`] with an estimator whose every result is taken `ticks` loop ticks (scenario
+/// milliseconds) after its job was handed over, waited for then: an estimator alongside that
+/// is slower than the poses come, as in a live run, but landing after the same samples on
+/// every machine however loaded (a recording's replay must follow such a run's timing).
+pub fn lagging_loop(config: &Config, cameras: Vec<Camera>, ticks: u32) -> Result<MockLoop, LoopError> {
+    let mut parts = Parts::for_config(config)
+        .map_err(|source| PersistError::Io { path: "estimator thread".into(), source })?;
+    parts.estimator = Box::new(Lagging { inner: parts.estimator, ticks, left: 0 });
+    scripted_loop_with(config, cameras, None, parts)
+}
+
+/// The estimator of [`lagging_loop`]: the loop asks for a result once per tick.
+struct Lagging {
+    inner: Box<dyn Estimator>,
+    ticks: u32,
+    left: u32,
+}
+
+impl Estimator for Lagging {
+    fn submit(&mut self, job: Job) -> Result<(), Job> {
+        self.inner.submit(job)?;
+        self.left = self.ticks;
+        Ok(())
+    }
+    fn busy(&self) -> bool {
+        self.inner.busy()
+    }
+    fn try_result(&mut self) -> Option<Done<Outcome>> {
+        if !self.inner.busy() {
+            return None;
+        }
+        if self.left > 0 {
+            self.left -= 1;
+            return None;
+        }
+        self.inner.wait_result(Duration::from_secs(600))
+    }
+    fn wait_result(&mut self, timeout: Duration) -> Option<Done<Outcome>> {
+        self.inner.wait_result(timeout)
+    }
+    fn restarts(&self) -> u64 {
+        self.inner.restarts()
+    }
 }
 
 /// How time passes.

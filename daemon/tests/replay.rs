@@ -1,9 +1,11 @@
 //! A run recorded as `ecoself record` records a live daemon, replayed by `ecoselfd replay`'s
 //! code: the simulated robot calibrates, is gripped a tool and adapts, with the estimator
-//! running alongside as fast as the machine allows, so each result lands after however many
-//! samples it happens to (as live). The replay must publish the same model versions fitted
-//! on the same samples with the same parameters, raise its events after the same samples,
-//! and two replays must leave bit-identical state directories.
+//! running alongside and slower than the poses come, so each result lands several samples
+//! after its job was handed over (as live; held a fixed number of ticks so that the run is
+//! the same on a loaded machine, where the free-running estimator once beat the next pose).
+//! The replay must publish the same model versions fitted on the same samples with the same
+//! parameters, raise its events after the same samples, and two replays must leave
+//! bit-identical state directories.
 
 mod common;
 
@@ -11,7 +13,7 @@ use std::time::Duration;
 
 use common::{config_in, dir_snapshot, grip_scenario, temp_state, START_NS};
 use daemon::replay::{recording_files, replay, residual_svg, ReplayOptions};
-use daemon::simulate::{mock_loop, Pace, Player};
+use daemon::simulate::{lagging_loop, mock_loop, Pace, Player};
 use daemon::supervisor::Event;
 use recording::{Recorder, RecorderOptions};
 
@@ -22,7 +24,7 @@ fn a_recorded_run_replays_to_the_live_models_and_events_and_twice_to_the_same_bi
     let (scenario, cameras, _grip) = grip_scenario(5, 80);
     let live_dir = temp_state("replay-live");
     let config = config_in(&live_dir, EXTRA);
-    let mut l = mock_loop(&config, cameras.clone()).unwrap();
+    let mut l = lagging_loop(&config, cameras.clone(), 1_000).unwrap();
     let mut p = Player::new(&config, START_NS, Pace::Free).unwrap();
     let run = live_dir.with_extension("mcap");
     // Small chunks and files: the replay reads a split recording.
@@ -229,7 +231,8 @@ fn an_estimation_in_flight_when_the_recording_ends_is_left_unfinished_not_publis
     let (scenario, cameras, grip) = grip_scenario(9, 10);
     let d = temp_state("replay-in-flight");
     let config = config_in(&d.join("live"), EXTRA);
-    let mut l = mock_loop(&config, cameras.clone()).unwrap();
+    // Held a second: a fit faster than the tick that handed it over still shows in flight.
+    let mut l = lagging_loop(&config, cameras.clone(), 1_000).unwrap();
     let mut p = Player::new(&config, START_NS, Pace::Free).unwrap();
     let run = d.with_extension("mcap");
     p.recorder = Some(Recorder::create(&run, RecorderOptions::default()).unwrap());

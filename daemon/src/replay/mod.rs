@@ -32,7 +32,7 @@ use crate::aligner::AlignCounters;
 use crate::config::Config;
 use crate::persist::PersistError;
 use crate::run::DaemonLoop;
-use crate::supervisor::{Event, Supervisor};
+use crate::supervisor::{Event, Parts, Supervisor};
 
 pub use plot::residual_svg;
 
@@ -330,17 +330,38 @@ pub fn scripted_loop(
     cameras: Vec<Camera>,
     nominal: Option<ModelFile>,
 ) -> Result<ScriptedLoop, LoopError> {
-    let sizes: Vec<ImageSize> =
-        cameras.iter().map(|c| ImageSize { width: c.width, height: c.height }).collect();
-    let n = cameras.len();
-    let supervisor = Supervisor::open(config, cameras, nominal)?;
+    let sizes = image_sizes(&cameras);
+    scripted_loop_of(config, &sizes, Supervisor::open(config, cameras, nominal)?)
+}
+
+/// [`scripted_loop`] on the given parts (a test's estimator).
+pub fn scripted_loop_with(
+    config: &Config,
+    cameras: Vec<Camera>,
+    nominal: Option<ModelFile>,
+    parts: Parts,
+) -> Result<ScriptedLoop, LoopError> {
+    let sizes = image_sizes(&cameras);
+    scripted_loop_of(config, &sizes, Supervisor::open_with(config, cameras, nominal, parts)?)
+}
+
+fn image_sizes(cameras: &[Camera]) -> Vec<ImageSize> {
+    cameras.iter().map(|c| ImageSize { width: c.width, height: c.height }).collect()
+}
+
+fn scripted_loop_of(
+    config: &Config,
+    sizes: &[ImageSize],
+    supervisor: Supervisor,
+) -> Result<ScriptedLoop, LoopError> {
+    let n = sizes.len();
     Ok(DaemonLoop::new(
         supervisor,
         config.alignment,
         config.can.joints.len(),
         n,
         ScriptedEncoders::new(&config.can)?,
-        ScriptedDetections::new(DetectionValidator::new(&sizes, config.alignment.max_future_ns())),
+        ScriptedDetections::new(DetectionValidator::new(sizes, config.alignment.max_future_ns())),
         CollectingModelSink::default(),
     ))
 }
