@@ -26,16 +26,16 @@ pub struct NicoGrip {
     #[arg(long, default_value_t = 80)]
     pub tool_poses: usize,
     /// Tool length, mm (0: no tool).
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, value_parser = finite)]
     pub tool_mm: f64,
     /// From the same pose on, the second camera turned by this many degrees about its
     /// vertical axis, around its centre: a camera knocked out of place (0: it stays).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = finite)]
     pub knock_deg: f64,
     /// The gripped tool's mass, kg: above 0 the arm sags as a servo-driven arm does
     /// (`Imperfections::sagging`, before the grip too) and the tool weighs
     /// this from the grip on (0: a rigid arm and a weightless tool).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = mass_kg)]
     pub tool_kg: f64,
     /// Rest at each pose, ms.
     #[arg(long, default_value_t = 60)]
@@ -95,6 +95,19 @@ impl NicoGrip {
     }
 }
 
+/// A finite number: NaN or infinity would make every detection NaN.
+fn finite(s: &str) -> Result<f64, String> {
+    let x: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    x.is_finite().then_some(x).ok_or_else(|| format!("{s} is not a finite number"))
+}
+
+/// A mass (kg), finite and not negative: a negative or NaN mass would otherwise read as 0,
+/// a rigid arm, where the caller asked for a sagging one.
+fn mass_kg(s: &str) -> Result<f64, String> {
+    let x = finite(s)?;
+    (x >= 0.0).then_some(x).ok_or_else(|| format!("{s} kg is negative"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -124,5 +137,24 @@ mod tests {
         assert_eq!(back, g);
         let ((a, ga), (b, gb)) = (g.scenario(), back.scenario());
         assert_eq!((ga, a.end_ns(), a.arrival_ns(5)), (gb, b.end_ns(), b.arrival_ns(5)));
+    }
+
+    #[test]
+    fn a_negative_or_nan_mass_and_a_nan_length_are_refused_by_name() {
+        for (arg, value, why) in [
+            ("--tool-kg", "-0.4", "-0.4 kg is negative"),
+            ("--tool-kg", "NaN", "NaN is not a finite number"),
+            ("--tool-mm", "inf", "inf is not a finite number"),
+            ("--knock-deg", "nan", "nan is not a finite number"),
+        ] {
+            let args = ["x".to_string(), "--start-ns=1".into(), format!("{arg}={value}")];
+            let e = Cli::try_parse_from(args).err().unwrap_or_else(|| panic!("{arg} {value} parsed"));
+            let text = e.to_string();
+            assert!(text.contains(arg) && text.contains(why), "{text}");
+        }
+        assert_eq!(
+            Cli::try_parse_from(["x", "--start-ns", "1", "--tool-kg", "0.4"]).unwrap().grip.tool_kg,
+            0.4
+        );
     }
 }
