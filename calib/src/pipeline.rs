@@ -1124,7 +1124,7 @@ pub fn pixel_observations(samples: &[Sample]) -> (Vec<Reading>, Vec<PixelObserva
         .zip(approach_from_order(samples))
         .map(|(s, approach)| Reading { q: s.q.clone(), approach, torque: Vec::new() })
         .collect();
-    let sigma = |s: &Sample, c: usize| s.pixel_sigma.get(c).copied().filter(|v| *v > 0.0 && v.is_finite());
+    let sigma = |s: &Sample, c: usize| crate::samples::known_sigma(&s.pixel_sigma, c);
     let seen = samples
         .iter()
         .flat_map(|s| (0..s.pixels.len()).filter(|&c| s.pixels[c].is_some()).map(move |c| (s, c)));

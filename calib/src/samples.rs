@@ -32,6 +32,12 @@ pub struct Sample {
     pub pixel_sigma: Vec<f64>,
 }
 
+/// Camera `c`'s entry of a [`Sample::pixel_sigma`], where it is a usable σ (finite, > 0):
+/// what every reader of the σ takes, so a fit and the monitor never disagree on which are known.
+pub fn known_sigma(pixel_sigma: &[f64], c: usize) -> Option<f64> {
+    pixel_sigma.get(c).copied().filter(|v| *v > 0.0 && v.is_finite())
+}
+
 impl Sample {
     /// Number of cameras that saw this sample.
     pub fn views(&self) -> usize {

@@ -99,7 +99,7 @@ pub fn predict_approached(
 
 /// Squared Mahalanobis norm of the pixel residuals of one sample and its degrees of
 /// freedom, against its pixels' σ (px; `sigma`, one per camera, as `Sample::pixel_sigma`;
-/// `pixel_sigma` where it has none) of detection noise plus the prediction's own
+/// `pixel_sigma` where it has none or none usable, `samples::known_sigma`) of detection noise plus the prediction's own
 /// covariance. `None` when no camera both predicts and sees the end-effector.
 pub fn pixel_chi2(
     prediction: &Prediction,
@@ -111,7 +111,7 @@ pub fn pixel_chi2(
     let mut dof = 0;
     for (c, (pred, seen)) in prediction.pixels.iter().zip(observed).enumerate() {
         if let (Some(p), Some(o)) = (pred, seen) {
-            let sigma = sigma.get(c).copied().unwrap_or(pixel_sigma);
+            let sigma = crate::samples::known_sigma(sigma, c).unwrap_or(pixel_sigma);
             let s = p.covariance + Matrix2::identity() * sigma * sigma;
             let r = o - p.pixel;
             chi2 += (r.transpose() * s.try_inverse()? * r)[(0, 0)];
@@ -387,5 +387,10 @@ mod tests {
         // The sample's own σ where it has one.
         let (chi2, _) = pixel_chi2(&pred, &seen, &[2.5, 9.0], 1.0).unwrap();
         assert!((chi2 - 4.0).abs() < 1e-9, "{chi2}");
+        // One that is not a σ is not used, as the fits do not use it.
+        for bad in [0.0, -2.5, f64::NAN, f64::INFINITY] {
+            let (chi2, _) = pixel_chi2(&pred, &seen, &[bad, 9.0], 1.0).unwrap();
+            assert!((chi2 - 25.0).abs() < 1e-9, "σ {bad}: {chi2}");
+        }
     }
 }
