@@ -104,6 +104,10 @@ struct Gripped {
     /// told the mass and never promoted: the model it served at the end, and none).
     adapted: Model,
     training: Vec<Sample>,
+    /// What it served at the end of the run.
+    served: Model,
+    /// Whether a promotion said its candidate was short of the accuracy before the change.
+    flagged: bool,
 }
 
 /// The gripped tool (kg) and the poses the adaptation trains on (issue 14: ≤ 10), as in
@@ -138,9 +142,6 @@ fn gripped(tag: &str, seed: u64, sagging: &Imperfections, masses: &str, tell: Op
     }
     let mut adapted = None;
     p.play(&mut l, &scenario, at_grip, scenario.end_ns(), None, |l, events| {
-        if !events.is_empty() {
-            eprintln!("DBG {events:?}");
-        }
         let promoted = events.iter().any(|e| matches!(e, Event::Activated { version } if *version > last));
         if adapted.is_none() && promoted {
             let a = l.supervisor().active().expect("promoted").clone();
@@ -153,21 +154,15 @@ fn gripped(tag: &str, seed: u64, sagging: &Imperfections, masses: &str, tell: Op
             adapted = Some((a.calibration.model, training.collect()));
         }
     });
-    if tell.is_none() {
-        for e in l.supervisor().buffer().entries().iter().rev().take(30) {
-            eprintln!("DBG {} {:?} {:?}", e.seq, e.sample.pixel_sigma, e.sample.tag);
-        }
-    }
-    // Told the mass, the daemon must adapt; not told, its geometric model may never regain
-    // the accuracy it had (the promotion refuses every candidate), and then what it serves
-    // at the end is model 1, unadapted.
-    let (adapted, training) = match (adapted, tell) {
-        (Some(a), _) => a,
-        (None, Some(_)) => panic!("told the mass, the daemon did not adapt after the grip"),
-        (None, None) => (l.supervisor().active().expect("a model").calibration.model.clone(), Vec::new()),
-    };
+    // Told the mass or not, the daemon must adapt: not told, its geometric model does not
+    // regain the accuracy it had, but a candidate far better than model 1 is served.
+    let (adapted, training) = adapted.expect("the daemon adapted after the grip");
+    let served = l.supervisor().active().expect("a model").calibration.model.clone();
     std::fs::remove_dir_all(&config.state_dir).unwrap();
-    Gripped { before: before.calibration, adapted, training }
+    let flagged = p.events.iter().any(|(_, e)| {
+        matches!(e, Event::Transition { reason, .. } if reason.contains("short of the accuracy before the change"))
+    });
+    Gripped { before: before.calibration, adapted, training, served, flagged }
 }
 
 /// Issue 14: after a grip of a heavy tool (0.4 kg 100 mm out: about 10 mm of sag at the
@@ -196,6 +191,12 @@ fn told_a_heavy_tools_mass_the_daemon_adapts_from_ten_poses_as_well_as_the_oracl
             Errors::of(&best.model, &test),
             Errors::of(&not.adapted, &test),
         );
+        let (served, served_untold) = (Errors::of(&told.served, &test), Errors::of(&not.served, &test));
+        println!(
+            "seed {seed}: served at the end: told {:.3} px, not told {:.3} px",
+            served.px().mean,
+            served_untold.px().mean
+        );
         println!(
             "seed {seed}: model 1 {:.3} px {:.3} mm; adapted on {} poses: told the mass {:.3} px {:.3} mm, oracle {:.3} px {:.3} mm, not told {:.3} px {:.3} mm (on {} poses)",
             first.px().mean,
@@ -208,6 +209,16 @@ fn told_a_heavy_tools_mass_the_daemon_adapts_from_ten_poses_as_well_as_the_oracl
             u.px().mean,
             u.marker_mm().mean,
             not.training.len()
+        );
+        // Not told, the geometric model cannot regain its accuracy, but what it serves is far
+        // better than model 1 on the tooled arm, and the promotion says it fell short.
+        let unadapted = Errors::of(&told.before.model, &test).px().mean;
+        assert!(
+            served_untold.px().mean < 0.25 * unadapted && not.flagged && !told.flagged,
+            "seed {seed}: not told, served {:.3} px against model 1's {unadapted:.3} px (flagged {}, told flagged {})",
+            served_untold.px().mean,
+            not.flagged,
+            told.flagged
         );
         before.append(first);
         ours.append(e);

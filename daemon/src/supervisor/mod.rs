@@ -46,6 +46,13 @@ use lifecycle::{Alarmed, Collecting, Lifecycle, Phase, Serving};
 const CALIBRATION_RETRY_SAMPLES: u64 = 20;
 /// Rejected candidates after one alarm before the alarm is taken as unconfirmed.
 const MAX_ATTEMPTS: usize = 3;
+/// A candidate that predicts the held-out samples this many times better than the active
+/// model is promoted even when it does not regain the accuracy before the change (flagged in
+/// the log and the transition): the change may be one the model cannot represent (a heavy
+/// tool's sag the daemon was not told of), and refusing it kept serving a model 43 px off
+/// over 2–5 px candidates. A candidate trained across an early change point is served too;
+/// it is still far better for the robot as it is, and the next alarm adapts from it.
+const FAR_BETTER: f64 = 4.0;
 /// Pixel errors kept for the status's recent-residual figure.
 const RESIDUAL_WINDOW: usize = 200;
 /// Half the arc a joint is asked to sweep around home when `calibration.arc_limits_rad` is
@@ -1024,7 +1031,8 @@ impl Context {
         // and its training error is as poor as its held-out one: it must also be about as
         // good as the active model was before the change.
         let before = alarm.baseline_px;
-        if cand > ratio * before.max(sigma) {
+        let short = cand > ratio * before.max(sigma);
+        if short && cand * FAR_BETTER > act {
             self.reject(s, alarm, format!(
                 "candidate does not regain the accuracy before the change: held-out median {cand:.2} px vs {before:.2} px before"
             ));
@@ -1039,6 +1047,18 @@ impl Context {
             }
         }
         let mut why = format!("held-out median {cand:.2} px vs active {act:.2} px, fitted in {seconds:.2} s");
+        if short {
+            why += &format!(
+                "; short of the accuracy before the change ({before:.2} px) but over {FAR_BETTER}× better than the active model: the change may be one the model does not represent (a tool's mass not told?)"
+            );
+            tracing::warn!(
+                version = self.last_version + 1,
+                held_out_px = cand,
+                before_px = before,
+                active_px = act,
+                "promoting a candidate that does not regain the accuracy before the change"
+            );
+        }
         if !held.is_empty() {
             why += &format!(
                 "; kept from the active model (not determined by the new samples): {}",

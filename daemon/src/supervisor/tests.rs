@@ -253,6 +253,18 @@ impl Bench {
             .collect()
     }
 
+    /// The transitions' reasons since the last call (which also takes the transitions).
+    fn take_reasons(&mut self) -> Vec<String> {
+        self.sup
+            .take_events()
+            .into_iter()
+            .filter_map(|e| match e {
+                Event::Transition { reason, .. } => Some(reason),
+                _ => None,
+            })
+            .collect()
+    }
+
     fn versions(&self) -> [u64; 3] {
         let s = &self.sup;
         [s.active(), s.previous(), s.candidate()].map(|m| m.map_or(0, |m| m.version))
@@ -436,6 +448,40 @@ fn rejected_candidates_return_to_drift_and_the_third_gives_the_alarm_up() {
     assert_eq!(b.estimator.jobs()[1..], ["adapt on 4 samples", "adapt on 6 samples", "adapt on 8 samples"]);
     assert_eq!((b.versions(), b.on_disk()), ([1, 0, 0], [1, 0, 0]));
     assert_eq!(b.sup.faults().estimation_panics, 1);
+}
+
+#[test]
+fn a_candidate_short_of_the_accuracy_before_the_change_is_promoted_only_when_far_better() {
+    let (a, t) = (robot(20.0), robot(60.0));
+    let mut b = Bench::new("far-better", FEW, false);
+    b.adapting(&a, &t);
+    let holdout: Vec<Sample> =
+        b.sup.buffer().entries().iter().rev().take(2).map(|e| e.sample.clone()).collect();
+    let px = |m: &Model| median_pixel_error(m, &holdout);
+    // Each candidate a tool between the two robots'; the active model (a) is far off t.
+    let (short, far) = (robot(40.0), robot(56.0));
+    let bound = 3.0 * b.sup.cx.config.calibration.pixel_sigma_px;
+    // Both short of 3× the accuracy before the change (0 px: noise-free samples, so the
+    // pixel σ); one 2× better than the active model, the other 10×.
+    let (pa, ps, pf) = (px(&a), px(&short), px(&far));
+    assert!(
+        ps > bound && pf > bound && FAR_BETTER * ps > pa && FAR_BETTER * pf < pa,
+        "{pa} {ps} {pf} {bound}"
+    );
+    b.take_reasons();
+    b.answer(fitted(short));
+    let reasons = b.take_reasons();
+    assert!(
+        reasons.iter().any(|r| r.contains("does not regain the accuracy before the change")),
+        "{reasons:?}"
+    );
+    assert_eq!(b.versions(), [1, 0, 0]);
+    b.poses(&t, 2);
+    b.answer(fitted(far));
+    let reasons = b.take_reasons();
+    assert_eq!(b.sup.state(), State::Promoted, "{reasons:?}");
+    assert!(reasons.iter().any(|r| r.contains("short of the accuracy before the change")), "{reasons:?}");
+    assert_eq!((b.versions(), b.on_disk()), ([2, 1, 0], [2, 1, 0]));
 }
 
 #[test]
