@@ -23,7 +23,14 @@ impl ArcTagger {
 
     /// The tag of a sample at readings `q`.
     pub fn tag(&mut self, q: &[f64]) -> Tag {
-        let home = self.home.get_or_insert_with(|| q.to_vec());
+        self.home.get_or_insert_with(|| q.to_vec());
+        self.peek(q)
+    }
+
+    /// The tag a sample at `q` would get, without taking it as home when none is known yet
+    /// (then it would be home).
+    pub fn peek(&self, q: &[f64]) -> Tag {
+        let Some(home) = &self.home else { return Tag::Home };
         let mut moved =
             q.iter().zip(home.iter()).enumerate().filter(|(_, (a, b))| (*a - *b).abs() > self.tolerance);
         match (moved.next(), moved.next()) {

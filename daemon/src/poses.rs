@@ -183,6 +183,13 @@ impl PoseGrouper {
         self.outlier_frames
     }
 
+    /// The readings of the pose being seen, once it has settled ([`SETTLE_NS`] of frames):
+    /// the arm holds it now, and it becomes a sample when the arm moves on. What a
+    /// controller asking for its next pose meanwhile must be told to go on from.
+    pub fn seeing(&self) -> Option<&[f64]> {
+        self.open.as_ref().filter(|o| o.last_ns >= o.first_ns + SETTLE_NS).map(|o| &o.anchor_q[..])
+    }
+
     /// Ends the open pose, if any, into `out`.
     fn end(&mut self, next: Option<Open>, out: &mut Vec<Aligned>) {
         if let Some(open) = std::mem::replace(&mut self.open, next) {

@@ -16,6 +16,7 @@
 
 use calib::design::{add_pose, halton, next_pose, workspace_change, workspace_sigma};
 use calib::pipeline::Calibration;
+use nalgebra::DMatrix;
 
 /// Samples between provisional fits.
 pub const REFIT_SAMPLES: u64 = 5;
@@ -76,14 +77,30 @@ impl Provisional {
         self.proposal.as_deref()
     }
 
+    /// The proposal once a sample at `q` has come in (what [`Provisional::observe`] would
+    /// make it), leaving this one as it is: the pose the arm holds now is not a sample until
+    /// it moves on, and a controller asking then must not be sent where it already is.
+    pub fn proposal_after(&self, q: &[f64]) -> Option<Vec<f64>> {
+        let c = &self.calibration;
+        let Some(mut cov) = c.covariance.clone() else { return self.proposal.clone() };
+        if !add_pose(&c.model, &mut cov, q, self.pixel_sigma) {
+            return self.proposal.clone();
+        }
+        self.choose(Some(&cov))
+    }
+
     /// The fit, to become model 1.
     pub fn into_calibration(self) -> Calibration {
         self.calibration
     }
 
     fn propose(&mut self) {
-        let c = &self.calibration;
-        self.proposal = next_pose(&c.model, c.covariance.as_ref(), &self.candidates, self.pixel_sigma)
-            .map(|i| self.candidates[i].clone());
+        self.proposal = self.choose(self.calibration.covariance.as_ref());
+    }
+
+    /// The candidate the fit's model is least sure of under `covariance`.
+    fn choose(&self, covariance: Option<&DMatrix<f64>>) -> Option<Vec<f64>> {
+        next_pose(&self.calibration.model, covariance, &self.candidates, self.pixel_sigma)
+            .map(|i| self.candidates[i].clone())
     }
 }

@@ -273,10 +273,13 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         st
     }
 
-    /// What a first calibration still needs, and the pose to drive next.
+    /// What a first calibration still needs, and the pose to drive next, counting the pose
+    /// the arm holds now (`PoseGrouper::seeing`): a controller asking before it moves on is
+    /// sent on from there, not back to it.
     pub fn needs(&self) -> CalibrationNeeds {
         let s = self.supervisor();
-        let n = s.needs();
+        let seeing = self.poses.seeing();
+        let n = s.needs_seeing(seeing);
         let mut out = CalibrationNeeds::none(self.aligner.joints());
         out.home_needed = u32::from(n.home);
         out.random_needed = n.random as u32;
@@ -291,7 +294,7 @@ impl<E: EncoderSource, D: DetectionSource, M: ModelSink> DaemonLoop<E, D, M> {
         if let Some(h) = s.home() {
             put(&mut out.home_q, h);
         }
-        match s.next_pose() {
+        match s.next_pose_seeing(seeing) {
             Pose::Nothing => {}
             Pose::Home(q) => {
                 out.next_kind = NextPose::Home as u32;

@@ -673,24 +673,8 @@ fn first_model_from_proposed_poses(
 ) -> FirstModel {
     let robot = &rig.robot;
     let n = robot.chain.joint_count();
-    let home = robot.readings(&robot.home_angles());
-    let ranges: Vec<(f64, f64)> = robot
-        .limits
-        .iter()
-        .zip(&robot.chain.joints)
-        .map(|(&(lo, hi), j)| {
-            let (a, b) = (j.reading(lo + 0.3 * (hi - lo)), j.reading(hi - 0.3 * (hi - lo)));
-            (a.min(b), a.max(b))
-        })
-        .collect();
-    let limits: Vec<String> = ranges.iter().map(|(a, b)| format!("[{a}, {b}]")).collect();
+    let (ranges, config) = proposing_config(&format!("{tag}-{seed}"), robot, arc_samples, target);
     let arcs = 1 + n * arc_samples;
-    let calibration = format!(
-        "home_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = {target}\narc_samples = {arc_samples}\nrandom_samples = {}",
-        limits.join(", "),
-        60 - arcs
-    );
-    let config = config_for(n as u32, &state_dir(&format!("{tag}-{seed}")), "", &calibration);
     let mut r = Replay::open(&config, cams.clone());
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let angles = |q: &[f64]| q.iter().zip(&robot.chain.joints).map(|(q, j)| j.angle(*q)).collect::<Vec<_>>();
@@ -721,7 +705,29 @@ fn first_model_from_proposed_poses(
     });
     println!("{tag} seed {seed}: model 1 after {fed} poses ({proposed} proposed, {unseen} not seen by the rig): {why:?}");
     assert_eq!(r.sup.active().map(|a| a.version), Some(1), "not calibrated after {fed} poses");
-    // Poses within the configured ranges: the workspace the proposals and their σ cover.
+    let model = &r.sup.active().unwrap().calibration.model;
+    let (ours, oracle) = against_the_oracle(rig, &cams, &r.fed[..arcs], model, &mut rng);
+    println!("{tag} seed {seed}: {}", ours.versus(&oracle));
+    assert!(proposed > 0, "proposals after the arcs");
+    // Provisional fits are not estimation failures, whether or not one failed.
+    assert_eq!(r.sup.faults().estimation_failures, 0);
+    assert!(!r.events.iter().any(|(_, e)| matches!(e, Event::EstimationFailed { .. })));
+    assert!(fed <= 60, "at most 60 poses: {fed}");
+    std::fs::remove_dir_all(&config.state_dir).unwrap();
+    FirstModel { ours, oracle, by_target: why.is_some_and(|w| w.contains("predicted pixel σ")) }
+}
+
+/// A first model's errors and the oracle's (LM from the truth, the camera prior on, on the
+/// `arcs` samples and 200 random poses) on 100 test poses, all drawn from the middle 40 % of
+/// each joint's range: the workspace the proposals and their σ cover.
+fn against_the_oracle(
+    rig: &Rig,
+    cams: &[Camera],
+    arcs: &[Sample],
+    model: &Model,
+    rng: &mut ChaCha8Rng,
+) -> (Errors, Errors) {
+    let robot = &rig.robot;
     let within = |rng: &mut ChaCha8Rng, count: usize| {
         let mut d = sim::sampling::Dataset::default();
         while d.len() < count {
@@ -737,18 +743,142 @@ fn first_model_from_proposed_poses(
         }
         d
     };
-    let test = within(&mut rng, 100);
-    let mut data = r.fed[..arcs].to_vec();
-    data.extend(within(&mut rng, 200).samples);
+    let test = within(rng, 100);
+    let mut data = arcs.to_vec();
+    data.extend(within(rng, 200).samples);
     let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
-    let ours = Errors::of(&r.sup.active().unwrap().calibration.model, &test);
-    let oracle = Errors::of(&oracle_full_prior(robot, &cams, &data, &opts), &test);
-    println!("{tag} seed {seed}: {}", ours.versus(&oracle));
-    assert!(proposed > 0, "proposals after the arcs");
-    // Provisional fits are not estimation failures, whether or not one failed.
-    assert_eq!(r.sup.faults().estimation_failures, 0);
-    assert!(!r.events.iter().any(|(_, e)| matches!(e, Event::EstimationFailed { .. })));
-    assert!(fed <= 60, "at most 60 poses: {fed}");
+    (Errors::of(model, &test), Errors::of(&oracle_full_prior(robot, cams, &data, &opts), &test))
+}
+
+/// The middle 40 % of each joint's range (motor readings), and a configuration for `robot`
+/// with its home configured, arcs of `arc_samples` poses within those ranges, proposals
+/// after them until the predicted pixel σ meets `target`, and at most 60 poses in all.
+fn proposing_config(
+    tag: &str,
+    robot: &sim::robots::Robot,
+    arc_samples: usize,
+    target: f64,
+) -> (Vec<(f64, f64)>, Config) {
+    let n = robot.chain.joint_count();
+    let home = robot.readings(&robot.home_angles());
+    let ranges: Vec<(f64, f64)> = robot
+        .limits
+        .iter()
+        .zip(&robot.chain.joints)
+        .map(|(&(lo, hi), j)| {
+            let (a, b) = (j.reading(lo + 0.3 * (hi - lo)), j.reading(hi - 0.3 * (hi - lo)));
+            (a.min(b), a.max(b))
+        })
+        .collect();
+    let limits: Vec<String> = ranges.iter().map(|(a, b)| format!("[{a}, {b}]")).collect();
+    let calibration = format!(
+        "home_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = {target}\narc_samples = {arc_samples}\nrandom_samples = {}",
+        limits.join(", "),
+        60 - (1 + n * arc_samples)
+    );
+    (ranges, config_for(n as u32, &state_dir(tag), "", &calibration))
+}
+
+/// Issue 14 end to end in the daemon's loop: a controller that holds each pose 300 ms and,
+/// as it leaves, drives to the pose the needs name (`DaemonLoop::needs`, what
+/// `ecoself/needs` publishes), its joints through the CAN decoder and its camera frames
+/// through the detection validator, the aligner and the pose grouper, in virtual time. It
+/// waits for no acknowledgment, so the pose it leaves is not yet a sample (a pose ends
+/// once the arm has moved on): the needs count the pose being held (`PoseGrouper::seeing`),
+/// or each arc target and each proposal would be asked for twice. Model 1 from at most 60
+/// poses on every seed, each pose exactly one sample, never sent back to the pose it held,
+/// every proposal within the ranges; pooled over 4 seeds within 1.1× the oracle in pixels
+/// (as `proposed_poses_give_a_first_model_from_at_most_60_poses`, which feeds the
+/// supervisor samples directly).
+#[test]
+fn a_controller_following_the_needs_as_it_leaves_each_pose_gets_model_1_from_at_most_60_poses() {
+    let rig = rig();
+    let (mut ours, mut oracle, mut by_target) = (Errors::default(), Errors::default(), 0);
+    for seed in [3, 11, 12, 13] {
+        let cams = stereo_data(&rig, seed).2.cameras;
+        let (o, r, target) = follow_the_needs(&rig, cams, seed);
+        ours.append(o);
+        oracle.append(r);
+        by_target += usize::from(target);
+    }
+    println!("following the needs, pooled over 4 seeds: {}; {by_target} by the target", ours.versus(&oracle));
+    assert!(ours.px().mean <= 1.1 * oracle.px().mean, "{}", ours.versus(&oracle));
+    assert!(by_target > 2, "{by_target} of 4 by the target");
+}
+
+/// One seed of the test above: model 1's errors and the oracle's, and whether the target
+/// (not the count) made it.
+fn follow_the_needs(rig: &Rig, cams: Vec<Camera>, seed: u64) -> (Errors, Errors, bool) {
+    use daemon::simulate::{mock_loop, Pace, Player};
+    use shm_types::NextPose;
+    use sim::publish::{RobotScenario, Timing};
+    let robot = &rig.robot;
+    let n = robot.chain.joint_count();
+    let (ranges, config) = proposing_config(&format!("follow-{seed}"), robot, 5, 0.3);
+    let home = robot.readings(&robot.home_angles());
+    let start = 1_000_000_000;
+    let mut l = mock_loop(&config, cams.clone()).unwrap();
+    let mut p = Player::new(&config, start, Pace::Virtual).unwrap();
+    let timing = Timing { rest_ns: 300_000_000, move_ns: 200_000_000 };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut poses = vec![home.clone()];
+    let mut t = start;
+    let mut proposed = 0;
+    loop {
+        let s = RobotScenario::new(rig, poses.clone(), timing, start, seed);
+        p.play(&mut l, &s, t, s.end_ns(), None, |_, _| {});
+        t = s.end_ns();
+        if l.supervisor().active().is_some() || poses.len() >= 80 {
+            break;
+        }
+        // Leaving the last pose: every pose before it is a sample, it is not yet.
+        let held = poses.last().unwrap().clone();
+        assert_eq!(l.supervisor().samples_total(), poses.len() as u64 - 1, "seed {seed}: one sample a pose");
+        let needs = l.needs();
+        let named: Vec<f64> = needs.next_q[..n].to_vec();
+        let next = match NextPose::from_code(needs.next_kind) {
+            Some(NextPose::Home) => home.clone(),
+            Some(NextPose::Arc) => named,
+            Some(NextPose::Proposed) => {
+                proposed += 1;
+                for (x, (lo, hi)) in named.iter().zip(&ranges) {
+                    assert!(lo <= x && x <= hi, "seed {seed}: proposed {named:?} outside {ranges:?}");
+                }
+                named
+            }
+            Some(NextPose::Anywhere) => ranges.iter().map(|&(lo, hi)| rng.gen_range(lo..hi)).collect(),
+            other => panic!("seed {seed}: {other:?} with no model after {} poses", poses.len()),
+        };
+        assert!(
+            next.iter().zip(&held).any(|(a, b)| (a - b).abs() > 1e-3),
+            "seed {seed}: sent back to the pose held, {held:?} ({:?})",
+            NextPose::from_code(needs.next_kind)
+        );
+        poses.push(next);
+    }
+    let active = l
+        .supervisor()
+        .active()
+        .unwrap_or_else(|| panic!("seed {seed}: no model 1 after {} poses", poses.len()));
+    let fitted = active.fitted.expect("fitted on buffered samples").count;
+    let why = p.events.iter().find_map(|(_, e)| match e {
+        Event::Transition { to: State::Calibrated, reason, .. } => Some(reason.clone()),
+        _ => None,
+    });
+    println!(
+        "follow seed {seed}: model 1 on {fitted} poses ({} driven, {proposed} proposed): {why:?}",
+        poses.len()
+    );
+    assert!(fitted <= 60 && proposed > 0, "seed {seed}: {fitted} poses, {proposed} proposed");
+    let entries = l.supervisor().buffer().entries();
+    let arcs: Vec<Sample> = entries
+        .iter()
+        .filter(|e| matches!(e.sample.tag, Tag::Home | Tag::Arc(_)))
+        .map(|e| e.sample.clone())
+        .collect();
+    assert_eq!(arcs.len(), 1 + n * 5, "seed {seed}: home and 5 poses an arc, each once");
+    let (ours, oracle) = against_the_oracle(rig, &cams, &arcs, &active.calibration.model, &mut rng);
+    println!("follow seed {seed}: {}", ours.versus(&oracle));
     std::fs::remove_dir_all(&config.state_dir).unwrap();
-    FirstModel { ours, oracle, by_target: why.is_some_and(|w| w.contains("predicted pixel σ")) }
+    (ours, oracle, why.is_some_and(|w| w.contains("predicted pixel σ")))
 }

@@ -427,9 +427,16 @@ impl Supervisor {
 
     /// What a first calibration still needs (empty once calibrated).
     pub fn needs(&self) -> Needs {
+        self.needs_seeing(None)
+    }
+
+    /// [`Supervisor::needs`] counting `seeing`, the readings of the pose the arm holds now
+    /// (`PoseGrouper::seeing`), as a sample: it becomes one only once the arm moves on, and
+    /// a controller that asks before it leaves must be told what comes after it.
+    pub fn needs_seeing(&self, seeing: Option<&[f64]>) -> Needs {
         match &self.life {
             Lifecycle::Serving(_) => Needs::default(),
-            _ => self.cx.needs(),
+            _ => self.cx.needs(seeing.map(|q| self.cx.tagger.peek(q))),
         }
     }
 
@@ -440,24 +447,38 @@ impl Supervisor {
 
     /// The pose a controller should drive next for a first calibration.
     pub fn next_pose(&self) -> Pose {
-        let needs = self.needs();
+        self.next_pose_seeing(None)
+    }
+
+    /// [`Supervisor::next_pose`] once the pose the arm holds now (`seeing`, as in
+    /// [`Supervisor::needs_seeing`]) is a sample: never that pose again.
+    pub fn next_pose_seeing(&self, seeing: Option<&[f64]>) -> Pose {
+        let needs = self.needs_seeing(seeing);
         let arcs_done = !needs.home && needs.arcs.is_empty();
         let provisional = match &self.life {
             Lifecycle::Collecting(c) => c.provisional.as_ref(),
             _ => None,
         };
-        if let Some(q) = provisional.and_then(Provisional::proposal).filter(|_| arcs_done && needs.random > 0)
-        {
-            return Pose::Proposed { q: q.to_vec() };
+        if let Some(p) = provisional.filter(|_| arcs_done && needs.random > 0) {
+            let q = match seeing {
+                Some(q) => p.proposal_after(q),
+                None => p.proposal().map(<[f64]>::to_vec),
+            };
+            if let Some(q) = q {
+                return Pose::Proposed { q };
+            }
         }
         let cx = &self.cx;
         let mut visited = vec![Vec::new(); cx.joints];
-        for e in cx.buffer.entries() {
-            if let Tag::Arc(j) = e.sample.tag {
-                visited[j].push(e.sample.q[j]);
+        let seen = seeing.map(|q| (cx.tagger.peek(q), q));
+        for (tag, q) in cx.buffer.entries().iter().map(|e| (e.sample.tag, &e.sample.q[..])).chain(seen) {
+            if let Tag::Arc(j) = tag {
+                visited[j].push(q[j]);
             }
         }
-        needs.next_pose(cx.tagger.home(), &visited, &cx.ranges(), cx.config.calibration.arc_samples)
+        // With no home yet, the pose held becomes it (`ArcTagger::tag`).
+        let home = cx.tagger.home().or(seeing);
+        needs.next_pose(home, &visited, &cx.ranges_around(home), cx.config.calibration.arc_samples)
     }
 
     /// Drift alarms since start.
@@ -761,10 +782,11 @@ impl Context {
         self.transition(from, phase.state(), reason);
     }
 
-    fn needs(&self) -> Needs {
+    /// What the buffered samples, and one more tagged `more`, leave to be sampled.
+    fn needs(&self, more: Option<Tag>) -> Needs {
         let c = &self.config.calibration;
         Needs::of(
-            self.buffer.entries().iter().map(|e| &e.sample.tag),
+            self.buffer.entries().iter().map(|e| &e.sample.tag).chain(more.as_ref()),
             self.joints,
             c.arc_samples,
             c.random_samples,
@@ -774,7 +796,12 @@ impl Context {
     /// Each joint's range (motor readings) for arcs and proposed poses: `arc_limits_rad`, or
     /// home ± 0.5 rad.
     fn ranges(&self) -> Vec<(f64, f64)> {
-        match (&self.config.calibration.arc_limits_rad, self.tagger.home()) {
+        self.ranges_around(self.tagger.home())
+    }
+
+    /// [`Context::ranges`] with `home` the home readings.
+    fn ranges_around(&self, home: Option<&[f64]>) -> Vec<(f64, f64)> {
+        match (&self.config.calibration.arc_limits_rad, home) {
             (Some(l), _) => l.iter().map(|&[lo, hi]| (lo, hi)).collect(),
             (None, Some(h)) => {
                 h.iter().map(|&q| (q - DEFAULT_ARC_HALF_SPAN_RAD, q + DEFAULT_ARC_HALF_SPAN_RAD)).collect()
@@ -815,7 +842,7 @@ impl Context {
         if self.estimator.busy() || self.buffer.next_seq() < c.calibrate_after {
             return;
         }
-        let needs = self.needs();
+        let needs = self.needs(None);
         let next = self.buffer.next_seq();
         // Short of the count: a provisional fit, once the arcs are in and every few samples.
         let provisional = !needs.satisfied();

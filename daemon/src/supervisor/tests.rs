@@ -371,6 +371,45 @@ fn model_1_that_cannot_be_written_is_not_active_and_is_fitted_again() {
 }
 
 #[test]
+fn the_needs_count_the_pose_the_arm_holds_so_a_controller_is_sent_on_from_it() {
+    let a = robot(20.0);
+    let mut b = Bench::new("seeing", "arc_samples = 3\nrandom_samples = 50\ntarget_sigma_px = 1.0", false);
+    // Home: the needs seeing it ask for the first arc, as they do once it is a sample.
+    let home = vec![0.0; JOINTS];
+    assert!(b.sup.needs().home);
+    let seeing_home = b.sup.next_pose_seeing(Some(&home));
+    b.sample(&a, home);
+    assert_eq!(seeing_home, b.sup.next_pose());
+    // On an arc: each pose held is counted, so the next is another of the arc's targets.
+    for _ in 0..JOINTS * 3 {
+        let Pose::Arc { q, .. } = b.sup.next_pose() else { panic!("an arc wanted: {:?}", b.sup.needs()) };
+        let (needs, next) = (b.sup.needs_seeing(Some(&q)), b.sup.next_pose_seeing(Some(&q)));
+        assert_ne!(next, Pose::Arc { joint: next_joint(&next), q: q.clone() }, "sent back to {q:?}");
+        b.sample(&a, q);
+        assert_eq!((needs, next), (b.sup.needs(), b.sup.next_pose()));
+    }
+    // Proposals: the provisional fit, sure of itself, proposes; held, a proposal is counted.
+    let mut c = fit(a.clone());
+    c.covariance = Some(DMatrix::identity(a.dim(), a.dim()) * 1e-6);
+    b.answer(Ok(Outcome { result: Ok(c), seconds: 0.01 }));
+    for _ in 0..3 {
+        let Pose::Proposed { q } = b.sup.next_pose() else { panic!("a proposal wanted") };
+        let next = b.sup.next_pose_seeing(Some(&q));
+        assert_ne!(next, Pose::Proposed { q: q.clone() }, "sent back to the pose it holds");
+        b.sample(&a, q);
+        assert_eq!(next, b.sup.next_pose());
+    }
+}
+
+/// The joint of an arc pose (0 for any other).
+fn next_joint(p: &Pose) -> usize {
+    match p {
+        Pose::Arc { joint, .. } => *joint,
+        _ => 0,
+    }
+}
+
+#[test]
 fn a_provisional_fit_becomes_model_1_only_when_its_predicted_sigma_meets_the_target() {
     let a = robot(20.0);
     let mut b =
