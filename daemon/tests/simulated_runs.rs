@@ -20,6 +20,7 @@ use daemon::supervisor::{Event, Supervisor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim::experiments::{oracle_full_prior, stereo_data, Errors};
+use sim::next_pose::{against_the_oracle, middle_ranges};
 use sim::robots::{nico_arm, tool_offset};
 use sim::sampling::{Noise, Rig};
 
@@ -717,40 +718,7 @@ fn first_model_from_proposed_poses(
     FirstModel { ours, oracle, by_target: why.is_some_and(|w| w.contains("predicted pixel σ")) }
 }
 
-/// A first model's errors and the oracle's (LM from the truth, the camera prior on, on the
-/// `arcs` samples and 200 random poses) on 100 test poses, all drawn from the middle 40 % of
-/// each joint's range: the workspace the proposals and their σ cover.
-fn against_the_oracle(
-    rig: &Rig,
-    cams: &[Camera],
-    arcs: &[Sample],
-    model: &Model,
-    rng: &mut ChaCha8Rng,
-) -> (Errors, Errors) {
-    let robot = &rig.robot;
-    let within = |rng: &mut ChaCha8Rng, count: usize| {
-        let mut d = sim::sampling::Dataset::default();
-        while d.len() < count {
-            let a: Vec<f64> = robot
-                .limits
-                .iter()
-                .map(|&(lo, hi)| rng.gen_range(lo + 0.3 * (hi - lo)..hi - 0.3 * (hi - lo)))
-                .collect();
-            if let Some((s, x)) = rig.observe(rng, Tag::Random, &a) {
-                d.samples.push(s);
-                d.truth.push(x);
-            }
-        }
-        d
-    };
-    let test = within(rng, 100);
-    let mut data = arcs.to_vec();
-    data.extend(within(rng, 200).samples);
-    let opts = Options { camera_prior: Some(pipeline::CameraPrior::Chessboard), ..Options::default() };
-    (Errors::of(model, &test), Errors::of(&oracle_full_prior(robot, cams, &data, &opts), &test))
-}
-
-/// The middle 40 % of each joint's range (motor readings), and a configuration for `robot`
+/// The middle 40 % of each joint's range (`sim::next_pose::middle_ranges`), and a configuration for `robot`
 /// with its home configured, arcs of `arc_samples` poses within those ranges, proposals
 /// after them until the predicted pixel σ meets `target`, and at most 60 poses in all.
 fn proposing_config(
@@ -761,15 +729,7 @@ fn proposing_config(
 ) -> (Vec<(f64, f64)>, Config) {
     let n = robot.chain.joint_count();
     let home = robot.readings(&robot.home_angles());
-    let ranges: Vec<(f64, f64)> = robot
-        .limits
-        .iter()
-        .zip(&robot.chain.joints)
-        .map(|(&(lo, hi), j)| {
-            let (a, b) = (j.reading(lo + 0.3 * (hi - lo)), j.reading(hi - 0.3 * (hi - lo)));
-            (a.min(b), a.max(b))
-        })
-        .collect();
+    let ranges = middle_ranges(robot);
     let limits: Vec<String> = ranges.iter().map(|(a, b)| format!("[{a}, {b}]")).collect();
     let calibration = format!(
         "home_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = {target}\narc_samples = {arc_samples}\nrandom_samples = {}",

@@ -188,3 +188,51 @@ fn propose(
     }
     proposed
 }
+
+/// The middle 40 % of each joint's range, as motor readings (lower, upper): the workspace
+/// the end-to-end tests of the proposals configure (`calibration.arc_limits_rad`).
+pub fn middle_ranges(robot: &Robot) -> Vec<(f64, f64)> {
+    robot
+        .limits
+        .iter()
+        .zip(&robot.chain.joints)
+        .map(|(&(lo, hi), j)| {
+            let (a, b) = (j.reading(lo + 0.3 * (hi - lo)), j.reading(hi - 0.3 * (hi - lo)));
+            (a.min(b), a.max(b))
+        })
+        .collect()
+}
+
+/// A first model's errors and the oracle's (LM from the truth, the camera prior on, on the
+/// `arcs` samples and 200 random poses) on 100 test poses, all drawn from the middle 40 % of
+/// each joint's range ([`middle_ranges`]): the workspace the proposals and their σ cover.
+pub fn against_the_oracle(
+    rig: &Rig,
+    cams: &[calib::camera::Camera],
+    arcs: &[calib::samples::Sample],
+    model: &calib::model::Model,
+    rng: &mut ChaCha8Rng,
+) -> (Errors, Errors) {
+    use rand::Rng;
+    let robot = &rig.robot;
+    let within = |rng: &mut ChaCha8Rng, count: usize| {
+        let mut d = Dataset::default();
+        while d.len() < count {
+            let a: Vec<f64> = robot
+                .limits
+                .iter()
+                .map(|&(lo, hi)| rng.gen_range(lo + 0.3 * (hi - lo)..hi - 0.3 * (hi - lo)))
+                .collect();
+            if let Some((s, x)) = rig.observe(rng, Tag::Random, &a) {
+                d.samples.push(s);
+                d.truth.push(x);
+            }
+        }
+        d
+    };
+    let test = within(rng, 100);
+    let mut data = arcs.to_vec();
+    data.extend(within(rng, 200).samples);
+    let opts = Options { camera_prior: Some(CameraPrior::Chessboard), ..Options::default() };
+    (Errors::of(model, &test), Errors::of(&oracle_full_prior(robot, cams, &data, &opts), &test))
+}

@@ -31,11 +31,11 @@ use daemon::service::{run, ServiceError, Startup};
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{DetectionPublisher, IpcConfig, IpcNode, LatestSubscriber, ModelWatcher, ToolClient};
 use drivers::mock::{discard_isolated, isolated_ipc};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use shm_types::{
     service_names, CalibrationNeeds, CameraDetections, DaemonState, DaemonStatus, Marker, ModelSnapshot,
-    ToolRequest, ToolStatus,
+    NextPose, ToolRequest, ToolStatus,
 };
 use sim::experiments::{oracle_full_prior, Errors, HeavyTool, HEAVY_TOOL_KG, HEAVY_TOOL_POSES};
 use sim::publish::{
@@ -142,11 +142,21 @@ impl Bench {
 
     /// [`Bench::play_can`] at `rate_hz` frames per joint per second.
     fn play_can_at(&self, scenario: Arc<RobotScenario>, rate_hz: f64) -> JoinHandle<u64> {
+        let ticks = (scenario.end_ns().saturating_sub(monotonic_ns()) as f64 * 1e-9 * rate_hz) as u64;
+        self.play_can_for(scenario, rate_hz, Some(ticks))
+    }
+
+    /// Plays any scenario's joints at `rate_hz` for `ticks` (`None`: until [`Bench::stop`]).
+    fn play_can_for(
+        &self,
+        scenario: Arc<dyn sim::publish::Scenario>,
+        rate_hz: f64,
+        ticks: Option<u64>,
+    ) -> JoinHandle<u64> {
         let (iface, playing) = (self.iface, self.playing.clone());
         std::thread::spawn(move || {
             let p = CanPublisher::new(&Protocol::Odrive.config(iface, JOINTS)).unwrap();
-            let ticks = (scenario.end_ns().saturating_sub(monotonic_ns()) as f64 * 1e-9 * rate_hz) as u64;
-            let mut schedule = Schedule::new(rate_hz, Some(ticks));
+            let mut schedule = Schedule::new(rate_hz, ticks);
             let mut q = vec![0.0; JOINTS];
             let mut sent = 0;
             while let (Some(t), true) = (schedule.wait(), playing.load(Ordering::Relaxed)) {
@@ -816,6 +826,116 @@ fn told_a_heavy_tools_mass_at_the_grip_it_adapts_from_ten_poses_within_the_oracl
     drop((tool, controller));
     let _ = camera.kill();
     camera.wait().unwrap();
+    drop(obs);
+    bench.stop(can);
+}
+
+/// Issue 14 end to end on the real drivers: a controller, a node of its own, holds each pose
+/// 600 ms and, 150 ms before it leaves, reads `ecoself/needs` and drives to the pose named
+/// there, waiting for no acknowledgment (`sim::publish::Driven`: the CAN publisher and an
+/// in-process camera publisher at 60 Hz play the poses as they are pushed). With
+/// `target_sigma_px`, arcs of 5 poses and at most 60 poses in all, model 1 must come from at
+/// most 60 poses, every proposal within the configured ranges, and within 1.1× in pixels of
+/// the oracle fitted from the truth on its arcs and 200 random poses of that workspace.
+#[test]
+fn a_controller_following_the_needs_gets_model_1_from_at_most_60_poses_within_the_oracle() {
+    let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
+    let rig = NicoGrip::rig();
+    let robot = &rig.robot;
+    let seed = 3;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let cameras = sim::cameras::chessboard_calibration(&rig.cameras, &mut rng).cameras;
+    let ranges = sim::next_pose::middle_ranges(robot);
+    let home = robot.readings(&robot.home_angles());
+    let limits: Vec<String> = ranges.iter().map(|(a, b)| format!("[{a}, {b}]")).collect();
+    let config = format!(
+        "[buffer]\npersist_every = 5\n[calibration]\nhome_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = 0.3\narc_samples = 5\nrandom_samples = {}",
+        limits.join(", "),
+        60 - (1 + JOINTS * 5)
+    );
+    let bench = Bench::start("vcand5", &cameras, None, &config);
+    let mut obs = Observer::new(&bench.ipc);
+    obs.ready();
+    let timing = Timing { rest_ns: 600_000_000, move_ns: 300_000_000 };
+    let start = monotonic_ns() + 3_000_000_000;
+    let driven = Arc::new(sim::publish::Driven::new(&rig, home.clone(), timing, start, seed));
+    let can = bench.play_can_for(driven.clone(), 1000.0, None);
+    let cameras_thread = {
+        let (driven, ipc, playing) = (driven.clone(), bench.ipc.clone(), bench.playing.clone());
+        std::thread::spawn(move || {
+            let node = IpcNode::new(&ipc, "cameras").unwrap();
+            let mut stream = DetectionStream::new(&node, 2).unwrap();
+            let mut schedule = Schedule::new(60.0, None);
+            // From the scenario's start: the arm rests at home until then, and a rest over a
+            // second is several samples.
+            while let (Some(t), true) = (schedule.wait(), playing.load(Ordering::Relaxed)) {
+                if t >= start {
+                    stream.publish_at(&*driven, t, 0).unwrap();
+                }
+            }
+        })
+    };
+    let controller = IpcNode::new(&bench.ipc, "controller").unwrap();
+    let needs_sub = LatestSubscriber::<CalibrationNeeds>::new(&controller, service_names::NEEDS).unwrap();
+    let (mut proposed, mut sent_back, mut needs) = (0, 0, None);
+    let v1 = loop {
+        let leave = driven.departure_ns();
+        std::thread::sleep(Duration::from_nanos(
+            leave.saturating_sub(150_000_000).saturating_sub(monotonic_ns()),
+        ));
+        if let Some(m) = obs.model(1, Duration::from_millis(1)) {
+            break m;
+        }
+        let poses = driven.scenario().poses().len();
+        assert!(poses < 120, "no model 1 after {poses} poses: {:?}", obs.status());
+        let held = driven.scenario().poses().last().unwrap().clone();
+        needs = needs_sub.latest().unwrap().or(needs);
+        let needs = needs.expect("the needs are published");
+        let named = needs.next_q[..JOINTS].to_vec();
+        let next = match NextPose::from_code(needs.next_kind) {
+            Some(NextPose::Home) => home.clone(),
+            Some(NextPose::Arc) => named,
+            Some(NextPose::Proposed) => {
+                proposed += 1;
+                for (x, (lo, hi)) in named.iter().zip(&ranges) {
+                    assert!(lo <= x && x <= hi, "proposed {named:?} outside {ranges:?}");
+                }
+                named
+            }
+            // Calibrating now (the target met) or no proposal yet: anywhere within the ranges.
+            _ => ranges.iter().map(|&(lo, hi)| rng.gen_range(lo..hi)).collect(),
+        };
+        if next.iter().zip(&held).all(|(a, b)| (a - b).abs() <= 1e-3) {
+            sent_back += 1;
+        }
+        driven.push(next, monotonic_ns());
+    };
+    let driven_poses = driven.scenario().poses().len();
+    let used = bench.buffer_reaching(v1.samples_last_ns);
+    let used = between(&used, v1.samples_first_ns, v1.samples_last_ns);
+    assert_eq!(used.len() as u64, v1.samples_fitted, "the fitted samples are on disk");
+    let seen = driven.scenario().poses_seen(used.iter().map(|e| e.time_ns));
+    println!(
+        "following the needs: model 1 on {} samples of {} poses ({driven_poses} driven, {proposed} proposed, {sent_back} sent back to the pose held, {} periods late)",
+        used.len(),
+        seen.len(),
+        driven.late()
+    );
+    assert!(used.len() <= 60, "model 1 on {} samples", used.len());
+    assert!(proposed > 0, "no proposal after the arcs");
+    let arcs: Vec<Sample> = used
+        .iter()
+        .filter(|e| matches!(e.sample.tag, calib::samples::Tag::Home | calib::samples::Tag::Arc(_)))
+        .map(|e| e.sample.clone())
+        .collect();
+    let model = bench.state().load().active.expect("active.json").calibration.model;
+    let (ours, oracle) = sim::next_pose::against_the_oracle(&rig, &cameras, &arcs, &model, &mut rng);
+    println!("following the needs: {}", ours.versus(&oracle));
+    assert!(ours.px().mean <= 1.1 * oracle.px().mean, "{}", ours.versus(&oracle));
+
+    drop((needs_sub, controller));
+    bench.playing.store(false, Ordering::Relaxed);
+    cameras_thread.join().unwrap();
     drop(obs);
     bench.stop(can);
 }

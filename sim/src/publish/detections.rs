@@ -31,20 +31,32 @@ impl DetectionStream {
     ) -> Result<u64, IpcError> {
         let mut published = 0;
         while let Some(t) = schedule.wait() {
-            self.publisher.tick()?;
-            let capture_ns = t.saturating_sub(latency_ns);
-            for camera in 0..self.seq.len() {
-                if scenario.dropped(capture_ns, camera) {
-                    self.seq[camera] += 1;
-                    continue;
-                }
-                let mut d =
-                    CameraDetections::new(camera as u32, self.seq[camera], scenario.stamp_ns(capture_ns));
-                scenario.detections_at(capture_ns, camera, &mut d);
-                self.publisher.publish(&d)?;
+            published += self.publish_at(scenario, t, latency_ns)?;
+        }
+        Ok(published)
+    }
+
+    /// One publication of [`DetectionStream::play`], at `t_ns`: for a caller that decides
+    /// itself when to stop. Returns the number of frames published.
+    pub fn publish_at(
+        &mut self,
+        scenario: &dyn Scenario,
+        t_ns: u64,
+        latency_ns: u64,
+    ) -> Result<u64, IpcError> {
+        self.publisher.tick()?;
+        let capture_ns = t_ns.saturating_sub(latency_ns);
+        let mut published = 0;
+        for camera in 0..self.seq.len() {
+            if scenario.dropped(capture_ns, camera) {
                 self.seq[camera] += 1;
-                published += 1;
+                continue;
             }
+            let mut d = CameraDetections::new(camera as u32, self.seq[camera], scenario.stamp_ns(capture_ns));
+            scenario.detections_at(capture_ns, camera, &mut d);
+            self.publisher.publish(&d)?;
+            self.seq[camera] += 1;
+            published += 1;
         }
         Ok(published)
     }

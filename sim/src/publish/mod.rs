@@ -10,6 +10,7 @@
 
 mod can;
 mod detections;
+mod driven;
 mod nico;
 mod recording;
 mod robot;
@@ -18,6 +19,7 @@ mod schedule;
 
 pub use can::{sending_time_ns, CanPublishError, CanPublisher, Protocol};
 pub use detections::DetectionStream;
+pub use driven::Driven;
 pub use nico::NicoGrip;
 pub use recording::{Recording, RecordingError};
 pub use robot::{RobotScenario, Timing};

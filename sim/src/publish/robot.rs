@@ -201,6 +201,11 @@ impl RobotScenario {
         poses
     }
 
+    /// The poses' motor readings, in the order visited.
+    pub fn poses(&self) -> &[Vec<f64>] {
+        &self.poses
+    }
+
     /// When the arm arrives at pose `k` (monotonic ns).
     pub fn arrival_ns(&self, k: usize) -> u64 {
         self.start_ns + k as u64 * self.timing.period() + if k == 0 { 0 } else { self.timing.move_ns }

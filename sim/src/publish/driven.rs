@@ -1,0 +1,142 @@
+//! A robot scenario a controller extends as it goes (closed loop): it holds the poses
+//! driven so far, and the arm rests at the last one until the next is pushed. For every
+//! instant before the last pose's departure it gives what the [`RobotScenario`] of the same
+//! poses gives, so the encoder and camera publishers evaluating it on their own threads
+//! agree while the controller decides where to go next.
+
+use std::sync::{Arc, RwLock};
+
+use shm_types::CameraDetections;
+
+use super::{RobotScenario, Scenario, Timing};
+use crate::sampling::Rig;
+
+/// The scenario (see the module's documentation).
+pub struct Driven {
+    rig: Rig,
+    timing: Timing,
+    start_ns: u64,
+    seed: u64,
+    current: RwLock<Arc<RobotScenario>>,
+    /// Pushes that came after the last pose's departure: the arm rested there another
+    /// period before it moved (the pose repeated).
+    late: RwLock<usize>,
+}
+
+impl Driven {
+    /// The arm at `home` on `rig` from `start_ns` on, resting `timing.rest_ns` at each pose
+    /// and taking `timing.move_ns` to the next; frame noise from `seed`.
+    pub fn new(rig: &Rig, home: Vec<f64>, timing: Timing, start_ns: u64, seed: u64) -> Self {
+        let current = RobotScenario::new(rig, vec![home], timing, start_ns, seed);
+        Self {
+            rig: rig.clone(),
+            timing,
+            start_ns,
+            seed,
+            current: RwLock::new(Arc::new(current)),
+            late: RwLock::new(0),
+        }
+    }
+
+    /// The scenario of the poses so far.
+    pub fn scenario(&self) -> Arc<RobotScenario> {
+        self.current.read().expect("not poisoned").clone()
+    }
+
+    /// When the arm leaves the last pose pushed (monotonic ns), if the next comes in time.
+    pub fn departure_ns(&self) -> u64 {
+        self.scenario().end_ns()
+    }
+
+    /// Drives to `q` next, at the last pose's departure. A push at `now_ns` after it would
+    /// rewrite the past the publishers have already played (the arm resting there), so the
+    /// arm rests at the last pose as many more periods as it takes ([`Driven::late`]).
+    pub fn push(&self, q: Vec<f64>, now_ns: u64) {
+        let mut current = self.current.write().expect("not poisoned");
+        let mut poses = current.poses().to_vec();
+        let last = poses.last().expect("a pose").clone();
+        let mut end = current.end_ns();
+        let period = self.timing.rest_ns + self.timing.move_ns;
+        while end <= now_ns {
+            poses.push(last.clone());
+            end += period;
+            *self.late.write().expect("not poisoned") += 1;
+        }
+        poses.push(q);
+        *current = Arc::new(RobotScenario::new(&self.rig, poses, self.timing, self.start_ns, self.seed));
+    }
+
+    /// Periods the arm rested longer than asked because a push came late.
+    pub fn late(&self) -> usize {
+        *self.late.read().expect("not poisoned")
+    }
+}
+
+impl Scenario for Driven {
+    fn joints(&self) -> usize {
+        self.scenario().joints()
+    }
+    fn cameras(&self) -> Vec<(u32, u32)> {
+        self.scenario().cameras()
+    }
+    fn joints_at(&self, t_ns: u64, q: &mut [f64]) {
+        self.scenario().joints_at(t_ns, q)
+    }
+    fn detections_at(&self, t_ns: u64, camera: usize, out: &mut CameraDetections) {
+        self.scenario().detections_at(t_ns, camera, out)
+    }
+    fn stamp_ns(&self, t_ns: u64) -> u64 {
+        self.scenario().stamp_ns(t_ns)
+    }
+    fn dropped(&self, t_ns: u64, camera: usize) -> bool {
+        self.scenario().dropped(t_ns, camera)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::Noise;
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn plays_what_the_scenario_of_all_its_poses_plays_and_rests_longer_when_pushed_late() {
+        let rig = Rig::nico_stereo(Noise::realistic());
+        let timing = Timing { rest_ns: 300 * MS, move_ns: 200 * MS };
+        let poses = [vec![0.0; 4], vec![0.2, 0.0, 0.0, 0.0], vec![0.2, -0.3, 0.1, 0.0]];
+        let start = 1_000 * MS;
+        let d = Driven::new(&rig, poses[0].clone(), timing, start, 7);
+        let (mut a, mut b) = (vec![0.0; 4], vec![0.0; 4]);
+        // Before its departure the arm rests at the last pose pushed.
+        d.joints_at(d.departure_ns() + 100 * MS, &mut a);
+        assert_eq!(a, poses[0]);
+        for q in &poses[1..] {
+            d.push(q.clone(), d.departure_ns() - MS);
+        }
+        assert_eq!(d.late(), 0);
+        let all = RobotScenario::new(&rig, poses.to_vec(), timing, start, 7);
+        for t in (start..all.end_ns()).step_by(7 * MS as usize) {
+            d.joints_at(t, &mut a);
+            all.joints_at(t, &mut b);
+            assert_eq!(a, b, "at {t}");
+            for camera in 0..2 {
+                let (mut x, mut y) = (CameraDetections::new(0, 0, t), CameraDetections::new(0, 0, t));
+                d.detections_at(t, camera, &mut x);
+                all.detections_at(t, camera, &mut y);
+                let seen = |d: &CameraDetections| {
+                    d.markers[..d.n_markers as usize].iter().map(|m| (m.u, m.v)).collect::<Vec<_>>()
+                };
+                assert_eq!(seen(&x), seen(&y), "camera {camera} at {t}");
+            }
+        }
+        // Pushed 1.2 periods after the departure: the arm rests two more periods, then moves.
+        let departed = d.departure_ns();
+        d.push(vec![0.0, 0.3, 0.0, 0.0], departed + 600 * MS);
+        assert_eq!(d.late(), 2);
+        d.joints_at(departed + 900 * MS, &mut a);
+        assert_eq!(a, poses[2], "still resting when pushed");
+        d.joints_at(d.departure_ns() - MS, &mut a);
+        assert_eq!(a, vec![0.0, 0.3, 0.0, 0.0]);
+    }
+}
