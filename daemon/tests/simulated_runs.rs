@@ -25,6 +25,10 @@ use sim::robots::{nico_arm, tool_offset};
 use sim::sampling::{Noise, Rig};
 
 const SAMPLE_PERIOD_NS: u64 = 16_666_667;
+/// The share of a frame's pixel noise variance the frames of a rest share in the
+/// closed-loop tests (`RobotScenario::with_rest_noise`): most of it, as with a real detector
+/// seeing one marker in one light (an assumption, not a measured figure).
+const REST_SHARE: f64 = 0.8;
 
 fn rig() -> Rig {
     Rig::nico_stereo(Noise::realistic())
@@ -785,7 +789,7 @@ fn follow_the_needs(rig: &Rig, cams: Vec<Camera>, seed: u64) -> (Errors, Errors,
     let mut t = start;
     let mut proposed = 0;
     loop {
-        let s = RobotScenario::new(rig, poses.clone(), timing, start, seed);
+        let s = RobotScenario::new(rig, poses.clone(), timing, start, seed).with_rest_noise(REST_SHARE);
         p.play(&mut l, &s, t, s.end_ns(), None, |_, _| {});
         t = s.end_ns();
         if l.supervisor().active().is_some() || poses.len() >= 80 {

@@ -858,7 +858,10 @@ fn a_controller_following_the_needs_gets_model_1_from_at_most_60_poses_within_th
     obs.ready();
     let timing = Timing { rest_ns: 600_000_000, move_ns: 300_000_000 };
     let start = monotonic_ns() + 3_000_000_000;
-    let driven = Arc::new(sim::publish::Driven::new(&rig, home.clone(), timing, start, seed));
+    // A rest's frames share most of their pixel error, as a real detector's do: else a pose's
+    // mean would be some 4× less noisy than a frame, and the target met on too few poses.
+    let driven =
+        Arc::new(sim::publish::Driven::new(&rig, home.clone(), timing, start, seed).with_rest_noise(0.8));
     let can = bench.play_can_for(driven.clone(), 1000.0, None);
     let cameras_thread = {
         let (driven, ipc, playing) = (driven.clone(), bench.ipc.clone(), bench.playing.clone());

@@ -38,6 +38,16 @@ impl Driven {
         }
     }
 
+    /// The pose's frames share `share` of their pixel noise variance
+    /// ([`RobotScenario::with_rest_noise`]).
+    pub fn with_rest_noise(self, share: f64) -> Self {
+        let s = self.scenario();
+        let rebuilt =
+            RobotScenario::new(&self.rig, s.poses().to_vec(), self.timing, self.start_ns, self.seed);
+        *self.current.write().expect("not poisoned") = Arc::new(rebuilt.with_rest_noise(share));
+        self
+    }
+
     /// The scenario of the poses so far.
     pub fn scenario(&self) -> Arc<RobotScenario> {
         self.current.read().expect("not poisoned").clone()
@@ -63,7 +73,11 @@ impl Driven {
             *self.late.write().expect("not poisoned") += 1;
         }
         poses.push(q);
-        *current = Arc::new(RobotScenario::new(&self.rig, poses, self.timing, self.start_ns, self.seed));
+        let share = current.rest_share();
+        *current = Arc::new(
+            RobotScenario::new(&self.rig, poses, self.timing, self.start_ns, self.seed)
+                .with_rest_noise(share),
+        );
     }
 
     /// Periods the arm rested longer than asked because a push came late.

@@ -26,6 +26,8 @@ const JITTER_SALT: u64 = 0x6A09_E667_F3BC_C908;
 /// The pixel noise's stream, as it was before the imperfections (no salt).
 const PIXEL_SALT: u64 = 0;
 const DROP_SALT: u64 = 0xBB67_AE85_84CA_A73B;
+/// Salt of the pixel error a pose's frames share ([`RobotScenario::with_rest_noise`]).
+const REST_SALT: u64 = 0x3C6E_F372_FE94_F82B;
 
 /// How long the arm rests at a pose and takes to move to the next one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -69,6 +71,9 @@ pub struct RobotScenario {
     /// Per pose, each joint's backlash side on arrival there (see [`Approach`]); empty
     /// without backlash.
     sides: Vec<Vec<f64>>,
+    /// The share of a frame's pixel noise variance that the frames of one pose share
+    /// ([`RobotScenario::with_rest_noise`]).
+    rest_share: f64,
 }
 
 impl RobotScenario {
@@ -90,6 +95,7 @@ impl RobotScenario {
             tooled_imperfections: Imperfections::none(),
             tool_mass_kg: 0.0,
             sides: Vec::new(),
+            rest_share: 0.0,
         }
     }
 
@@ -143,6 +149,22 @@ impl RobotScenario {
         self.imperfections = imperfections;
         self.weigh();
         self
+    }
+
+    /// A share `share` (0–1) of each frame's pixel noise variance is drawn once per pose and
+    /// camera, the rest per frame, so each frame's error is as large as before but the
+    /// frames of one rest agree: a real detector sees one marker in one light at a rest, and
+    /// its error there is mostly the same from frame to frame (without this every frame's
+    /// error is independent, and a rest's mean pixel √n times less noisy than a frame).
+    pub fn with_rest_noise(mut self, share: f64) -> Self {
+        assert!((0.0..=1.0).contains(&share), "a share of the variance: {share}");
+        self.rest_share = share;
+        self
+    }
+
+    /// The share of [`RobotScenario::with_rest_noise`].
+    pub fn rest_share(&self) -> f64 {
+        self.rest_share
     }
 
     /// The tool held from the grip on (`with_tool_from`) weighs `kg`: with compliance, the
@@ -278,9 +300,17 @@ impl Scenario for RobotScenario {
         let mut rng = self.stream(PIXEL_SALT, t_ns, camera);
         let (mut u, mut v) = (p.x, p.y);
         if self.noise.pixel_px > 0.0 {
-            let n = Normal::new(0.0, self.noise.pixel_px).expect("positive sigma");
+            let sigma = self.noise.pixel_px;
+            let n = Normal::new(0.0, sigma * (1.0 - self.rest_share).sqrt()).expect("a sigma");
             u += n.sample(&mut rng);
             v += n.sample(&mut rng);
+            if self.rest_share > 0.0 {
+                let pose = self.pose_at(t_ns).0 as u64;
+                let mut shared = self.stream(REST_SALT, pose.wrapping_mul(0xD1B5_4A32_D192_ED03), camera);
+                let n = Normal::new(0.0, sigma * self.rest_share.sqrt()).expect("a sigma");
+                u += n.sample(&mut shared);
+                v += n.sample(&mut shared);
+            }
         }
         if self.noise.outlier_rate > 0.0 && rng.gen_bool(self.noise.outlier_rate) {
             let b = self.noise.outlier_px;
@@ -328,6 +358,40 @@ mod tests {
 
     fn rig() -> Rig {
         Rig::nico_stereo(Noise::none())
+    }
+
+    #[test]
+    fn with_rest_noise_the_frames_of_a_rest_share_that_share_of_their_error() {
+        let noisy = Rig::nico_stereo(Noise { pixel_px: 0.5, ..Noise::none() });
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let poses: Vec<Vec<f64>> = noisy.random(&mut rng, 300).samples.into_iter().map(|s| s.q).collect();
+        let timing = Timing { rest_ns: 500_000_000, move_ns: 100_000_000 };
+        let exact = RobotScenario::new(&rig(), poses.clone(), timing, 0, 9);
+        for share in [0.0, 0.8] {
+            let s = RobotScenario::new(&noisy, poses.clone(), timing, 0, 9).with_rest_noise(share);
+            let (mut within, mut means, mut n) = (0.0, 0.0, 0.0);
+            for k in 1..poses.len() {
+                let errors: Vec<f64> = (0..10)
+                    .filter_map(|f| {
+                        let t = s.arrival_ns(k) + f * 40_000_000;
+                        let (mut a, mut b) = (CameraDetections::new(0, 0, t), CameraDetections::new(0, 0, t));
+                        s.detections_at(t, 0, &mut a);
+                        exact.detections_at(t, 0, &mut b);
+                        (a.n_markers == 1 && b.n_markers == 1).then(|| a.markers[0].u - b.markers[0].u)
+                    })
+                    .collect();
+                if errors.len() == 10 {
+                    let mean = errors.iter().sum::<f64>() / 10.0;
+                    within += errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / 9.0;
+                    means += mean * mean;
+                    n += 1.0;
+                }
+            }
+            let (within, means) = (within / n, means / n);
+            let (w, m) = (0.25 * (1.0 - share), 0.25 * share + 0.25 * (1.0 - share) / 10.0);
+            assert!((within / w - 1.0).abs() < 0.15, "share {share}: within {within} against {w}");
+            assert!((means / m - 1.0).abs() < 0.25, "share {share}: means {means} against {m}");
+        }
     }
 
     #[test]
