@@ -32,16 +32,37 @@ pub struct Provisional {
     workspace: Vec<Vec<f64>>,
     candidates: Vec<Vec<f64>>,
     pixel_sigma: f64,
+    /// The readings of every pose sampled so far, and the tolerance within which a
+    /// candidate is one of them: never proposed again. Greedy D-optimal design may ask for
+    /// a pose twice, but a rest's frames share most of their error, so a second visit adds
+    /// little, and a controller told to stay where it is only makes its rest longer.
+    visited: Vec<Vec<f64>>,
+    tolerance_rad: f64,
     proposal: Option<Vec<f64>>,
 }
 
 impl Provisional {
     /// The fit `calibration` with joint `ranges` (motor readings) and detection noise
-    /// `pixel_sigma`.
-    pub fn new(calibration: Calibration, ranges: &[(f64, f64)], pixel_sigma: f64) -> Self {
+    /// `pixel_sigma`; `visited`, the readings of the poses sampled so far, are not proposed
+    /// (a candidate within `tolerance_rad` of one on every joint is that pose).
+    pub fn new(
+        calibration: Calibration,
+        ranges: &[(f64, f64)],
+        pixel_sigma: f64,
+        tolerance_rad: f64,
+        visited: Vec<Vec<f64>>,
+    ) -> Self {
         let workspace = halton(ranges, WORKSPACE_POSES, 0);
         let candidates = halton(ranges, CANDIDATES, WORKSPACE_POSES);
-        let mut p = Provisional { calibration, workspace, candidates, pixel_sigma, proposal: None };
+        let mut p = Provisional {
+            calibration,
+            workspace,
+            candidates,
+            pixel_sigma,
+            visited,
+            tolerance_rad,
+            proposal: None,
+        };
         p.propose();
         p
     }
@@ -65,6 +86,7 @@ impl Provisional {
 
     /// A sample at readings `q` came in: the covariance learns of it, the proposal moves on.
     pub fn observe(&mut self, q: &[f64]) {
+        self.visited.push(q.to_vec());
         if let Some(cov) = self.calibration.covariance.as_mut() {
             if add_pose(&self.calibration.model, cov, q, self.pixel_sigma) {
                 self.propose();
@@ -82,11 +104,11 @@ impl Provisional {
     /// it moves on, and a controller asking then must not be sent where it already is.
     pub fn proposal_after(&self, q: &[f64]) -> Option<Vec<f64>> {
         let c = &self.calibration;
-        let Some(mut cov) = c.covariance.clone() else { return self.proposal.clone() };
-        if !add_pose(&c.model, &mut cov, q, self.pixel_sigma) {
-            return self.proposal.clone();
+        let mut cov = c.covariance.clone();
+        if let Some(cov) = cov.as_mut() {
+            add_pose(&c.model, cov, q, self.pixel_sigma);
         }
-        self.choose(Some(&cov))
+        self.choose(cov.as_ref(), Some(q))
     }
 
     /// The fit, to become model 1.
@@ -95,12 +117,19 @@ impl Provisional {
     }
 
     fn propose(&mut self) {
-        self.proposal = self.choose(self.calibration.covariance.as_ref());
+        self.proposal = self.choose(self.calibration.covariance.as_ref(), None);
     }
 
-    /// The candidate the fit's model is least sure of under `covariance`.
-    fn choose(&self, covariance: Option<&DMatrix<f64>>) -> Option<Vec<f64>> {
-        next_pose(&self.calibration.model, covariance, &self.candidates, self.pixel_sigma)
-            .map(|i| self.candidates[i].clone())
+    /// The candidate the fit's model is least sure of under `covariance`, among those not
+    /// visited and not `also`.
+    fn choose(&self, covariance: Option<&DMatrix<f64>>, also: Option<&[f64]>) -> Option<Vec<f64>> {
+        let near = |c: &[f64], q: &[f64]| c.iter().zip(q).all(|(a, b)| (a - b).abs() <= self.tolerance_rad);
+        let open: Vec<Vec<f64>> = self
+            .candidates
+            .iter()
+            .filter(|c| !self.visited.iter().map(Vec::as_slice).chain(also).any(|q| near(c, q)))
+            .cloned()
+            .collect();
+        next_pose(&self.calibration.model, covariance, &open, self.pixel_sigma).map(|i| open[i].clone())
     }
 }

@@ -757,28 +757,58 @@ fn proposing_config(
 #[test]
 fn a_controller_following_the_needs_as_it_leaves_each_pose_gets_model_1_from_at_most_60_poses() {
     let rig = rig();
+    let runs =
+        [3, 11, 12, 13].map(|seed| follow_the_needs(&rig, stereo_data(&rig, seed).2.cameras, 5, 0.3, seed));
+    assert_followed_within_the_oracle("nico", runs);
+}
+
+/// The same on the 6-joint arm with three parallel axes, its cameras as typically
+/// calibrated, 4 poses per arc and a 0.4 px target (as
+/// `proposed_poses_give_a_first_model_from_at_most_60_poses_on_six_joints`).
+#[test]
+fn a_controller_following_the_needs_gets_model_1_from_at_most_60_poses_on_six_joints() {
+    let robot = sim::camera_quality::robots().pop().expect("the 6-joint arm");
+    let rig = Rig::stereo(robot, Noise::realistic());
+    let runs = [7, 11, 12, 13].map(|seed| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let cams =
+            sim::camera_quality::given_cameras(&rig.cameras, sim::camera_quality::Quality::Typical, &mut rng);
+        follow_the_needs(&rig, cams, 4, 0.25, seed)
+    });
+    assert_followed_within_the_oracle("6 joints", runs);
+}
+
+/// Pooled over the seeds: pixels within 1.1× the oracle's, and most seeds by the target.
+fn assert_followed_within_the_oracle<const N: usize>(robot: &str, runs: [(Errors, Errors, bool); N]) {
     let (mut ours, mut oracle, mut by_target) = (Errors::default(), Errors::default(), 0);
-    for seed in [3, 11, 12, 13] {
-        let cams = stereo_data(&rig, seed).2.cameras;
-        let (o, r, target) = follow_the_needs(&rig, cams, seed);
+    for (o, r, target) in runs {
         ours.append(o);
         oracle.append(r);
         by_target += usize::from(target);
     }
-    println!("following the needs, pooled over 4 seeds: {}; {by_target} by the target", ours.versus(&oracle));
+    println!(
+        "{robot} following the needs, pooled over {N} seeds: {}; {by_target} by the target",
+        ours.versus(&oracle)
+    );
     assert!(ours.px().mean <= 1.1 * oracle.px().mean, "{}", ours.versus(&oracle));
-    assert!(by_target > 2, "{by_target} of 4 by the target");
+    assert!(2 * by_target > N, "{by_target} of {N} by the target");
 }
 
-/// One seed of the test above: model 1's errors and the oracle's, and whether the target
-/// (not the count) made it.
-fn follow_the_needs(rig: &Rig, cams: Vec<Camera>, seed: u64) -> (Errors, Errors, bool) {
+/// One seed of the tests above, arcs of `arc_samples` poses and a `target` (px): model 1's
+/// errors and the oracle's, and whether the target (not the count) made it.
+fn follow_the_needs(
+    rig: &Rig,
+    cams: Vec<Camera>,
+    arc_samples: usize,
+    target: f64,
+    seed: u64,
+) -> (Errors, Errors, bool) {
     use daemon::simulate::{mock_loop, Pace, Player};
     use shm_types::NextPose;
     use sim::publish::{RobotScenario, Timing};
     let robot = &rig.robot;
     let n = robot.chain.joint_count();
-    let (ranges, config) = proposing_config(&format!("follow-{seed}"), robot, 5, 0.3);
+    let (ranges, config) = proposing_config(&format!("follow-{n}-{seed}"), robot, arc_samples, target);
     let home = robot.readings(&robot.home_angles());
     let start = 1_000_000_000;
     let mut l = mock_loop(&config, cams.clone()).unwrap();
@@ -840,7 +870,11 @@ fn follow_the_needs(rig: &Rig, cams: Vec<Camera>, seed: u64) -> (Errors, Errors,
         .filter(|e| matches!(e.sample.tag, Tag::Home | Tag::Arc(_)))
         .map(|e| e.sample.clone())
         .collect();
-    assert_eq!(arcs.len(), 1 + n * 5, "seed {seed}: home and 5 poses an arc, each once");
+    assert_eq!(
+        arcs.len(),
+        1 + n * arc_samples,
+        "seed {seed}: home and {arc_samples} poses an arc, each once"
+    );
     let (ours, oracle) = against_the_oracle(rig, &cams, &arcs, &active.calibration.model, &mut rng);
     println!("follow seed {seed}: {}", ours.versus(&oracle));
     std::fs::remove_dir_all(&config.state_dir).unwrap();

@@ -966,7 +966,8 @@ impl Context {
     ) -> Option<Serving> {
         let cc = &self.config.calibration;
         let ranges = self.ranges();
-        let p = Provisional::new(cal, &ranges, cc.pixel_sigma_px);
+        let visited = self.buffer.entries().iter().map(|e| e.sample.q.clone()).collect();
+        let mut p = Provisional::new(cal, &ranges, cc.pixel_sigma_px, cc.still_tolerance_rad, visited);
         let sigma = p.workspace_sigma();
         let change = c.provisional.as_ref().map_or(f64::INFINITY, |earlier| p.change_since(earlier));
         let samples = fitted.count;
@@ -984,6 +985,12 @@ impl Context {
             target_px = cc.target_sigma_px,
             "provisional calibration: not yet good enough"
         );
+        // The poses sampled while it was fitted: its proposals learn of them, as of the next.
+        for e in
+            self.buffer.entries().iter().filter(|e| e.seq > fitted.last_seq && e.sample.tag == Tag::Random)
+        {
+            p.observe(&e.sample.q);
+        }
         c.provisional = Some(p);
         None
     }
