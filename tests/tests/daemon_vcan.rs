@@ -81,6 +81,7 @@ fn wait_for_buffer<T>(timeout: Duration, f: impl FnMut() -> Option<T>) -> Option
 /// running on them.
 struct Bench {
     iface: &'static str,
+    joints: usize,
     dir: PathBuf,
     ipc: IpcConfig,
     stop: Arc<AtomicBool>,
@@ -92,6 +93,17 @@ struct Bench {
 impl Bench {
     /// Creates `iface` and starts the service with `extra` configuration sections.
     fn start(iface: &'static str, cameras: &[Camera], nominal: Option<ModelFile>, extra: &str) -> Bench {
+        Bench::start_with(iface, JOINTS, cameras, nominal, extra)
+    }
+
+    /// [`Bench::start`] for an arm of `joints` joints.
+    fn start_with(
+        iface: &'static str,
+        joints: usize,
+        cameras: &[Camera],
+        nominal: Option<ModelFile>,
+        extra: &str,
+    ) -> Bench {
         let _ = Command::new("ip").args(["link", "del", iface]).stderr(Stdio::null()).status();
         ip(&format!("link add dev {iface} type vcan"));
         ip(&format!("link set {iface} up"));
@@ -100,26 +112,26 @@ impl Bench {
         std::fs::create_dir_all(&dir).unwrap();
         let ipc = isolated_ipc(iface);
         std::fs::write(dir.join("cameras.json"), write_cameras(cameras)).unwrap();
-        let joints: String =
-            (1..=JOINTS).map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n")).collect();
+        let nodes: String =
+            (1..=joints).map(|n| format!("[[can.joints]]\nprotocol = \"odrive\"\nnode_id = {n}\n")).collect();
         // Under the VM's emulated CPU the CAN publisher's frames reach the socket (and get
         // their receive stamp) up to tens of ms late, so the speed window is wider than the
         // default 20 ms: near a move the readings at a capture time would be of the pose
         // before it.
         let text = format!(
-            "state_dir = {:?}\ncameras_file = {:?}\n[alignment]\nspeed_window_ns = 60000000\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"{iface}\"\n{joints}{extra}\n",
+            "state_dir = {:?}\ncameras_file = {:?}\n[alignment]\nspeed_window_ns = 60000000\n[ipc]\nroot_path = {:?}\nprefix = {:?}\n[can]\ninterface = \"{iface}\"\n{nodes}{extra}\n",
             dir.join("state"), dir.join("cameras.json"), ipc.root_path, ipc.prefix
         );
         // Also as a file, for the processes beside the daemon (`ecoself record`).
         std::fs::write(dir.join("ecoselfd.toml"), &text).unwrap();
         let mut config = Config::parse(&text, Path::new("vcan.toml")).unwrap();
         // The publisher's preset layout, the same joints as above.
-        config.can = Protocol::Odrive.config(iface, JOINTS);
+        config.can = Protocol::Odrive.config(iface, joints);
         let stop = Arc::new(AtomicBool::new(false));
         let flag = stop.clone();
         let cameras = cameras.to_vec();
         let service = Some(std::thread::spawn(move || run(Startup { config, cameras, nominal }, &flag)));
-        Bench { iface, dir, ipc, stop, playing: Arc::new(AtomicBool::new(true)), service }
+        Bench { iface, joints, dir, ipc, stop, playing: Arc::new(AtomicBool::new(true)), service }
     }
 
     /// Plays `scenario`'s joints onto the interface at 1 kHz until its end or [`Bench::stop`];
@@ -153,11 +165,11 @@ impl Bench {
         rate_hz: f64,
         ticks: Option<u64>,
     ) -> JoinHandle<u64> {
-        let (iface, playing) = (self.iface, self.playing.clone());
+        let (iface, joints, playing) = (self.iface, self.joints, self.playing.clone());
         std::thread::spawn(move || {
-            let p = CanPublisher::new(&Protocol::Odrive.config(iface, JOINTS)).unwrap();
+            let p = CanPublisher::new(&Protocol::Odrive.config(iface, joints)).unwrap();
             let mut schedule = Schedule::new(rate_hz, ticks);
-            let mut q = vec![0.0; JOINTS];
+            let mut q = vec![0.0; joints];
             let mut sent = 0;
             while let (Some(t), true) = (schedule.wait(), playing.load(Ordering::Relaxed)) {
                 sim::publish::Scenario::joints_at(&*scenario, sim::publish::sending_time_ns(t), &mut q);
@@ -839,21 +851,47 @@ fn told_a_heavy_tools_mass_at_the_grip_it_adapts_from_ten_poses_within_the_oracl
 /// the oracle fitted from the truth on its arcs and 200 random poses of that workspace.
 #[test]
 fn a_controller_following_the_needs_gets_model_1_from_at_most_60_poses_within_the_oracle() {
-    let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
     let rig = NicoGrip::rig();
-    let robot = &rig.robot;
-    let seed = 3;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
     let cameras = sim::cameras::chessboard_calibration(&rig.cameras, &mut rng).cameras;
+    follow_the_needs("vcand5", &rig, &cameras, 5, 0.3, rng);
+}
+
+/// The same on the 6-joint arm with three parallel axes (`sim::camera_quality::robots`), its
+/// cameras as typically calibrated, 4 poses an arc and a 0.25 px target (as
+/// `daemon/tests/simulated_runs.rs`'s closed loop on it).
+#[test]
+fn a_controller_following_the_needs_on_six_joints_gets_model_1_from_at_most_60_poses_within_the_oracle() {
+    let robot = sim::camera_quality::robots().pop().expect("the 6-joint arm");
+    let rig = Rig::stereo(robot, sim::sampling::Noise::realistic());
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let cameras =
+        sim::camera_quality::given_cameras(&rig.cameras, sim::camera_quality::Quality::Typical, &mut rng);
+    follow_the_needs("vcand6", &rig, &cameras, 4, 0.25, rng);
+}
+
+/// The test above on `rig`, seen by the daemon through `cameras`, with arcs of `arc_samples`
+/// poses and a `target` (px); `rng` draws the poses "anywhere" and the oracle's.
+fn follow_the_needs(
+    iface: &'static str,
+    rig: &Rig,
+    cameras: &[Camera],
+    arc_samples: usize,
+    target: f64,
+    mut rng: ChaCha8Rng,
+) {
+    let _ = tracing_subscriber::fmt().with_env_filter("daemon=info").with_test_writer().try_init();
+    let robot = &rig.robot;
+    let joints = robot.chain.joint_count();
     let ranges = sim::next_pose::middle_ranges(robot);
     let home = robot.readings(&robot.home_angles());
     let limits: Vec<String> = ranges.iter().map(|(a, b)| format!("[{a}, {b}]")).collect();
     let config = format!(
-        "[buffer]\npersist_every = 5\n[calibration]\nhome_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = 0.3\narc_samples = 5\nrandom_samples = {}",
+        "[buffer]\npersist_every = 5\n[calibration]\nhome_q = {home:?}\narc_limits_rad = [{}]\ntarget_sigma_px = {target}\narc_samples = {arc_samples}\nrandom_samples = {}",
         limits.join(", "),
-        60 - (1 + JOINTS * 5)
+        60 - (1 + joints * arc_samples)
     );
-    let bench = Bench::start("vcand5", &cameras, None, &config);
+    let bench = Bench::start_with(iface, joints, cameras, None, &config);
     let mut obs = Observer::new(&bench.ipc);
     obs.ready();
     let timing = Timing { rest_ns: 600_000_000, move_ns: 300_000_000 };
@@ -861,7 +899,7 @@ fn a_controller_following_the_needs_gets_model_1_from_at_most_60_poses_within_th
     // A rest's frames share most of their pixel error, as a real detector's do: else a pose's
     // mean would be some 4× less noisy than a frame, and the target met on too few poses.
     let driven =
-        Arc::new(sim::publish::Driven::new(&rig, home.clone(), timing, start, seed).with_rest_noise(0.8));
+        Arc::new(sim::publish::Driven::new(rig, home.clone(), timing, start, 3).with_rest_noise(0.8));
     let can = bench.play_can_for(driven.clone(), 1000.0, None);
     let cameras_thread = {
         let (driven, ipc, playing) = (driven.clone(), bench.ipc.clone(), bench.playing.clone());
@@ -894,7 +932,7 @@ fn a_controller_following_the_needs_gets_model_1_from_at_most_60_poses_within_th
         let held = driven.scenario().poses().last().unwrap().clone();
         needs = needs_sub.latest().unwrap().or(needs);
         let needs = needs.expect("the needs are published");
-        let named = needs.next_q[..JOINTS].to_vec();
+        let named = needs.next_q[..joints].to_vec();
         let next = match NextPose::from_code(needs.next_kind) {
             Some(NextPose::Home) => home.clone(),
             Some(NextPose::Arc) => named,
@@ -919,7 +957,7 @@ fn a_controller_following_the_needs_gets_model_1_from_at_most_60_poses_within_th
     assert_eq!(used.len() as u64, v1.samples_fitted, "the fitted samples are on disk");
     let seen = driven.scenario().poses_seen(used.iter().map(|e| e.time_ns));
     println!(
-        "following the needs: model 1 on {} samples of {} poses ({driven_poses} driven, {proposed} proposed, {sent_back} sent back to the pose held, {} periods late)",
+        "{joints} joints following the needs: model 1 on {} samples of {} poses ({driven_poses} driven, {proposed} proposed, {sent_back} sent back to the pose held, {} periods late)",
         used.len(),
         seen.len(),
         driven.late()
@@ -932,8 +970,8 @@ fn a_controller_following_the_needs_gets_model_1_from_at_most_60_poses_within_th
         .map(|e| e.sample.clone())
         .collect();
     let model = bench.state().load().active.expect("active.json").calibration.model;
-    let (ours, oracle) = sim::next_pose::against_the_oracle(&rig, &cameras, &arcs, &model, &mut rng);
-    println!("following the needs: {}", ours.versus(&oracle));
+    let (ours, oracle) = sim::next_pose::against_the_oracle(rig, cameras, &arcs, &model, &mut rng);
+    println!("{joints} joints following the needs: {}", ours.versus(&oracle));
     assert!(ours.px().mean <= 1.1 * oracle.px().mean, "{}", ours.versus(&oracle));
 
     drop((needs_sub, controller));
