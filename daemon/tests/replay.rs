@@ -21,9 +21,22 @@ const EXTRA: &str = "[calibration]\narc_samples = 10";
 
 #[test]
 fn a_recorded_run_replays_to_the_live_models_and_events_and_twice_to_the_same_bits() {
+    replays_to_the_live_run("replay", EXTRA);
+}
+
+/// The same with provisional fits (`calibration.target_sigma_px`): the first model comes
+/// when a fit's predicted σ meets the target, after however many provisional fits, each an
+/// estimation whose result the replay must take after the sample the live run did.
+#[test]
+fn a_recorded_run_with_provisional_fits_replays_to_the_live_models_and_events() {
+    replays_to_the_live_run("replay-provisional", &format!("{EXTRA}\ntarget_sigma_px = 0.3"));
+}
+
+/// Records the grip run with `extra` configuration, replays it twice and compares.
+fn replays_to_the_live_run(tag: &str, extra: &str) {
     let (scenario, cameras, _grip) = grip_scenario(5, 80);
-    let live_dir = temp_state("replay-live");
-    let config = config_in(&live_dir, EXTRA);
+    let live_dir = temp_state(&format!("{tag}-live"));
+    let config = config_in(&live_dir, extra);
     let mut l = lagging_loop(&config, cameras.clone(), 1_000).unwrap();
     let mut p = Player::new(&config, START_NS, Pace::Free).unwrap();
     let run = live_dir.with_extension("mcap");
@@ -52,13 +65,13 @@ fn a_recorded_run_replays_to_the_live_models_and_events_and_twice_to_the_same_bi
         live[0].samples_fitted
     );
 
-    let replay_into = |tag: &str| {
-        let dir = temp_state(tag);
-        let c = config_in(&dir, EXTRA);
+    let replay_into = |which: &str| {
+        let dir = temp_state(&format!("{tag}-{which}"));
+        let c = config_in(&dir, extra);
         let r = replay(&c, cameras.clone(), None, &files, ReplayOptions::default()).unwrap();
         (dir, r)
     };
-    let (dir_a, a) = replay_into("replay-a");
+    let (dir_a, a) = replay_into("a");
     print!("{}", a.report());
     assert!(a.followed_recording && a.misplaced.is_empty(), "{:?}", a.misplaced);
     assert!(a.files.iter().all(|(_, s)| s.skipped() == 0 && s.truncated.is_none()), "{:?}", a.files);
@@ -80,7 +93,7 @@ fn a_recorded_run_replays_to_the_live_models_and_events_and_twice_to_the_same_bi
     assert_eq!(replayed_events, live_events);
     assert_eq!(a.samples, l.supervisor().samples_total());
 
-    let (dir_b, b) = replay_into("replay-b");
+    let (dir_b, b) = replay_into("b");
     assert_eq!(versions(&b.published), versions(&a.published));
     let (sa, sb) = (dir_snapshot(&dir_a), dir_snapshot(&dir_b));
     assert!(sa.iter().any(|(n, _)| n == "active.json"), "{:?}", sa.iter().map(|f| &f.0).collect::<Vec<_>>());
