@@ -829,20 +829,16 @@ fn follow_the_needs(
         let held = poses.last().unwrap().clone();
         assert_eq!(l.supervisor().samples_total(), poses.len() as u64 - 1, "seed {seed}: one sample a pose");
         let needs = l.needs();
-        let named: Vec<f64> = needs.next_q[..n].to_vec();
-        let next = match NextPose::from_code(needs.next_kind) {
-            Some(NextPose::Home) => home.clone(),
-            Some(NextPose::Arc) => named,
+        let (next, kind) = sim::publish::pose_for(&needs, &home, &ranges, &mut rng);
+        match kind {
             Some(NextPose::Proposed) => {
                 proposed += 1;
-                for (x, (lo, hi)) in named.iter().zip(&ranges) {
-                    assert!(lo <= x && x <= hi, "seed {seed}: proposed {named:?} outside {ranges:?}");
-                }
-                named
+                let inside = next.iter().zip(&ranges).all(|(x, (lo, hi))| lo <= x && x <= hi);
+                assert!(inside, "seed {seed}: proposed {next:?} outside {ranges:?}");
             }
-            Some(NextPose::Anywhere) => ranges.iter().map(|&(lo, hi)| rng.gen_range(lo..hi)).collect(),
+            Some(NextPose::Home | NextPose::Arc | NextPose::Anywhere) => {}
             other => panic!("seed {seed}: {other:?} with no model after {} poses", poses.len()),
-        };
+        }
         assert!(
             next.iter().zip(&held).any(|(a, b)| (a - b).abs() > 1e-3),
             "seed {seed}: sent back to the pose held, {held:?} ({:?})",

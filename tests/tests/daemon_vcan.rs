@@ -31,7 +31,7 @@ use daemon::service::{run, ServiceError, Startup};
 use drivers::clock::monotonic_ns;
 use drivers::ipc::{DetectionPublisher, IpcConfig, IpcNode, LatestSubscriber, ModelWatcher, ToolClient};
 use drivers::mock::{discard_isolated, isolated_ipc};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use shm_types::{
     service_names, CalibrationNeeds, CameraDetections, DaemonState, DaemonStatus, Marker, ModelSnapshot,
@@ -932,20 +932,13 @@ fn follow_the_needs(
         let held = driven.scenario().poses().last().unwrap().clone();
         needs = needs_sub.latest().unwrap().or(needs);
         let needs = needs.expect("the needs are published");
-        let named = needs.next_q[..joints].to_vec();
-        let next = match NextPose::from_code(needs.next_kind) {
-            Some(NextPose::Home) => home.clone(),
-            Some(NextPose::Arc) => named,
-            Some(NextPose::Proposed) => {
-                proposed += 1;
-                for (x, (lo, hi)) in named.iter().zip(&ranges) {
-                    assert!(lo <= x && x <= hi, "proposed {named:?} outside {ranges:?}");
-                }
-                named
-            }
-            // Calibrating now (the target met) or no proposal yet: anywhere within the ranges.
-            _ => ranges.iter().map(|&(lo, hi)| rng.gen_range(lo..hi)).collect(),
-        };
+        // Calibrating now (the target met), nothing is named: anywhere within the ranges.
+        let (next, kind) = sim::publish::pose_for(&needs, &home, &ranges, &mut rng);
+        if kind == Some(NextPose::Proposed) {
+            proposed += 1;
+            let inside = next.iter().zip(&ranges).all(|(x, (lo, hi))| lo <= x && x <= hi);
+            assert!(inside, "proposed {next:?} outside {ranges:?}");
+        }
         if next.iter().zip(&held).all(|(a, b)| (a - b).abs() <= 1e-3) {
             sent_back += 1;
         }

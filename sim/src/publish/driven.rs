@@ -6,7 +6,8 @@
 
 use std::sync::{Arc, RwLock};
 
-use shm_types::CameraDetections;
+use rand::Rng;
+use shm_types::{CalibrationNeeds, CameraDetections, NextPose};
 
 use super::{RobotScenario, Scenario, Timing};
 use crate::sampling::Rig;
@@ -105,6 +106,24 @@ impl Scenario for Driven {
     fn dropped(&self, t_ns: u64, camera: usize) -> bool {
         self.scenario().dropped(t_ns, camera)
     }
+}
+
+/// What a controller following `ecoself/needs` drives to next, with the kind of pose named:
+/// home, an arc's pose or a proposed one as named; anywhere, and when nothing is named (the
+/// daemon calibrating now), a pose drawn uniformly within `ranges`.
+pub fn pose_for(
+    needs: &CalibrationNeeds,
+    home: &[f64],
+    ranges: &[(f64, f64)],
+    rng: &mut impl Rng,
+) -> (Vec<f64>, Option<NextPose>) {
+    let kind = NextPose::from_code(needs.next_kind);
+    let q = match kind {
+        Some(NextPose::Home) => home.to_vec(),
+        Some(NextPose::Arc | NextPose::Proposed) => needs.next_q[..home.len()].to_vec(),
+        _ => ranges.iter().map(|&(lo, hi)| rng.gen_range(lo..hi)).collect(),
+    };
+    (q, kind)
 }
 
 #[cfg(test)]

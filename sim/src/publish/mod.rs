@@ -19,7 +19,7 @@ mod schedule;
 
 pub use can::{sending_time_ns, CanPublishError, CanPublisher, Protocol};
 pub use detections::DetectionStream;
-pub use driven::Driven;
+pub use driven::{pose_for, Driven};
 pub use nico::NicoGrip;
 pub use recording::{Recording, RecordingError};
 pub use robot::{RobotScenario, Timing};
