@@ -16,6 +16,8 @@
 
 use calib::design::{add_pose, halton, next_pose, workspace_change, workspace_sigma};
 use calib::pipeline::Calibration;
+use std::sync::Mutex;
+
 use nalgebra::DMatrix;
 
 /// Samples between provisional fits.
@@ -39,7 +41,14 @@ pub struct Provisional {
     visited: Vec<Vec<f64>>,
     tolerance_rad: f64,
     proposal: Option<Vec<f64>>,
+    /// The last [`Provisional::proposal_after`], by the readings it was asked for: the needs
+    /// are published ten times a second while a pose is held, and each answer costs a
+    /// covariance update and a pass over the candidates.
+    after: Mutex<Option<Answered>>,
 }
+
+/// Readings asked about, and the proposal after them.
+type Answered = (Vec<f64>, Option<Vec<f64>>);
 
 impl Provisional {
     /// The fit `calibration` with joint `ranges` (motor readings) and detection noise
@@ -62,6 +71,7 @@ impl Provisional {
             visited,
             tolerance_rad,
             proposal: None,
+            after: Mutex::new(None),
         };
         p.propose();
         p
@@ -88,10 +98,10 @@ impl Provisional {
     pub fn observe(&mut self, q: &[f64]) {
         self.visited.push(q.to_vec());
         if let Some(cov) = self.calibration.covariance.as_mut() {
-            if add_pose(&self.calibration.model, cov, q, self.pixel_sigma) {
-                self.propose();
-            }
+            add_pose(&self.calibration.model, cov, q, self.pixel_sigma);
         }
+        // Visited now, it is not proposed again, whether or not the covariance took it in.
+        self.propose();
     }
 
     /// The readings to drive to next, if any candidate is in view.
@@ -103,12 +113,18 @@ impl Provisional {
     /// make it), leaving this one as it is: the pose the arm holds now is not a sample until
     /// it moves on, and a controller asking then must not be sent where it already is.
     pub fn proposal_after(&self, q: &[f64]) -> Option<Vec<f64>> {
+        let mut memo = self.after.lock().expect("not poisoned");
+        if let Some((_, answer)) = memo.as_ref().filter(|(asked, _)| asked.as_slice() == q) {
+            return answer.clone();
+        }
         let c = &self.calibration;
         let mut cov = c.covariance.clone();
         if let Some(cov) = cov.as_mut() {
             add_pose(&c.model, cov, q, self.pixel_sigma);
         }
-        self.choose(cov.as_ref(), Some(q))
+        let answer = self.choose(cov.as_ref(), Some(q));
+        *memo = Some((q.to_vec(), answer.clone()));
+        answer
     }
 
     /// The fit, to become model 1.
@@ -118,6 +134,7 @@ impl Provisional {
 
     fn propose(&mut self) {
         self.proposal = self.choose(self.calibration.covariance.as_ref(), None);
+        *self.after.get_mut().expect("not poisoned") = None;
     }
 
     /// The candidate the fit's model is least sure of under `covariance`, among those not
@@ -131,5 +148,40 @@ impl Provisional {
             .cloned()
             .collect();
         next_pose(&self.calibration.model, covariance, &open, self.pixel_sigma).map(|i| open[i].clone())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use calib::model::Model;
+
+    fn provisional() -> Provisional {
+        let model = Model { chain: sim::robots::nico_arm().chain, cameras: sim::cameras::stereo_rig() };
+        let dim = model.dim();
+        let calibration = Calibration {
+            model,
+            stages: vec![],
+            covariance: Some(DMatrix::identity(dim, dim) * 1e-6),
+            pinned: vec![false; dim],
+        };
+        Provisional::new(calibration, &[(-0.5, 0.5); 4], 0.5, 1e-3, Vec::new())
+    }
+
+    #[test]
+    fn the_proposal_after_a_held_pose_is_remembered_until_a_sample_comes_in() {
+        let mut p = provisional();
+        let held = p.proposal().expect("a proposal").to_vec();
+        let after = p.proposal_after(&held).expect("a proposal after it");
+        assert!(after.iter().zip(&held).any(|(a, b)| (a - b).abs() > 1e-3), "the held pose again");
+        assert_eq!(p.proposal_after(&held).as_ref(), Some(&after), "remembered");
+        // A sample at what was proposed next: asked about the same pose, the answer moves on
+        // and equals what a proposer that never remembered anything gives.
+        p.observe(&after);
+        let again = p.proposal_after(&held).expect("a proposal");
+        assert_ne!(again, after);
+        let mut fresh = provisional();
+        fresh.observe(&after);
+        assert_eq!(fresh.proposal_after(&held), Some(again));
     }
 }

@@ -15,7 +15,6 @@ use sim::publish::{RobotScenario, Scenario};
 
 use crate::config::Config;
 use crate::estimator::{Estimator, Job, Outcome};
-use crate::persist::PersistError;
 use crate::replay::{scripted_loop, scripted_loop_with, LoopError, ScriptedLoop};
 use crate::supervisor::{Event, Parts};
 use crate::worker::Done;
@@ -35,8 +34,7 @@ pub fn mock_loop(config: &Config, cameras: Vec<Camera>) -> Result<MockLoop, Loop
 /// is slower than the poses come, as in a live run, but landing after the same samples on
 /// every machine however loaded (a recording's replay must follow such a run's timing).
 pub fn lagging_loop(config: &Config, cameras: Vec<Camera>, ticks: u32) -> Result<MockLoop, LoopError> {
-    let mut parts = Parts::for_config(config)
-        .map_err(|source| PersistError::Io { path: "estimator thread".into(), source })?;
+    let mut parts = Parts::for_config(config)?;
     parts.estimator = Box::new(Lagging { inner: parts.estimator, ticks, left: 0 });
     scripted_loop_with(config, cameras, None, parts)
 }

@@ -330,8 +330,7 @@ pub fn scripted_loop(
     cameras: Vec<Camera>,
     nominal: Option<ModelFile>,
 ) -> Result<ScriptedLoop, LoopError> {
-    let sizes = image_sizes(&cameras);
-    scripted_loop_of(config, &sizes, Supervisor::open(config, cameras, nominal)?)
+    scripted_loop_with(config, cameras, nominal, Parts::for_config(config)?)
 }
 
 /// [`scripted_loop`] on the given parts (a test's estimator).
@@ -341,27 +340,17 @@ pub fn scripted_loop_with(
     nominal: Option<ModelFile>,
     parts: Parts,
 ) -> Result<ScriptedLoop, LoopError> {
-    let sizes = image_sizes(&cameras);
-    scripted_loop_of(config, &sizes, Supervisor::open_with(config, cameras, nominal, parts)?)
-}
-
-fn image_sizes(cameras: &[Camera]) -> Vec<ImageSize> {
-    cameras.iter().map(|c| ImageSize { width: c.width, height: c.height }).collect()
-}
-
-fn scripted_loop_of(
-    config: &Config,
-    sizes: &[ImageSize],
-    supervisor: Supervisor,
-) -> Result<ScriptedLoop, LoopError> {
-    let n = sizes.len();
+    let sizes: Vec<ImageSize> =
+        cameras.iter().map(|c| ImageSize { width: c.width, height: c.height }).collect();
+    let n = cameras.len();
+    let supervisor = Supervisor::open_with(config, cameras, nominal, parts)?;
     Ok(DaemonLoop::new(
         supervisor,
         config.alignment,
         config.can.joints.len(),
         n,
         ScriptedEncoders::new(&config.can)?,
-        ScriptedDetections::new(DetectionValidator::new(sizes, config.alignment.max_future_ns())),
+        ScriptedDetections::new(DetectionValidator::new(&sizes, config.alignment.max_future_ns())),
         CollectingModelSink::default(),
     ))
 }

@@ -30,7 +30,7 @@ use calib::uncertainty::{pixel_chi2, predict_approached};
 
 use crate::aligner::Aligned;
 use crate::arcs::{ArcTagger, Needs, Pose};
-use crate::buffer::SampleBuffer;
+use crate::buffer::{Entry, SampleBuffer};
 use crate::clock::{Clock, SystemClock};
 use crate::config::Config;
 use crate::drift::{CusumDetector, DriftDetector};
@@ -161,7 +161,7 @@ pub struct Parts {
 impl Parts {
     /// The estimator thread with the configured estimation settings, the CUSUM detector at
     /// the configured false-alarm interval, the system clock.
-    pub fn for_config(config: &Config) -> std::io::Result<Parts> {
+    pub fn for_config(config: &Config) -> Result<Parts, PersistError> {
         let c = &config.calibration;
         let estimator = EstimatorThread::spawn(Options {
             cpa: CpaOptions { still_tolerance: c.still_tolerance_rad, ..CpaOptions::default() },
@@ -170,7 +170,8 @@ impl Parts {
             backlash: c.backlash,
             compliance: c.loads(),
             ..Options::default()
-        })?;
+        })
+        .map_err(|source| PersistError::Io { path: "estimator thread".into(), source })?;
         Ok(Parts {
             estimator: Box::new(estimator),
             detector: Box::new(CusumDetector::new(config.drift.false_alarm_interval, c.still_tolerance_rad)),
@@ -250,9 +251,7 @@ impl Supervisor {
         cameras: Vec<Camera>,
         nominal: Option<ModelFile>,
     ) -> Result<Self, PersistError> {
-        let parts = Parts::for_config(config)
-            .map_err(|source| PersistError::Io { path: "estimator thread".into(), source })?;
-        Self::open_with(config, cameras, nominal, parts)
+        Self::open_with(config, cameras, nominal, Parts::for_config(config)?)
     }
 
     /// [`Supervisor::open`] on the given parts.
@@ -966,7 +965,11 @@ impl Context {
     ) -> Option<Serving> {
         let cc = &self.config.calibration;
         let ranges = self.ranges();
-        let visited = self.buffer.entries().iter().map(|e| e.sample.q.clone()).collect();
+        // The poses it was fitted on, and those since that no proposal counts (arcs, home);
+        // the random ones since are observed below.
+        let since = |e: &&Entry| e.seq > fitted.last_seq && e.sample.tag == Tag::Random;
+        let visited =
+            self.buffer.entries().iter().filter(|e| !since(e)).map(|e| e.sample.q.clone()).collect();
         let mut p = Provisional::new(cal, &ranges, cc.pixel_sigma_px, cc.still_tolerance_rad, visited);
         let sigma = p.workspace_sigma();
         let change = c.provisional.as_ref().map_or(f64::INFINITY, |earlier| p.change_since(earlier));
@@ -986,9 +989,7 @@ impl Context {
             "provisional calibration: not yet good enough"
         );
         // The poses sampled while it was fitted: its proposals learn of them, as of the next.
-        for e in
-            self.buffer.entries().iter().filter(|e| e.seq > fitted.last_seq && e.sample.tag == Tag::Random)
-        {
+        for e in self.buffer.entries().iter().filter(since) {
             p.observe(&e.sample.q);
         }
         c.provisional = Some(p);
@@ -1086,7 +1087,7 @@ impl Context {
                 "; short of the accuracy before the change ({before:.2} px) but over {FAR_BETTER}× better than the active model: the change may be one the model does not represent (a tool's mass not told?)"
             );
             tracing::warn!(
-                version = self.last_version + 1,
+                version,
                 held_out_px = cand,
                 before_px = before,
                 active_px = act,
