@@ -815,19 +815,19 @@ fn follow_the_needs(
     let mut p = Player::new(&config, start, Pace::Virtual).unwrap();
     let timing = Timing { rest_ns: 300_000_000, move_ns: 200_000_000 };
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut poses = vec![home.clone()];
+    let mut s = RobotScenario::new(rig, vec![home.clone()], timing, start, seed).with_rest_noise(REST_SHARE);
     let mut t = start;
     let mut proposed = 0;
     loop {
-        let s = RobotScenario::new(rig, poses.clone(), timing, start, seed).with_rest_noise(REST_SHARE);
         p.play(&mut l, &s, t, s.end_ns(), None, |_, _| {});
         t = s.end_ns();
-        if l.supervisor().active().is_some() || poses.len() >= 80 {
+        let poses = s.poses().len();
+        if l.supervisor().active().is_some() || poses >= 80 {
             break;
         }
         // Leaving the last pose: every pose before it is a sample, it is not yet.
-        let held = poses.last().unwrap().clone();
-        assert_eq!(l.supervisor().samples_total(), poses.len() as u64 - 1, "seed {seed}: one sample a pose");
+        let held = s.poses().last().unwrap().clone();
+        assert_eq!(l.supervisor().samples_total(), poses as u64 - 1, "seed {seed}: one sample a pose");
         let needs = l.needs();
         let (next, kind) = sim::publish::pose_for(&needs, &home, &ranges, &mut rng);
         match kind {
@@ -837,28 +837,24 @@ fn follow_the_needs(
                 assert!(inside, "seed {seed}: proposed {next:?} outside {ranges:?}");
             }
             Some(NextPose::Home | NextPose::Arc | NextPose::Anywhere) => {}
-            other => panic!("seed {seed}: {other:?} with no model after {} poses", poses.len()),
+            other => panic!("seed {seed}: {other:?} with no model after {poses} poses"),
         }
         assert!(
             next.iter().zip(&held).any(|(a, b)| (a - b).abs() > 1e-3),
             "seed {seed}: sent back to the pose held, {held:?} ({:?})",
             NextPose::from_code(needs.next_kind)
         );
-        poses.push(next);
+        s = s.then(next);
     }
-    let active = l
-        .supervisor()
-        .active()
-        .unwrap_or_else(|| panic!("seed {seed}: no model 1 after {} poses", poses.len()));
+    let poses = s.poses().len();
+    let active =
+        l.supervisor().active().unwrap_or_else(|| panic!("seed {seed}: no model 1 after {poses} poses"));
     let fitted = active.fitted.expect("fitted on buffered samples").count;
     let why = p.events.iter().find_map(|(_, e)| match e {
         Event::Transition { to: State::Calibrated, reason, .. } => Some(reason.clone()),
         _ => None,
     });
-    println!(
-        "follow seed {seed}: model 1 on {fitted} poses ({} driven, {proposed} proposed): {why:?}",
-        poses.len()
-    );
+    println!("follow seed {seed}: model 1 on {fitted} poses ({poses} driven, {proposed} proposed): {why:?}");
     assert!(fitted <= 60 && proposed > 0, "seed {seed}: {fitted} poses, {proposed} proposed");
     let entries = l.supervisor().buffer().entries();
     let arcs: Vec<Sample> = entries

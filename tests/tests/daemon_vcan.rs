@@ -898,8 +898,8 @@ fn follow_the_needs(
     let start = monotonic_ns() + 3_000_000_000;
     // A rest's frames share most of their pixel error, as a real detector's do: else a pose's
     // mean would be some 4× less noisy than a frame, and the target met on too few poses.
-    let driven =
-        Arc::new(sim::publish::Driven::new(rig, home.clone(), timing, start, 3).with_rest_noise(0.8));
+    let first = RobotScenario::new(rig, vec![home.clone()], timing, start, 3).with_rest_noise(0.8);
+    let driven = Arc::new(sim::publish::Driven::new(first));
     let can = bench.play_can_for(driven.clone(), 1000.0, None);
     let cameras_thread = {
         let (driven, ipc, playing) = (driven.clone(), bench.ipc.clone(), bench.playing.clone());

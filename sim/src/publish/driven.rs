@@ -9,15 +9,10 @@ use std::sync::{Arc, RwLock};
 use rand::Rng;
 use shm_types::{CalibrationNeeds, CameraDetections, NextPose};
 
-use super::{RobotScenario, Scenario, Timing};
-use crate::sampling::Rig;
+use super::{RobotScenario, Scenario};
 
 /// The scenario (see the module's documentation).
 pub struct Driven {
-    rig: Rig,
-    timing: Timing,
-    start_ns: u64,
-    seed: u64,
     current: RwLock<Arc<RobotScenario>>,
     /// Pushes that came after the last pose's departure: the arm rested there another
     /// period before it moved (the pose repeated).
@@ -25,28 +20,11 @@ pub struct Driven {
 }
 
 impl Driven {
-    /// The arm at `home` on `rig` from `start_ns` on, resting `timing.rest_ns` at each pose
-    /// and taking `timing.move_ns` to the next; frame noise from `seed`.
-    pub fn new(rig: &Rig, home: Vec<f64>, timing: Timing, start_ns: u64, seed: u64) -> Self {
-        let current = RobotScenario::new(rig, vec![home], timing, start_ns, seed);
-        Self {
-            rig: rig.clone(),
-            timing,
-            start_ns,
-            seed,
-            current: RwLock::new(Arc::new(current)),
-            late: RwLock::new(0),
-        }
-    }
-
-    /// The pose's frames share `share` of their pixel noise variance
-    /// ([`RobotScenario::with_rest_noise`]).
-    pub fn with_rest_noise(self, share: f64) -> Self {
-        let s = self.scenario();
-        let rebuilt =
-            RobotScenario::new(&self.rig, s.poses().to_vec(), self.timing, self.start_ns, self.seed);
-        *self.current.write().expect("not poisoned") = Arc::new(rebuilt.with_rest_noise(share));
-        self
+    /// Plays `first` (a scenario of the first pose, with whatever noise and imperfections
+    /// the poses pushed after it are to have), the arm resting at its last pose until the
+    /// next is pushed.
+    pub fn new(first: RobotScenario) -> Self {
+        Self { current: RwLock::new(Arc::new(first)), late: RwLock::new(0) }
     }
 
     /// The scenario of the poses so far.
@@ -64,21 +42,13 @@ impl Driven {
     /// arm rests at the last pose as many more periods as it takes ([`Driven::late`]).
     pub fn push(&self, q: Vec<f64>, now_ns: u64) {
         let mut current = self.current.write().expect("not poisoned");
-        let mut poses = current.poses().to_vec();
-        let last = poses.last().expect("a pose").clone();
-        let mut end = current.end_ns();
-        let period = self.timing.rest_ns + self.timing.move_ns;
-        while end <= now_ns {
-            poses.push(last.clone());
-            end += period;
+        let mut next = RobotScenario::clone(&current);
+        let last = next.poses().last().expect("a pose").clone();
+        while next.end_ns() <= now_ns {
+            next = next.then(last.clone());
             *self.late.write().expect("not poisoned") += 1;
         }
-        poses.push(q);
-        let share = current.rest_share();
-        *current = Arc::new(
-            RobotScenario::new(&self.rig, poses, self.timing, self.start_ns, self.seed)
-                .with_rest_noise(share),
-        );
+        *current = Arc::new(next.then(q));
     }
 
     /// Periods the arm rested longer than asked because a push came late.
@@ -129,7 +99,9 @@ pub fn pose_for(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sampling::Noise;
+    use crate::imperfections::Imperfections;
+    use crate::publish::Timing;
+    use crate::sampling::{Noise, Rig};
 
     const MS: u64 = 1_000_000;
 
@@ -139,7 +111,10 @@ mod tests {
         let timing = Timing { rest_ns: 300 * MS, move_ns: 200 * MS };
         let poses = [vec![0.0; 4], vec![0.2, 0.0, 0.0, 0.0], vec![0.2, -0.3, 0.1, 0.0]];
         let start = 1_000 * MS;
-        let d = Driven::new(&rig, poses[0].clone(), timing, start, 7);
+        // With every imperfection and shared rest noise: pushed poses keep them.
+        let imperfect =
+            |s: RobotScenario| s.with_imperfections(Imperfections::realistic()).with_rest_noise(0.8);
+        let d = Driven::new(imperfect(RobotScenario::new(&rig, vec![poses[0].clone()], timing, start, 7)));
         let (mut a, mut b) = (vec![0.0; 4], vec![0.0; 4]);
         // Before its departure the arm rests at the last pose pushed.
         d.joints_at(d.departure_ns() + 100 * MS, &mut a);
@@ -148,7 +123,7 @@ mod tests {
             d.push(q.clone(), d.departure_ns() - MS);
         }
         assert_eq!(d.late(), 0);
-        let all = RobotScenario::new(&rig, poses.to_vec(), timing, start, 7);
+        let all = imperfect(RobotScenario::new(&rig, poses.to_vec(), timing, start, 7));
         for t in (start..all.end_ns()).step_by(7 * MS as usize) {
             d.joints_at(t, &mut a);
             all.joints_at(t, &mut b);

@@ -48,6 +48,7 @@ impl Timing {
 }
 
 /// The scenario.
+#[derive(Clone)]
 pub struct RobotScenario {
     robot: Robot,
     tooled: Option<(usize, Robot)>,
@@ -140,13 +141,8 @@ impl RobotScenario {
     /// sequence: during the move to pose k and at rest there, a joint rests on the side its
     /// motion towards pose k pushed it to (or its earlier side when it does not move).
     pub fn with_imperfections(mut self, imperfections: Imperfections) -> Self {
-        let chain = &self.robot.chain;
-        let mut approach = Approach::default();
-        self.sides = match imperfections.backlash {
-            Some(_) => self.poses.iter().map(|q| approach.visit(&angles(chain, q)).to_vec()).collect(),
-            None => Vec::new(),
-        };
         self.imperfections = imperfections;
+        self.find_sides();
         self.weigh();
         self
     }
@@ -162,17 +158,31 @@ impl RobotScenario {
         self
     }
 
-    /// The share of [`RobotScenario::with_rest_noise`].
-    pub fn rest_share(&self) -> f64 {
-        self.rest_share
-    }
-
     /// The tool held from the grip on (`with_tool_from`) weighs `kg`: with compliance, the
     /// arm sags under it too.
     pub fn with_tool_mass(mut self, kg: f64) -> Self {
         self.tool_mass_kg = kg;
         self.weigh();
         self
+    }
+
+    /// The same scenario with `q` driven to after its last pose, everything else kept (a
+    /// closed-loop controller's next pose, `super::Driven`).
+    pub fn then(&self, q: Vec<f64>) -> Self {
+        let mut next = self.clone();
+        next.poses.push(q);
+        next.find_sides();
+        next
+    }
+
+    /// The backlash sides of every pose (see [`RobotScenario::with_imperfections`]).
+    fn find_sides(&mut self) {
+        let chain = &self.robot.chain;
+        let mut approach = Approach::default();
+        self.sides = match self.imperfections.backlash {
+            Some(_) => self.poses.iter().map(|q| approach.visit(&angles(chain, q)).to_vec()).collect(),
+            None => Vec::new(),
+        };
     }
 
     fn weigh(&mut self) {
